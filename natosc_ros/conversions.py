@@ -1,0 +1,140 @@
+"""
+Conversions between ROS messages and numpy arrays; no rclpy, so they are unit tested alone.
+
+Joint states are matched by name, never by position in the message: a real driver may
+publish its joints in any order, or more joints than the arm description has.
+"""
+
+import math
+from typing import Dict, Sequence, Tuple
+
+from builtin_interfaces.msg import Time
+import numpy as np
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64MultiArray
+
+from .core.exceptions import CommandError
+
+
+def to_time(seconds: float) -> Time:
+    """
+    Convert a time to a ROS stamp.
+
+    :param seconds: Time [s], >= 0.
+    :return: The stamp.
+    """
+    sec = math.floor(seconds)
+    nanosec = int(round((seconds - sec) * 1e9))
+    if nanosec >= 1_000_000_000:
+        sec, nanosec = sec + 1, nanosec - 1_000_000_000
+    return Time(sec=int(sec), nanosec=nanosec)
+
+
+def from_time(stamp: Time) -> float:
+    """
+    Convert a ROS stamp to seconds.
+
+    :param stamp: The stamp.
+    :return: Time [s].
+    """
+    return stamp.sec + stamp.nanosec * 1e-9
+
+
+def clock_message(seconds: float) -> Clock:
+    """
+    Build a ``/clock`` message.
+
+    :param seconds: Simulated time [s].
+    :return: The message.
+    """
+    return Clock(clock=to_time(seconds))
+
+
+def joint_state_message(names: Sequence[str], seconds: float, position: np.ndarray,
+                        velocity: np.ndarray, effort: np.ndarray) -> JointState:
+    """
+    Build a ``JointState``.
+
+    :param names: Joint names, in the order of the arrays.
+    :param seconds: Stamp [s] (simulated time on the simulator).
+    :param position: Joint positions [rad].
+    :param velocity: Joint velocities [rad/s].
+    :param effort: Applied joint torques [N.m].
+    :return: The message.
+    """
+    msg = JointState()
+    msg.header.stamp = to_time(seconds)
+    msg.name = list(names)
+    msg.position = position.tolist()
+    msg.velocity = velocity.tolist()
+    msg.effort = effort.tolist()
+    return msg
+
+
+def joint_index(msg_names: Sequence[str], joint_names: Sequence[str]) -> np.ndarray:
+    """
+    Map the joints of an arm to their places in a ``JointState``.
+
+    :param msg_names: The ``name`` field of a message.
+    :param joint_names: The arm's joints, in model order.
+    :return: For each arm joint, its index in the message.
+    :raises CommandError: If a joint of the arm is not in the message.
+    """
+    where: Dict[str, int] = {name: i for i, name in enumerate(msg_names)}
+    missing = [name for name in joint_names if name not in where]
+    if missing:
+        raise CommandError(f'joint_states lacks joints {missing} (it has {list(msg_names)})')
+    return np.array([where[name] for name in joint_names], dtype=int)
+
+
+def joint_state_arrays(msg: JointState,
+                       index: np.ndarray) -> Tuple[float, np.ndarray, np.ndarray, np.ndarray]:
+    """
+    Read a ``JointState`` into arrays in model order.
+
+    :param msg: The message.
+    :param index: From :func:`joint_index` for this message's ``name`` field.
+    :return: Stamp [s], positions [rad], velocities [rad/s], efforts [N.m] (zeros where the
+        message carries no velocity or effort).
+    :raises CommandError: If positions are missing or not finite.
+    """
+    position = np.asarray(msg.position, dtype=float)
+    if position.size != len(msg.name):
+        raise CommandError(f'joint_states has {len(msg.name)} names but '
+                           f'{position.size} positions')
+    q = position[index]
+    if not np.all(np.isfinite(q)):
+        raise CommandError(f'joint_states has non-finite positions {q.tolist()}')
+    velocity = np.asarray(msg.velocity, dtype=float)
+    dq = velocity[index] if velocity.size == len(msg.name) else np.zeros(index.size)
+    effort = np.asarray(msg.effort, dtype=float)
+    tau = effort[index] if effort.size == len(msg.name) else np.zeros(index.size)
+    return from_time(msg.header.stamp), q, dq, tau
+
+
+def effort_command_message(effort: np.ndarray) -> Float64MultiArray:
+    """
+    Build a JointGroupEffortController command.
+
+    :param effort: Joint torques in the controller's joint order [N.m].
+    :return: The message.
+    """
+    return Float64MultiArray(data=effort.tolist())
+
+
+def effort_command_array(msg: Float64MultiArray, dof: int) -> np.ndarray:
+    """
+    Read a JointGroupEffortController command.
+
+    :param msg: The message.
+    :param dof: Number of joints expected.
+    :return: Joint torques [N.m].
+    :raises CommandError: On a wrong length or a non-finite entry; the message says which.
+    """
+    tau = np.asarray(msg.data, dtype=float)
+    if tau.size != dof:
+        raise CommandError(f'effort command has {tau.size} values, expected {dof}')
+    if not np.all(np.isfinite(tau)):
+        raise CommandError(f'effort command has non-finite values {tau.tolist()}')
+    return tau

@@ -1,0 +1,220 @@
+"""
+The simulated arm as a ROS 2 node: what a real arm's driver would offer.
+
+Publishes ``/joint_states`` (and ``/clock`` when asked), applies the torques received on
+``/effort_controller/commands`` (ros2_control's JointGroupEffortController convention) and
+offers ``~/reset`` (``/sim/reset``) to put the arm at rest at ``initial_positions``.
+"""
+
+import time
+from typing import List
+
+import numpy as np
+from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor, SetParametersResult
+import rclpy
+import rclpy.logging
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64MultiArray
+from std_srvs.srv import Trigger
+
+from natosc_ros.conversions import (clock_message, effort_command_array,
+                                    joint_state_message)
+from natosc_ros.core import (ArmDescription, CommandError, default_initial_positions,
+                             find_config, load_arm, NatoscError)
+
+from .world import ArmWorld, WorldOptions
+
+STEP_MODES = ('lockstep', 'realtime')
+
+
+class SimulatorNode(Node):
+    """pybullet arm behind the topics and services of a torque-controlled arm."""
+
+    def __init__(self, **kwargs):
+        """
+        Declare the parameters, load the arm and start publishing.
+
+        :param kwargs: Forwarded to :class:`rclpy.node.Node` (``context``,
+            ``parameter_overrides``, ...).
+        :raises NatoscError: If the arm file or a parameter is invalid.
+        """
+        super().__init__('sim', **kwargs)
+        self.world = None
+        try:
+            self._setup()
+        except Exception:
+            # A node that could not start must not linger in the graph.
+            self.destroy_node()
+            raise
+
+    def _setup(self) -> None:
+        self._declare_parameters()
+        get = self.get_parameter
+        self.arm: ArmDescription = load_arm(find_config(get('arm').value))
+        time_step = get('time_step').value or self.arm.time_step
+        self.step_mode = get('step_mode').value
+        if self.step_mode not in STEP_MODES:
+            raise NatoscError(f'step_mode must be one of {STEP_MODES}, '
+                              f'got {self.step_mode!r}')
+        options = WorldOptions(
+            position_noise=get('position_noise').value,
+            viscous_friction=self._array('viscous_friction'),
+            coulomb_friction=self._array('coulomb_friction'),
+            seed=get('noise_seed').value, gui=get('gui').value)
+        self._initial_positions = self._check_initial(self._array('initial_positions'))
+        self.world = ArmWorld(self.arm, time_step=time_step, options=options)
+        self._state = self.world.reset(self._initial_positions)
+        self._command = np.zeros(self.arm.dof)
+        self._watchdog_period = get('watchdog_period').value
+        self._last_command_wall = time.monotonic()
+        self.rejected_commands = 0
+        self.add_on_set_parameters_callback(self._on_set_parameters)
+
+        self.joint_state_publisher = self.create_publisher(JointState, '/joint_states', 10)
+        self.clock_publisher = (self.create_publisher(Clock, '/clock', 10)
+                                if get('publish_clock').value else None)
+        self.command_subscription = self.create_subscription(
+            Float64MultiArray, '/effort_controller/commands', self._on_effort_command, 10)
+        self.reset_service = self.create_service(Trigger, '~/reset', self._on_reset)
+        if self.step_mode == 'realtime':
+            self.timer = self.create_timer(self.world.time_step, self._on_step_timer)
+        else:
+            # The loop runs on commands; this timer only re-sends the state when none
+            # came for a while (a lost message, a controller that started late).
+            self.timer = self.create_timer(self._watchdog_period, self._on_watchdog_timer)
+        self.get_logger().info(
+            f'arm {self.arm.name!r} ({self.arm.dof} joints {list(self.arm.joint_names)}) '
+            f'from {self.arm.source}, time step {self.world.time_step} s, {self.step_mode}')
+        self._publish_state()
+
+    def _declare_parameters(self) -> None:
+        def describe(text: str, read_only: bool = True, low: float = None,
+                     high: float = None) -> ParameterDescriptor:
+            descriptor = ParameterDescriptor(description=text, read_only=read_only)
+            if low is not None:
+                descriptor.floating_point_range = [
+                    FloatingPointRange(from_value=low, to_value=high, step=0.0)]
+            return descriptor
+
+        self.declare_parameter('arm', 'arm_2dof.yaml', describe(
+            'Arm description: a YAML path, or a file name in the package config/'))
+        self.declare_parameter('time_step', 0.0, describe(
+            'Physics and control time step [s]; 0 takes the arm file\'s', low=0.0, high=0.1))
+        self.declare_parameter('step_mode', 'lockstep', describe(
+            'lockstep: one physics step per command received; realtime: a wall-clock timer '
+            'at 1/time_step holding the last command'))
+        self.declare_parameter('initial_positions', Parameter.Type.DOUBLE_ARRAY, describe(
+            'Joint positions [rad] that ~/reset puts the arm at, at rest; unset: +-15 deg '
+            'alternating (the paper\'s initial displacement)', read_only=False))
+        self.declare_parameter('position_noise', 0.0, describe(
+            'Standard deviation of the measured joint positions [rad]', low=0.0, high=0.1))
+        self.declare_parameter('noise_seed', 0, describe('Seed of the position noise'))
+        self.declare_parameter('viscous_friction', Parameter.Type.DOUBLE_ARRAY, describe(
+            'Per joint viscous friction [N.m.s/rad]; unset: none'))
+        self.declare_parameter('coulomb_friction', Parameter.Type.DOUBLE_ARRAY, describe(
+            'Per joint Coulomb friction [N.m]; unset: none'))
+        self.declare_parameter('watchdog_period', 0.5, describe(
+            'lockstep: re-send the state after this long without a command [s]',
+            low=0.01, high=10.0))
+        self.declare_parameter('publish_clock', False, describe(
+            'Publish the simulated time on /clock (for use_sim_time nodes)'))
+        self.declare_parameter('gui', False, describe('Open the pybullet GUI (needs a display)'))
+
+    def _array(self, name: str) -> List[float]:
+        # Arrays are declared typed without a default, so unset reads as NOT_SET (None).
+        return list(self.get_parameter(name).value or [])
+
+    def _check_initial(self, values) -> np.ndarray:
+        values = list(values or [])
+        if not values:
+            return default_initial_positions(self.arm.dof)
+        q = np.asarray(values, dtype=float)
+        if q.size != self.arm.dof or not np.all(np.isfinite(q)):
+            raise CommandError(f'initial_positions must be {self.arm.dof} finite values [rad], '
+                               f'got {values}')
+        return q
+
+    def _on_set_parameters(self, parameters: List[Parameter]) -> SetParametersResult:
+        for parameter in parameters:
+            if parameter.name == 'initial_positions':
+                try:
+                    self._initial_positions = self._check_initial(parameter.value)
+                except CommandError as err:
+                    return SetParametersResult(successful=False, reason=str(err))
+        return SetParametersResult(successful=True)
+
+    def _publish_state(self) -> None:
+        state = self._state
+        self.joint_state_publisher.publish(joint_state_message(
+            self.arm.joint_names, state.time, state.position, state.velocity, state.effort))
+        if self.clock_publisher is not None:
+            self.clock_publisher.publish(clock_message(state.time))
+
+    def _read_command(self, msg: Float64MultiArray):
+        try:
+            return effort_command_array(msg, self.arm.dof)
+        except CommandError as err:
+            self.rejected_commands += 1
+            self.get_logger().warning(f'rejected: {err}', throttle_duration_sec=1.0)
+            return None
+
+    def _on_effort_command(self, msg: Float64MultiArray) -> None:
+        tau = self._read_command(msg)
+        if tau is None:
+            return
+        self._command = tau
+        self._last_command_wall = time.monotonic()
+        if self.step_mode == 'lockstep':
+            self._state = self.world.step(tau)
+            self._publish_state()
+
+    def _on_step_timer(self) -> None:
+        self._state = self.world.step(self._command)
+        self._publish_state()
+
+    def _on_watchdog_timer(self) -> None:
+        if time.monotonic() - self._last_command_wall >= self._watchdog_period:
+            self._publish_state()
+
+    def _on_reset(self, request: Trigger.Request, response: Trigger.Response):
+        self._state = self.world.reset(self._initial_positions)
+        self._command = np.zeros(self.arm.dof)
+        self._publish_state()
+        response.success = True
+        response.message = (f'arm at rest at {np.round(self._initial_positions, 6).tolist()} '
+                            f'rad, t = {self._state.time:.3f} s')
+        return response
+
+    def destroy_node(self) -> None:
+        """Disconnect pybullet, then destroy the node."""
+        if self.world is not None:
+            self.world.close()
+        super().destroy_node()
+
+
+def main(args=None) -> int:
+    """
+    Run the simulated arm until interrupted.
+
+    :param args: Command line arguments for rclpy.
+    :return: Process exit code: 0, or 1 if the arm or a parameter is invalid.
+    """
+    rclpy.init(args=args)
+    try:
+        node = SimulatorNode()
+    except NatoscError as err:
+        rclpy.logging.get_logger('sim').fatal(str(err))
+        rclpy.try_shutdown()
+        return 1
+    try:
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown()
+    return 0

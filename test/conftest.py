@@ -1,0 +1,114 @@
+"""
+Shared fixtures: a free ROS domain per test session, a Context per test, nodes torn down.
+
+DESIGN.md section 8: isolate with ROS_DOMAIN_ID and localhost discovery, give every test its
+own Context, and destroy every node explicitly (a stale service stays discoverable otherwise).
+"""
+
+import fcntl
+import os
+import random
+import time
+from typing import Callable, List
+
+import pytest
+import rclpy
+from rclpy.context import Context
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.node import Node
+
+_DOMAIN_LOCK = None
+
+
+def _claim_domain() -> int:
+    """Take a ROS domain id no other test session on this machine holds (a file lock)."""
+    global _DOMAIN_LOCK
+    ids = list(range(1, 233))
+    random.Random(os.getpid()).shuffle(ids)
+    for domain in ids:
+        handle = open(f'/tmp/natosc_ros_domain_{domain}.lock', 'w')
+        try:
+            fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            handle.close()
+            continue
+        _DOMAIN_LOCK = handle
+        return domain
+    raise RuntimeError('no free ROS_DOMAIN_ID in 1..232')
+
+
+def pytest_configure(config):
+    """Choose the session's domain before any test (and any subprocess) starts rclpy."""
+    if 'NATOSC_TEST_DOMAIN' not in os.environ:
+        os.environ['NATOSC_TEST_DOMAIN'] = str(_claim_domain())
+    os.environ['ROS_DOMAIN_ID'] = os.environ['NATOSC_TEST_DOMAIN']
+    os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+    os.environ.pop('ROS_LOCALHOST_ONLY', None)
+    config.addinivalue_line('markers', 'linter: the ament linters')
+
+
+class RosHarness:
+    """An executor and the nodes of one test, all destroyed at the end."""
+
+    def __init__(self, context: Context):
+        self.context = context
+        self.executor = SingleThreadedExecutor(context=context)
+        self.nodes: List[Node] = []
+
+    def add(self, node: Node) -> Node:
+        """Spin a node in this test's executor and destroy it at teardown."""
+        self.nodes.append(node)
+        self.executor.add_node(node)
+        return node
+
+    def node(self, name: str, **kwargs) -> Node:
+        """Create a plain helper node in this test's context."""
+        return self.add(Node(name, context=self.context, **kwargs))
+
+    def spin_until(self, done: Callable[[], bool], timeout: float = 10.0) -> bool:
+        """Spin until ``done()`` is true or the timeout [s] passes; say which."""
+        deadline = time.monotonic() + timeout
+        while not done():
+            if time.monotonic() > deadline:
+                return False
+            # spin_once in a loop, not spin_until_future_complete (it leaks tasks in Jazzy).
+            self.executor.spin_once(timeout_sec=0.01)
+        return True
+
+    def spin_for(self, seconds: float) -> None:
+        """Spin for a while, for negative checks (nothing should happen)."""
+        deadline = time.monotonic() + seconds
+        while time.monotonic() < deadline:
+            self.executor.spin_once(timeout_sec=0.01)
+
+    def call(self, client, request, timeout: float = 10.0):
+        """Call a service and return its response; fail the test on a timeout."""
+        assert client.wait_for_service(timeout_sec=timeout), f'{client.srv_name} not available'
+        future = client.call_async(request)
+        assert self.spin_until(future.done, timeout), f'{client.srv_name} did not answer'
+        return future.result()
+
+    def close(self) -> None:
+        """Destroy every node, then the executor."""
+        for node in reversed(self.nodes):
+            self.executor.remove_node(node)
+            node.destroy_node()
+        self.nodes.clear()
+        self.executor.shutdown()
+
+
+@pytest.fixture
+def ros_context():
+    """Give the test its own initialised rclpy Context."""
+    context = Context()
+    rclpy.init(context=context, domain_id=int(os.environ['ROS_DOMAIN_ID']))
+    yield context
+    rclpy.try_shutdown(context=context)
+
+
+@pytest.fixture
+def ros(ros_context):
+    """Give the test an executor whose nodes are destroyed at teardown."""
+    harness = RosHarness(ros_context)
+    yield harness
+    harness.close()

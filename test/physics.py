@@ -1,0 +1,44 @@
+"""
+Independent physics of the planar bar arms, written from the textbook, not from the code.
+
+Positions are absolute link angles ``phi_i = q_1 + ... + q_i`` from the upward vertical;
+positive turns +z towards +x. Gravity acts along -z.
+"""
+
+import numpy as np
+
+
+def planar_holding_torque(q, lengths, masses, coms, gravity=9.81):
+    """Torque [N.m] that holds a planar arm still at q [rad] (coms: along, across [m])."""
+    q = np.asarray(q, dtype=float)
+    phi = np.cumsum(q)
+    n = q.size
+    joint_x = np.concatenate([[0.0], np.cumsum(np.asarray(lengths) * np.sin(phi))])
+    com_x = np.array([joint_x[i] + coms[i][0] * np.sin(phi[i]) + coms[i][1] * np.cos(phi[i])
+                      for i in range(n)])
+    tau = np.zeros(n)
+    for j in range(n):
+        # Gravity's moment about joint j (axis +y): r x F with F = (0, 0, -m g).
+        pull = sum(masses[i] * gravity * (com_x[i] - joint_x[j]) for i in range(j, n))
+        tau[j] = -pull
+    return tau
+
+
+def bar_inertia_about_joint(mass, length):
+    """Moment of inertia [kg.m^2] of a slender bar about one end."""
+    return mass * length ** 2 / 3.0
+
+
+def crossing_times(t, x):
+    """Times [s] at which x changes sign, linearly interpolated."""
+    t = np.asarray(t)
+    x = np.asarray(x)
+    idx = np.nonzero(np.signbit(x[1:]) != np.signbit(x[:-1]))[0]
+    return t[idx] - x[idx] * (t[idx + 1] - t[idx]) / (x[idx + 1] - x[idx])
+
+
+def measured_period(t, x):
+    """Mean period [s] of an oscillation about zero, from its zero crossings."""
+    times = crossing_times(t, x)
+    assert times.size >= 3, 'fewer than one full period recorded'
+    return 2.0 * (times[-1] - times[0]) / (times.size - 1)
