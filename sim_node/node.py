@@ -9,22 +9,21 @@ offers ``~/reset`` (``/sim/reset``) to put the arm at rest at ``initial_position
 import time
 from typing import List
 
+from natosc_ros.conversions import (clock_message, effort_command_array,
+                                    joint_state_message)
+from natosc_ros.core import (ArmDescription, CommandError, default_initial_positions,
+                             find_config, load_arm, NatoscError)
 import numpy as np
 from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor, SetParametersResult
 import rclpy
-import rclpy.logging
 from rclpy.executors import ExternalShutdownException
+import rclpy.logging
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 from std_srvs.srv import Trigger
-
-from natosc_ros.conversions import (clock_message, effort_command_array,
-                                    joint_state_message)
-from natosc_ros.core import (ArmDescription, CommandError, default_initial_positions,
-                             find_config, load_arm, NatoscError)
 
 from .world import ArmWorld, WorldOptions
 
@@ -103,13 +102,13 @@ class SimulatorNode(Node):
         self.declare_parameter('arm', 'arm_2dof.yaml', describe(
             'Arm description: a YAML path, or a file name in the package config/'))
         self.declare_parameter('time_step', 0.0, describe(
-            'Physics and control time step [s]; 0 takes the arm file\'s', low=0.0, high=0.1))
+            "Physics and control time step [s]; 0 takes the arm file's", low=0.0, high=0.1))
         self.declare_parameter('step_mode', 'lockstep', describe(
             'lockstep: one physics step per command received; realtime: a wall-clock timer '
             'at 1/time_step holding the last command'))
         self.declare_parameter('initial_positions', Parameter.Type.DOUBLE_ARRAY, describe(
             'Joint positions [rad] that ~/reset puts the arm at, at rest; unset: +-15 deg '
-            'alternating (the paper\'s initial displacement)', read_only=False))
+            "alternating (the paper's initial displacement)", read_only=False))
         self.declare_parameter('position_noise', 0.0, describe(
             'Standard deviation of the measured joint positions [rad]', low=0.0, high=0.1))
         self.declare_parameter('noise_seed', 0, describe('Seed of the position noise'))
@@ -125,8 +124,9 @@ class SimulatorNode(Node):
         self.declare_parameter('gui', False, describe('Open the pybullet GUI (needs a display)'))
 
     def _array(self, name: str) -> List[float]:
-        # Arrays are declared typed without a default, so unset reads as NOT_SET (None).
-        return list(self.get_parameter(name).value or [])
+        # Arrays are declared typed without a default (an empty list would type as bytes).
+        empty = Parameter(name, Parameter.Type.DOUBLE_ARRAY, [])
+        return list(self.get_parameter_or(name, empty).value or [])
 
     def _check_initial(self, values) -> np.ndarray:
         values = list(values or [])

@@ -11,10 +11,9 @@ import os
 import tempfile
 from typing import Optional, Sequence
 
+from natosc_ros.core import ArmDescription, CommandError, default_initial_positions
 import numpy as np
 import pybullet
-
-from natosc_ros.core import ArmDescription, CommandError, default_initial_positions
 
 
 @dataclass(frozen=True)

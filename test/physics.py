@@ -30,7 +30,7 @@ def bar_inertia_about_joint(mass, length):
 
 
 def crossing_times(t, x):
-    """Times [s] at which x changes sign, linearly interpolated."""
+    """Return the times [s] at which x changes sign, linearly interpolated."""
     t = np.asarray(t)
     x = np.asarray(x)
     idx = np.nonzero(np.signbit(x[1:]) != np.signbit(x[:-1]))[0]

@@ -2,13 +2,12 @@
 
 import math
 
+from natosc_ros.core import arm_from_dict, find_config, load_arm
 import numpy as np
 from physics import (bar_inertia_about_joint, crossing_times, measured_period,
                      planar_holding_torque)
 import pytest
 from scipy.special import ellipk
-
-from natosc_ros.core import arm_from_dict, find_config, load_arm
 from sim_node.world import ArmWorld, WorldOptions
 
 G = 9.81
@@ -42,7 +41,7 @@ def run(world, steps, torque):
 
 @pytest.mark.parametrize('name', ARMS)
 def test_static_gravity_matches_independent_formula(name):
-    """pybullet's holding torque equals the textbook planar gravity torque at random poses."""
+    """The holding torque of pybullet equals the textbook planar gravity torque at random poses."""
     arm = paper_arm(name)
     lengths, masses, coms = bar_truth(arm)
     rng = np.random.default_rng(1)

@@ -1,0 +1,42 @@
+# One command per job; each creates the virtual environment and installs what it needs.
+PYTHON ?= python3
+VENV ?= .venv
+PY := $(VENV)/bin/python
+SOURCES := $(shell find natosc_ros sim_node config scripts -type f -not -name '*.pyc') \
+           setup.py setup.cfg package.xml
+STAMP := $(VENV)/.natosc_installed
+
+.PHONY: install test test-fast lint demo bench clean
+
+install: $(STAMP)
+
+$(VENV)/.deps: requirements.txt requirements-test.txt
+	$(PYTHON) -m venv $(VENV)
+	$(PY) -m pip install --quiet --upgrade pip
+	$(PY) -m pip install --quiet -r requirements-test.txt
+	touch $@
+
+# A real (not editable) install: pip install -e would skip data_files, and with them the
+# ament index entry, config/ and the lib/natosc_ros executables that ros2 run looks for.
+$(STAMP): $(VENV)/.deps $(SOURCES)
+	$(PY) -m pip install --quiet --no-deps --force-reinstall .
+	rm -rf build natosc_ros.egg-info
+	touch $@
+
+test: install
+	$(PY) -m pytest
+
+test-fast: install
+	$(PY) -m pytest -m 'not slow and not linter'
+
+lint: install
+	$(PY) -m pytest -m linter
+
+demo: install
+	$(PY) scripts/demo.py
+
+bench: install
+	$(PY) bench/bench_sim.py
+
+clean:
+	rm -rf $(VENV) build natosc_ros.egg-info results .pytest_cache

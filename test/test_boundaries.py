@@ -1,0 +1,32 @@
+"""The identification suite never sees the simulator: a real arm replaces sim_node only."""
+
+import ast
+from pathlib import Path
+import subprocess
+import sys
+
+import natosc_ros
+
+FORBIDDEN = {'pybullet', 'pybullet_data', 'sim_node'}
+
+
+def test_natosc_ros_sources_import_no_simulator():
+    """No module under natosc_ros/ imports pybullet, pybullet_data or sim_node."""
+    root = Path(natosc_ros.__file__).parent
+    offenders = []
+    for path in root.rglob('*.py'):
+        for node in ast.walk(ast.parse(path.read_text())):
+            names = []
+            if isinstance(node, ast.Import):
+                names = [alias.name for alias in node.names]
+            elif isinstance(node, ast.ImportFrom) and node.module:
+                names = [node.module]
+            offenders += [f'{path}: {n}' for n in names if n.split('.')[0] in FORBIDDEN]
+    assert not offenders
+
+
+def test_core_imports_without_rclpy_or_pybullet():
+    """Importing natosc_ros.core loads neither rclpy nor pybullet."""
+    code = ('import sys, natosc_ros.core; '
+            'bad = {"rclpy", "pybullet"} & set(sys.modules); assert not bad, bad')
+    subprocess.run([sys.executable, '-c', code], check=True)
