@@ -1,0 +1,227 @@
+#!/usr/bin/env python3
+"""
+Benchmark the simulated arm: the pybullet world alone, and the lockstep loop over ROS 2.
+
+Prints a Markdown table and writes it to ``results/bench_sim.md``:
+
+- steps per second of :class:`sim_node.world.ArmWorld` (1/2/3-DOF bars and kuka_iiwa);
+- updates per second of ``sim_node`` (lockstep) with a trivial controller in another process
+  (one zero-torque command per state received), beside a bare JointState ping-pong between
+  two processes measured in the same run: the ceiling of any lockstep loop over ROS 2.
+"""
+
+import argparse
+import os
+from pathlib import Path
+import platform
+import random
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def world_rate(arm_file: str, steps: int):
+    """Return (dof, steps per second, simulated seconds, wall seconds) of the bare world."""
+    from natosc_ros.core import find_config, load_arm
+    import numpy as np
+    from sim_node.world import ArmWorld
+
+    arm = load_arm(find_config(arm_file))
+    with ArmWorld(arm) as world:
+        zeros = np.zeros(arm.dof)
+        start = time.perf_counter()
+        for _ in range(steps):
+            world.step(zeros)
+        wall = time.perf_counter() - start
+    return arm.dof, steps / wall, steps * world.time_step, wall
+
+
+def kuka_arm_file() -> str:
+    """Write an arm file for pybullet's kuka_iiwa and return its path."""
+    import pybullet_data
+    urdf = Path(pybullet_data.getDataPath()) / 'kuka_iiwa' / 'model.urdf'
+    handle = tempfile.NamedTemporaryFile('w', suffix='_kuka_iiwa.yaml', delete=False)
+    handle.write(f'name: kuka_iiwa\nurdf: {urdf}\ntime_step: 0.001\n')
+    handle.close()
+    return handle.name
+
+
+def spin_until(executor, done, timeout):
+    """Spin until done() or the timeout [s]; return done()."""
+    deadline = time.monotonic() + timeout
+    while not done() and time.monotonic() < deadline:
+        executor.spin_once(timeout_sec=0.05)
+    return done()
+
+
+def role_controller(updates: int) -> None:
+    """Answer every joint state with a zero command; print updates/s over `updates`."""
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.node import Node
+    from sensor_msgs.msg import JointState
+    from std_msgs.msg import Float64MultiArray
+
+    rclpy.init()
+    node = Node('bench_controller')
+    executor = SingleThreadedExecutor()
+    executor.add_node(node)
+    publisher = node.create_publisher(Float64MultiArray, '/effort_controller/commands', 10)
+    count = [0, 0.0]
+
+    def on_state(msg):
+        if count[0] == 0:
+            count[1] = time.perf_counter()
+        count[0] += 1
+        publisher.publish(Float64MultiArray(data=[0.0] * len(msg.name)))
+
+    node.create_subscription(JointState, '/joint_states', on_state, 10)
+    # The sim re-sends its state on its watchdog until a subscriber answers.
+    spin_until(executor, lambda: count[0] > updates, timeout=600.0)
+    wall = time.perf_counter() - count[1]
+    print(f'RESULT {count[0] - 1} {wall}', flush=True)
+    node.destroy_node()
+    rclpy.try_shutdown()
+
+
+def role_pong() -> None:
+    """Echo /ping JointState messages on /pong until interrupted."""
+    import rclpy
+    from rclpy.executors import ExternalShutdownException
+    from rclpy.node import Node
+    from sensor_msgs.msg import JointState
+
+    rclpy.init()
+    node = Node('bench_pong')
+    publisher = node.create_publisher(JointState, '/pong', 10)
+    node.create_subscription(JointState, '/ping', publisher.publish, 10)
+    try:
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown()
+
+
+def ping_pong(round_trips: int, dof: int = 3):
+    """Return (round trips per second, wall seconds) of JointState ping-pong across processes."""
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.node import Node
+    from sensor_msgs.msg import JointState
+
+    pong = subprocess.Popen([sys.executable, __file__, '--role', 'pong'],
+                            start_new_session=True)
+    rclpy.init()
+    node = Node('bench_ping')
+    executor = SingleThreadedExecutor()
+    executor.add_node(node)
+    publisher = node.create_publisher(JointState, '/ping', 10)
+    received = [0]
+    node.create_subscription(JointState, '/pong', lambda msg: received.__setitem__(
+        0, received[0] + 1), 10)
+    msg = JointState(name=[f'joint_{i + 1}' for i in range(dof)], position=[0.0] * dof,
+                     velocity=[0.0] * dof, effort=[0.0] * dof)
+    try:
+        assert spin_until(executor, lambda: publisher.get_subscription_count() > 0
+                          and node.count_publishers('/pong') > 0, 30.0), 'pong did not come up'
+        # Discovery done does not mean the pong's subscription matched yet: warm up first.
+        while received[0] == 0:
+            publisher.publish(msg)
+            spin_until(executor, lambda: received[0] > 0, 0.2)
+        start = time.perf_counter()
+        for k in range(round_trips):
+            target = received[0] + 1
+            publisher.publish(msg)
+            if not spin_until(executor, lambda: received[0] >= target, 5.0):
+                raise RuntimeError(f'ping-pong lost a message at round trip {k}')
+        wall = time.perf_counter() - start
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown()
+        os.killpg(pong.pid, signal.SIGINT)
+        pong.wait(timeout=20)
+    return round_trips / wall, wall
+
+
+def lockstep_loop(arm_file: str, updates: int):
+    """Return (updates per second, simulated s, wall s) of sim_node + controller processes."""
+    from natosc_ros.core import find_config, load_arm
+    time_step = load_arm(find_config(arm_file)).time_step
+    bindir = os.path.dirname(sys.executable)
+    sim = subprocess.Popen([os.path.join(bindir, 'sim_node'), '--ros-args', '-p',
+                            f'arm:={arm_file}', '-p', 'watchdog_period:=0.1',
+                            '--log-level', 'warn'], start_new_session=True)
+    try:
+        controller = subprocess.run(
+            [sys.executable, __file__, '--role', 'controller', '--updates', str(updates)],
+            capture_output=True, text=True, timeout=900)
+    finally:
+        os.killpg(sim.pid, signal.SIGINT)
+        sim.wait(timeout=20)
+    line = [s for s in controller.stdout.splitlines() if s.startswith('RESULT')]
+    if not line:
+        raise RuntimeError(f'controller failed: {controller.stdout} {controller.stderr}')
+    count, wall = line[0].split()[1:]
+    return int(count) / float(wall), int(count) * time_step, float(wall)
+
+
+def main() -> int:
+    """Run the benchmark (or one of its helper roles)."""
+    parser = argparse.ArgumentParser(description='Benchmark the simulated arm.')
+    parser.add_argument('--role', choices=['controller', 'pong'], help=argparse.SUPPRESS)
+    parser.add_argument('--updates', type=int, default=3000,
+                        help='lockstep updates and ping-pong round trips per row')
+    parser.add_argument('--world-steps', type=int, default=20000,
+                        help='world steps per planar arm (kuka: a quarter)')
+    parser.add_argument('--output', default=str(ROOT / 'results' / 'bench_sim.md'))
+    args = parser.parse_args()
+    if args.role == 'controller':
+        role_controller(args.updates)
+        return 0
+    if args.role == 'pong':
+        role_pong()
+        return 0
+
+    os.environ.setdefault('ROS_DOMAIN_ID', str(random.Random(os.getpid()).randint(100, 200)))
+    os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+    os.environ['PATH'] = os.path.dirname(sys.executable) + os.pathsep + os.environ['PATH']
+    kuka = kuka_arm_file()
+    arms = [('arm_1dof.yaml', '1-DOF bars'), ('arm_2dof.yaml', '2-DOF bars'),
+            ('arm_3dof.yaml', '3-DOF bars'), (kuka, 'kuka_iiwa (7)')]
+    rows = ['| what | arm | steps or updates | simulated [s] | wall [s] | per second |',
+            '|---|---|---|---|---|---|']
+    for arm_file, label in arms:
+        steps = args.world_steps if 'bars' in label else args.world_steps // 4
+        dof, rate, simulated, wall = world_rate(arm_file, steps)
+        rows.append(f'| world alone (pybullet DIRECT) | {label} | {steps} | {simulated:.1f} '
+                    f'| {wall:.2f} | {rate:,.0f} steps/s |')
+        print(rows[-1], flush=True)
+    pong_rate, pong_wall = ping_pong(args.updates)
+    rows.append(f'| bare JointState ping-pong, 2 processes | - | {args.updates} | - '
+                f'| {pong_wall:.2f} | {pong_rate:,.0f} round trips/s |')
+    print(rows[-1], flush=True)
+    for arm_file, label in arms:
+        rate, simulated, wall = lockstep_loop(arm_file, args.updates)
+        rows.append(f'| lockstep sim_node + zero-torque controller, 2 processes | {label} '
+                    f'| {args.updates} | {simulated:.1f} | {wall:.2f} | {rate:,.0f} updates/s '
+                    f'({100.0 * rate / pong_rate:.0f} % of ping-pong) |')
+        print(rows[-1], flush=True)
+    os.unlink(kuka)
+    header = (f'# sim_node benchmark\n\n{time.strftime("%Y-%m-%d %H:%M")}, '
+              f'{platform.processor() or platform.machine()}, {os.cpu_count()} cores, '
+              f'Python {platform.python_version()}, `make bench`\n\n')
+    table = header + '\n'.join(rows) + '\n'
+    Path(args.output).parent.mkdir(parents=True, exist_ok=True)
+    Path(args.output).write_text(table)
+    print('\n' + table + f'\nwritten to {args.output}')
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())

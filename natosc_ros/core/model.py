@@ -1,0 +1,342 @@
+"""
+The estimated dynamics model: Pinocchio, built from the arm's URDF, with estimated parameters.
+
+The inverse dynamics of a serial arm is linear in the inertial parameters of its links,
+
+.. math::
+
+    \\tau = A(q) \\ddot q + c(q, \\dot q) + g(q) = Y(q, \\dot q, \\ddot q) \\theta,
+
+with ``theta`` the stacked 10-vectors of Pinocchio's dynamic parameters per link
+``[m, m c_x, m c_y, m c_z, I_xx, I_xy, I_yy, I_xz, I_yz, I_zz]`` (inertia about the joint
+frame origin, [kg], [kg.m], [kg.m^2]).
+
+The paper's factors (eq. 23-25) act on the lumped moments of each link ``k``: its first moment
+``h_k = m_k c_k + t_k M_k`` and its second moment ``K_k = I_k + M_k (|t_k|^2 1 - t_k t_k^T)``,
+where ``t_k`` is the position of the next joint in link k's frame and ``M_k`` the mass of all
+links beyond it. For the planar bars these are exactly the base parameters
+``MZR_k = m_k c_k + L_k sum_{i>k} m_i`` and ``ZZR_k = I_k,joint + L_k^2 sum_{i>k} m_i``
+(DESIGN.md section 4). A gravity factor ``fm_k`` scales ``h_k``, an inertia factor scales
+``K_k``; the link masses stay as they are.
+"""
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Mapping, Optional
+
+import numpy as np
+import pinocchio as pin
+import yaml
+
+from .arm import ArmDescription
+from .exceptions import ArmFileError, NatoscError
+
+
+@dataclass(frozen=True, eq=False)
+class Factors:
+    """
+    The paper's per joint factors on the estimated parameters.
+
+    :ivar gravity: Scales each link's lumped first moment (gravity terms) [-].
+    :ivar inertia: Scales each link's lumped second moment (inertia terms) [-].
+    """
+
+    gravity: np.ndarray
+    inertia: np.ndarray
+
+    @staticmethod
+    def ones(dof: int) -> 'Factors':
+        """
+        Give the neutral factors.
+
+        :param dof: Number of joints.
+        :return: All factors 1.0.
+        """
+        return Factors(np.ones(dof), np.ones(dof))
+
+
+def build_model(arm: ArmDescription) -> pin.Model:
+    """
+    Build the Pinocchio model of an arm from its URDF (fixed base).
+
+    :param arm: The arm description.
+    :return: The model, with the URDF's inertial parameters and ``arm.gravity`` along -z.
+    """
+    model = pin.buildModelFromXML(arm.urdf)
+    if tuple(model.names[1:]) != arm.joint_names:
+        raise NatoscError(f'model joints {list(model.names[1:])} differ from the arm '
+                          f'description {list(arm.joint_names)}')
+    model.gravity.linear = np.array([0.0, 0.0, -arm.gravity])
+    return model
+
+
+def link_parameters(model: pin.Model) -> np.ndarray:
+    """
+    Stack the dynamic parameters of the model's links.
+
+    :param model: A Pinocchio model.
+    :return: ``theta``, 10 per joint: [kg], [kg.m], [kg.m^2] about each joint frame.
+    """
+    return np.concatenate([model.inertias[j].toDynamicParameters()
+                           for j in range(1, model.njoints)])
+
+
+def set_link_parameters(model: pin.Model, theta: np.ndarray) -> None:
+    """
+    Overwrite the model's link inertias with dynamic parameters.
+
+    :param model: The model to change in place.
+    :param theta: 10 per joint, as :func:`link_parameters` returns them.
+    :raises NatoscError: If the size is wrong, a mass is not positive or a value not finite.
+    """
+    theta = np.asarray(theta, dtype=float)
+    expected = 10 * (model.njoints - 1)
+    if theta.shape != (expected,) or not np.all(np.isfinite(theta)):
+        raise NatoscError(f'link parameters: expected {expected} finite values, '
+                          f'got shape {theta.shape}')
+    for j in range(1, model.njoints):
+        pi = theta[10 * (j - 1):10 * j]
+        if not pi[0] > 0.0:
+            raise NatoscError(f'link of {model.names[j]}: mass must be > 0, got {pi[0]}')
+        model.inertias[j] = pin.Inertia.FromDynamicParameters(pi)
+
+
+def _chain_geometry(model: pin.Model):
+    """For each joint: position of the next joint in its frame [m] and the mass beyond [kg]."""
+    n = model.njoints - 1
+    offsets = np.zeros((n, 3))
+    for j in range(2, model.njoints):
+        if model.parents[j] != j - 1:
+            raise NatoscError("the paper's factors need a serial chain; "
+                              f'{model.names[j]} is not the child of {model.names[j - 1]}')
+        offsets[j - 2] = model.jointPlacements[j].translation
+    return offsets
+
+
+def apply_factors(model: pin.Model, theta: np.ndarray, factors: Factors) -> np.ndarray:
+    """
+    Scale the lumped first and second moments of each link by the paper's factors.
+
+    ``h_k -> fm_k h_k`` and ``K_k -> fi_k K_k`` (see the module docstring), realised by
+    changing each link's own first moment and inertia; the masses are kept.
+
+    :param model: The Pinocchio model (for the joint placements).
+    :param theta: Link parameters to start from (10 per joint).
+    :param factors: Per joint gravity and inertia factors [-].
+    :return: The scaled link parameters.
+    """
+    n = model.njoints - 1
+    theta = np.array(theta, dtype=float)
+    offsets = _chain_geometry(model)
+    masses = theta[0::10]
+    beyond = np.concatenate([np.cumsum(masses[::-1])[::-1][1:], [0.0]])
+    for k in range(n):
+        pi = theta[10 * k:10 * (k + 1)]
+        t, m_beyond = offsets[k], beyond[k]
+        lumped_first = pi[1:4] + m_beyond * t
+        pi[1:4] = factors.gravity[k] * lumped_first - m_beyond * t
+        point = m_beyond * _point_inertia(t)
+        lumped_second = _unpack_inertia(pi[4:10]) + point
+        pi[4:10] = _pack_inertia(factors.inertia[k] * lumped_second - point)
+    return theta
+
+
+def _point_inertia(t: np.ndarray) -> np.ndarray:
+    return np.dot(t, t) * np.eye(3) - np.outer(t, t)
+
+
+def _unpack_inertia(v: np.ndarray) -> np.ndarray:
+    ixx, ixy, iyy, ixz, iyz, izz = v
+    return np.array([[ixx, ixy, ixz], [ixy, iyy, iyz], [ixz, iyz, izz]])
+
+
+def _pack_inertia(m: np.ndarray) -> np.ndarray:
+    return np.array([m[0, 0], m[0, 1], m[1, 1], m[0, 2], m[1, 2], m[2, 2]])
+
+
+class ArmModel:
+    """
+    The controller's model: Pinocchio with the estimated parameters and the factors.
+
+    Every dynamics call takes joint-space numpy arrays in the arm's joint order.
+    """
+
+    def __init__(self, arm: ArmDescription, theta: Optional[np.ndarray] = None,
+                 factors: Optional[Factors] = None):
+        """
+        Build the model.
+
+        :param arm: The arm description (its URDF gives the kinematics and the prior).
+        :param theta: Estimated link parameters (10 per joint); default: the URDF's.
+        :param factors: The paper's factors; default: all 1.
+        """
+        self.arm = arm
+        self.model = build_model(arm)
+        self.prior = link_parameters(self.model)
+        self.data = self.model.createData()
+        self.update(theta, factors)
+
+    @property
+    def dof(self) -> int:
+        """
+        Count the joints.
+
+        :return: Number of joints.
+        """
+        return self.model.nv
+
+    def update(self, theta: Optional[np.ndarray] = None,
+               factors: Optional[Factors] = None) -> None:
+        """
+        Set new estimates and factors; the next dynamics call uses them.
+
+        :param theta: Estimated link parameters (10 per joint); None keeps the current ones.
+        :param factors: The paper's factors; None keeps the current ones.
+        """
+        if theta is not None:
+            self.estimate = np.array(theta, dtype=float)
+        elif not hasattr(self, 'estimate'):
+            self.estimate = self.prior.copy()
+        if factors is not None:
+            _check_factors(factors, self.dof)
+            self.factors = factors
+        elif not hasattr(self, 'factors'):
+            self.factors = Factors.ones(self.dof)
+        self.theta = apply_factors(self.model, self.estimate, self.factors)
+        set_link_parameters(self.model, self.theta)
+
+    def inverse_dynamics(self, q: np.ndarray, dq: np.ndarray, u: np.ndarray) -> np.ndarray:
+        """
+        Compute ``tau = A~(q) u + c~(q, dq) + g~(q)`` (paper eq. 9, 14, 20).
+
+        :param q: Joint positions [rad].
+        :param dq: Joint velocities [rad/s].
+        :param u: Commanded joint accelerations [rad/s^2].
+        :return: Joint torques [N.m].
+        """
+        return pin.rnea(self.model, self.data, q, dq, u).copy()
+
+    def gravity(self, q: np.ndarray) -> np.ndarray:
+        """
+        Compute the estimated gravity torque ``g~(q)``.
+
+        :param q: Joint positions [rad].
+        :return: The torque that holds the arm still at q [N.m].
+        """
+        return pin.computeGeneralizedGravity(self.model, self.data, q).copy()
+
+    def mass_matrix(self, q: np.ndarray) -> np.ndarray:
+        """
+        Compute the estimated joint-space inertia matrix ``A~(q)``.
+
+        :param q: Joint positions [rad].
+        :return: Symmetric positive definite matrix [kg.m^2].
+        """
+        matrix = pin.crba(self.model, self.data, q)
+        return np.triu(matrix) + np.triu(matrix, 1).T
+
+    def coriolis(self, q: np.ndarray, dq: np.ndarray) -> np.ndarray:
+        """
+        Compute the estimated Coriolis and centrifugal torque ``c~(q, dq)``.
+
+        :param q: Joint positions [rad].
+        :param dq: Joint velocities [rad/s].
+        :return: ``c~`` [N.m].
+        """
+        return (pin.nonLinearEffects(self.model, self.data, q, dq) - self.gravity(q)).copy()
+
+    def regressor(self, q: np.ndarray, dq: np.ndarray, ddq: np.ndarray) -> np.ndarray:
+        """
+        Compute the joint-torque regressor: ``tau = Y(q, dq, ddq) theta``.
+
+        :param q: Joint positions [rad].
+        :param dq: Joint velocities [rad/s].
+        :param ddq: Joint accelerations [rad/s^2].
+        :return: ``Y``, dof x 10 dof.
+        """
+        return pin.computeJointTorqueRegressor(self.model, self.data, q, dq, ddq).copy()
+
+
+def _check_factors(factors: Factors, dof: int) -> None:
+    for name, values in (('gravity_factors', factors.gravity),
+                         ('inertia_factors', factors.inertia)):
+        values = np.asarray(values)
+        if values.shape != (dof,) or not np.all(np.isfinite(values)) or np.any(values <= 0):
+            raise NatoscError(f'{name}: expected {dof} finite values > 0, got '
+                              f'{np.asarray(values).tolist()}')
+
+
+def load_estimates(path: str | Path, arm: ArmDescription) -> np.ndarray:
+    """
+    Read estimated link parameters from a YAML file.
+
+    The file has a mapping ``links:`` from joint name to ``mass`` [kg], ``com`` (3 values in
+    the joint frame) [m] and ``inertia`` about the centre of mass (``[ixx, ixy, ixz, iyy,
+    iyz, izz]``) [kg.m^2]; joints it does not name keep the URDF's values. Other top-level
+    keys (``base_parameters``, a report) are for people and are ignored here.
+
+    :param path: The file.
+    :param arm: The arm it is for.
+    :return: Link parameters (10 per joint).
+    :raises ArmFileError: Naming the file, the key and what is wrong.
+    """
+    source = str(path)
+    try:
+        data = yaml.safe_load(Path(path).read_text())
+    except OSError as err:
+        raise ArmFileError(source, '', f'cannot read the estimates ({err.strerror})') from None
+    except yaml.YAMLError:
+        raise ArmFileError(source, '', 'not valid YAML') from None
+    if not isinstance(data, Mapping) or not isinstance(data.get('links'), Mapping):
+        raise ArmFileError(source, 'links', 'expected a mapping of joint name to parameters')
+    model = build_model(arm)
+    for name, values in data['links'].items():
+        key = f'links.{name}'
+        if name not in arm.joint_names:
+            raise ArmFileError(source, key, f'no such joint; the arm has {list(arm.joint_names)}')
+        if not isinstance(values, Mapping) or set(values) != {'mass', 'com', 'inertia'}:
+            raise ArmFileError(source, key, 'expected exactly mass, com and inertia')
+        mass = _finite(values['mass'], 1, source, key + '.mass')[0]
+        if mass <= 0.0:
+            raise ArmFileError(source, key + '.mass', f'must be > 0, got {mass}')
+        com = _finite(values['com'], 3, source, key + '.com')
+        inertia = _finite(values['inertia'], 6, source, key + '.inertia')
+        ixx, ixy, ixz, iyy, iyz, izz = inertia
+        tensor = np.array([[ixx, ixy, ixz], [ixy, iyy, iyz], [ixz, iyz, izz]])
+        if np.linalg.eigvalsh(tensor).min() < 0.0:
+            raise ArmFileError(source, key + '.inertia', 'is not positive semi-definite')
+        model.inertias[arm.joint_names.index(name) + 1] = pin.Inertia(mass, com, tensor)
+    return link_parameters(model)
+
+
+def _finite(raw, size: int, source: str, key: str) -> np.ndarray:
+    values = np.atleast_1d(np.asarray(raw if raw is not None else [], dtype=object))
+    try:
+        array = values.astype(float)
+    except (TypeError, ValueError):
+        raise ArmFileError(source, key, f'must be {size} numbers, got {raw!r}') from None
+    if array.shape != (size,) or not np.all(np.isfinite(array)):
+        raise ArmFileError(source, key, f'must be {size} finite numbers, got {raw!r}')
+    return array
+
+
+def planar_base_parameters(arm: ArmDescription) -> Mapping[str, float]:
+    """
+    Compute the planar bars' base parameters from the arm description's own link values.
+
+    ``MZR_k = m_k c_k + L_k sum_{i>k} m_i`` [kg.m], ``MXR_k = m_k c_across_k`` [kg.m],
+    ``ZZR_k = I_k,joint + L_k^2 sum_{i>k} m_i`` [kg.m^2] (DESIGN.md section 4).
+
+    :param arm: A planar arm.
+    :return: Name to value, joints numbered from 1 at the base.
+    """
+    if not arm.is_planar:
+        raise NatoscError('planar base parameters need a planar arm')
+    result = {}
+    links = arm.links
+    for k, link in enumerate(links):
+        beyond = sum(other.mass for other in links[k + 1:])
+        result[f'MZR_{k + 1}'] = link.mass * link.com[0] + link.length * beyond
+        result[f'MXR_{k + 1}'] = link.mass * link.com[1]
+        result[f'ZZR_{k + 1}'] = link.inertia_about_joint + link.length ** 2 * beyond
+    return result
