@@ -27,6 +27,7 @@ setup(
     entry_points={
         'console_scripts': [
             'sim_node = sim_node.node:main',
+            'controller = natosc_ros.controller:main',
         ],
     },
 )

@@ -1,0 +1,234 @@
+"""
+The controller node: torques from the estimated parameters, one command per joint state.
+
+Reads ``/joint_states``, computes ``tau = A~(q) u + c~(q, dq) + g~(q)`` with Pinocchio and the
+estimated parameters, and publishes it on ``/effort_controller/commands``. Safety as on a
+real arm: effort limits on every command, a watchdog that stops commanding on stale states,
+and a fall guard that switches to ``hold`` and reports it on ``~/events``.
+"""
+
+import json
+import time
+from typing import List
+
+import numpy as np
+from rcl_interfaces.msg import (FloatingPointRange, ParameterDescriptor, ParameterType,
+                                SetParametersResult)
+import rclpy
+from rclpy.executors import ExternalShutdownException
+import rclpy.logging
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.qos import DurabilityPolicy, QoSProfile
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64MultiArray, String
+
+from .conversions import effort_command_message, joint_index, joint_state_arrays
+from .core import find_config, load_arm, NatoscError
+from .core.control import (control_torque, ControlConfig, fallen_joint, MODES)
+from .core.model import ArmModel, Factors, load_estimates
+
+#: Parameters the node re-reads when they change; the others are read-only.
+DYNAMIC = ('mode', 'kp', 'kv', 'hold_kp', 'hold_kv', 'q0', 'gravity_factors',
+           'inertia_factors', 'estimates_file', 'free_joints', 'fall_limit')
+
+
+class ControllerNode(Node):
+    """Computed-torque control from the estimated model, in the experiments' modes."""
+
+    def __init__(self, **kwargs):
+        """
+        Declare the parameters, build the model and subscribe to the joint states.
+
+        :param kwargs: Forwarded to :class:`rclpy.node.Node`.
+        :raises NatoscError: If the arm, the estimates or a parameter is invalid.
+        """
+        super().__init__('controller', **kwargs)
+        self._subscription = None
+        try:
+            self._setup()
+        except Exception:
+            self.destroy_node()
+            raise
+
+    def _setup(self) -> None:
+        self.declare_parameter('arm', 'arm_2dof.yaml', _describe(
+            'Arm description: a YAML path, or a file name in the package config/'))
+        self.arm = load_arm(find_config(self.get_parameter('arm').value))
+        n = self.arm.dof
+        self._declare_dynamic(n)
+        self.limits = np.array(self.arm.effort_limits)
+        self.model = ArmModel(self.arm)
+        self.config = self._apply(self._values())
+        self.hold_target = self.config.q0.copy()
+        self._index = None
+        self._index_names = None
+        self._last_state_wall = None
+        self._stale = False
+        self.last_torque = np.zeros(n)
+        self.add_on_set_parameters_callback(self._on_set_parameters)
+
+        events_qos = QoSProfile(depth=20, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+        self.event_publisher = self.create_publisher(String, '~/events', events_qos)
+        self.command_publisher = self.create_publisher(
+            Float64MultiArray, '/effort_controller/commands', 10)
+        self._subscription = self.create_subscription(
+            JointState, '/joint_states', self._on_joint_state, 10)
+        timeout = self.get_parameter('state_timeout').value
+        self.watchdog_timer = self.create_timer(timeout / 2.0, self._on_watchdog_timer)
+        self.get_logger().info(
+            f'arm {self.arm.name!r} ({n} joints), mode {self.config.mode}, '
+            f'effort limits {self.limits.tolist()} N.m')
+
+    def _declare_dynamic(self, n: int) -> None:
+        self.declare_parameter('mode', 'off', _describe(
+            f'One of {", ".join(MODES)}', read_only=False))
+        self.declare_parameter('kp', 1.25, _describe(
+            'Proportional gain of proportional and tracking [1/s^2]', False, 0.0, 1e4))
+        self.declare_parameter('kv', 0.0, _describe(
+            'Derivative gain of tracking [1/s]', False, 0.0, 1e3))
+        self.declare_parameter('hold_kp', 100.0, _describe(
+            'Proportional gain of hold and of the held joints [1/s^2]', False, 0.0, 1e5))
+        self.declare_parameter('hold_kv', 20.0, _describe(
+            'Derivative gain of hold and of the held joints [1/s]', False, 0.0, 1e3))
+        self.declare_parameter('q0', [0.0] * n, _describe(
+            'Experiment centre and target of the held joints [rad]', read_only=False))
+        self.declare_parameter('gravity_factors', [1.0] * n, _describe(
+            "The paper's factors on each link's lumped first moment (gravity) [-]", False))
+        self.declare_parameter('inertia_factors', [1.0] * n, _describe(
+            "The paper's factors on each link's lumped second moment (inertia) [-]", False))
+        self.declare_parameter('estimates_file', '', _describe(
+            'YAML of estimated link parameters (identified.yaml); empty: the URDF values',
+            read_only=False))
+        self.declare_parameter('free_joints', Parameter.Type.STRING_ARRAY, _describe(
+            'Joints the experiment leaves free, the others are held; unset: all',
+            read_only=False))
+        self.declare_parameter('fall_limit', 0.5, _describe(
+            'Fall guard: largest excursion of a free joint from q0 [rad]', False, 1e-3, 10.0))
+        self.declare_parameter('state_timeout', 1.0, _describe(
+            'Watchdog: joint states older than this stop the commands [s]', True, 1e-3, 60.0))
+
+    def _values(self) -> dict:
+        # free_joints is typed without a default (an empty list would type as bytes).
+        return {name: self.get_parameter_or(name, Parameter(name, value=None)).value
+                for name in DYNAMIC}
+
+    def _apply(self, values: dict) -> ControlConfig:
+        """Validate a full set of dynamic values, update the model, return the config."""
+        n = self.arm.dof
+        free_names = list(values['free_joints'] or [])
+        unknown = [name for name in free_names if name not in self.arm.joint_names]
+        if unknown:
+            raise NatoscError(f'free_joints: no such joints {unknown}; the arm has '
+                              f'{list(self.arm.joint_names)}')
+        free = (np.array([name in free_names for name in self.arm.joint_names])
+                if free_names else np.ones(n, dtype=bool))
+        config = ControlConfig(
+            mode=values['mode'], kp=float(values['kp']), kv=float(values['kv']),
+            hold_kp=float(values['hold_kp']), hold_kv=float(values['hold_kv']),
+            q0=np.array(values['q0'], dtype=float), free=free,
+            fall_limit=float(values['fall_limit'])).validated(n)
+        factors = Factors(np.array(values['gravity_factors'], dtype=float),
+                          np.array(values['inertia_factors'], dtype=float))
+        estimates = None
+        if values['estimates_file']:
+            estimates = load_estimates(find_config(values['estimates_file']), self.arm)
+        self.model.update(estimates if estimates is not None else self.model.prior, factors)
+        return config
+
+    def _on_set_parameters(self, parameters: List[Parameter]) -> SetParametersResult:
+        values = self._values()
+        for parameter in parameters:
+            if parameter.name in DYNAMIC:
+                values[parameter.name] = parameter.value
+        previous = (self.model.estimate, self.model.factors)
+        try:
+            config = self._apply(values)
+        except NatoscError as err:
+            self.model.update(*previous)
+            return SetParametersResult(successful=False, reason=str(err))
+        if config.mode == 'hold' and self.config.mode != 'hold':
+            # A hold asked for by a user goes to q0: the place to put the arm.
+            self.hold_target = config.q0.copy()
+        self.config = config
+        return SetParametersResult(successful=True)
+
+    def _on_joint_state(self, msg: JointState) -> None:
+        try:
+            if self._index_names != msg.name:
+                self._index = joint_index(msg.name, self.arm.joint_names)
+                self._index_names = list(msg.name)
+            stamp, q, dq, _ = joint_state_arrays(msg, self._index)
+        except NatoscError as err:
+            self.get_logger().error(f'ignoring joint state: {err}', throttle_duration_sec=1.0)
+            return
+        self._last_state_wall = time.monotonic()
+        if self._stale:
+            self._stale = False
+            self._event('states_resumed', stamp)
+        joint = fallen_joint(self.config, q)
+        if joint is not None:
+            self._trip(joint, stamp, q)
+        tau = control_torque(self.model, self.config, q, dq, self.hold_target, self.limits)
+        self.last_torque = tau
+        self.command_publisher.publish(effort_command_message(tau))
+
+    def _trip(self, joint: int, stamp: float, q: np.ndarray) -> None:
+        name = self.arm.joint_names[joint]
+        mode = self.config.mode
+        # Hold where it was caught: driving it back to q0 from a fall would be violent.
+        self.hold_target = q.copy()
+        self.config = self.config.holding()
+        self.set_parameters([Parameter('mode', value='hold')])
+        self.get_logger().warning(
+            f'fall guard: {name} at {q[joint]:.3f} rad is more than {self.config.fall_limit} '
+            f'rad from q0 = {self.config.q0[joint]:.3f} in {mode}; holding the arm')
+        self._event('fall', stamp, joint=name, mode=mode, positions=q.tolist())
+
+    def _on_watchdog_timer(self) -> None:
+        if self._last_state_wall is None or self._stale:
+            return
+        age = time.monotonic() - self._last_state_wall
+        if age > self.get_parameter('state_timeout').value:
+            self._stale = True
+            self.get_logger().error(f'joint states stale for {age:.2f} s: no more commands '
+                                    'until they resume')
+            self._event('stale', None, age=age)
+
+    def _event(self, kind: str, stamp, **fields) -> None:
+        self.event_publisher.publish(String(data=json.dumps(
+            {'event': kind, 'stamp': stamp, **fields})))
+
+
+def _describe(text: str, read_only: bool = True, low: float = None,
+              high: float = None) -> ParameterDescriptor:
+    descriptor = ParameterDescriptor(description=text, read_only=read_only)
+    if low is not None:
+        descriptor.type = ParameterType.PARAMETER_DOUBLE
+        descriptor.floating_point_range = [
+            FloatingPointRange(from_value=low, to_value=high, step=0.0)]
+    return descriptor
+
+
+def main(args=None) -> int:
+    """
+    Run the controller until interrupted.
+
+    :param args: Command line arguments for rclpy.
+    :return: Process exit code: 0, or 1 if the arm, estimates or a parameter is invalid.
+    """
+    rclpy.init(args=args)
+    try:
+        node = ControllerNode()
+    except NatoscError as err:
+        rclpy.logging.get_logger('controller').fatal(str(err))
+        rclpy.try_shutdown()
+        return 1
+    try:
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown()
+    return 0

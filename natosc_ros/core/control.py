@@ -1,0 +1,139 @@
+"""
+The control laws of the experiments, on numpy arrays (paper eq. 10, 11, 17).
+
+Every mode computes a commanded acceleration ``u`` and sends ``tau = A~(q) u + c~ + g~``
+through the estimated model, so the joints that are not tested can be held (a stiff PD in
+``u``) while the free ones run the experiment, without disturbing them.
+"""
+
+from dataclasses import dataclass, replace
+from typing import Optional
+
+import numpy as np
+
+from .exceptions import NatoscError
+from .model import ArmModel
+
+#: off: no torque; gravity: u = 0 (eq. 11, the gravity stage); proportional: u = -kp (q - q0),
+#: kv = 0 (eq. 17, the inertia stage); hold: stiff PD to the hold target; tracking: PD to q0
+#: with kp and kv (eq. 10 with a constant desired pose).
+MODES = ('off', 'gravity', 'proportional', 'hold', 'tracking')
+
+
+@dataclass(frozen=True, eq=False)
+class ControlConfig:
+    """
+    What the controller does, as validated numbers.
+
+    :ivar mode: One of :data:`MODES`.
+    :ivar kp: Proportional gain of the experiment [1/s^2].
+    :ivar kv: Derivative gain of ``tracking`` [1/s].
+    :ivar hold_kp: Proportional gain of ``hold`` and of the held joints [1/s^2].
+    :ivar hold_kv: Derivative gain of ``hold`` and of the held joints [1/s].
+    :ivar q0: Centre of the experiment and target of held joints [rad].
+    :ivar free: Which joints the experiment leaves free (the others are held at q0).
+    :ivar fall_limit: Largest excursion of a free joint from q0 before the fall guard [rad].
+    """
+
+    mode: str
+    kp: float
+    kv: float
+    hold_kp: float
+    hold_kv: float
+    q0: np.ndarray
+    free: np.ndarray
+    fall_limit: float
+
+    def validated(self, dof: int) -> 'ControlConfig':
+        """
+        Check every field.
+
+        :param dof: Number of joints.
+        :return: This configuration.
+        :raises NatoscError: Naming the field and what is wrong.
+        """
+        if self.mode not in MODES:
+            raise NatoscError(f'mode must be one of {", ".join(MODES)}; got {self.mode!r}')
+        for name in ('kp', 'kv', 'hold_kp', 'hold_kv'):
+            value = getattr(self, name)
+            if not (np.isfinite(value) and value >= 0.0):
+                raise NatoscError(f'{name} must be a finite number >= 0, got {value}')
+        if np.shape(self.q0) != (dof,) or not np.all(np.isfinite(self.q0)):
+            raise NatoscError(f'q0 must be {dof} finite values [rad], got {list(self.q0)}')
+        if np.shape(self.free) != (dof,):
+            raise NatoscError(f'free joints: expected a mask of {dof}, got {list(self.free)}')
+        if not (np.isfinite(self.fall_limit) and self.fall_limit > 0.0):
+            raise NatoscError(f'fall_limit must be > 0 rad, got {self.fall_limit}')
+        return self
+
+    def holding(self) -> 'ControlConfig':
+        """
+        Give the same configuration in ``hold`` mode.
+
+        :return: A copy with mode ``hold``.
+        """
+        return replace(self, mode='hold')
+
+
+def commanded_acceleration(config: ControlConfig, q: np.ndarray, dq: np.ndarray,
+                           hold_target: np.ndarray) -> np.ndarray:
+    """
+    Compute the commanded acceleration ``u`` of the current mode.
+
+    Free joints: ``gravity`` u = 0; ``proportional`` u = -kp (q - q0); ``tracking``
+    u = -kp (q - q0) - kv dq. Held joints (and all joints in ``hold``):
+    u = -hold_kp (q - target) - hold_kv dq, target = q0 (``hold_target`` in ``hold``).
+
+    :param config: The control configuration.
+    :param q: Joint positions [rad].
+    :param dq: Joint velocities [rad/s].
+    :param hold_target: Where ``hold`` mode holds the joints [rad].
+    :return: ``u`` [rad/s^2].
+    """
+    if config.mode == 'hold':
+        return -config.hold_kp * (q - hold_target) - config.hold_kv * dq
+    if config.mode == 'gravity':
+        u = np.zeros_like(q)
+    elif config.mode == 'proportional':
+        u = -config.kp * (q - config.q0)
+    else:
+        u = -config.kp * (q - config.q0) - config.kv * dq
+    held = ~config.free
+    if held.any():
+        u[held] = (-config.hold_kp * (q[held] - config.q0[held])
+                   - config.hold_kv * dq[held])
+    return u
+
+
+def control_torque(model: ArmModel, config: ControlConfig, q: np.ndarray, dq: np.ndarray,
+                   hold_target: np.ndarray, limits: np.ndarray) -> np.ndarray:
+    """
+    Compute the joint torques to send: ``tau = A~(q) u + c~(q, dq) + g~(q)``, clamped.
+
+    :param model: The estimated model.
+    :param config: The control configuration.
+    :param q: Joint positions [rad].
+    :param dq: Joint velocities [rad/s].
+    :param hold_target: Where ``hold`` mode holds the joints [rad].
+    :param limits: Effort limits [N.m].
+    :return: Joint torques within +-limits [N.m]; zeros in ``off``.
+    """
+    if config.mode == 'off':
+        return np.zeros_like(q)
+    u = commanded_acceleration(config, q, dq, hold_target)
+    return np.clip(model.inverse_dynamics(q, dq, u), -limits, limits)
+
+
+def fallen_joint(config: ControlConfig, q: np.ndarray) -> Optional[int]:
+    """
+    Find a free joint beyond the fall limit (a falling, under-compensated arm).
+
+    :param config: The control configuration (``q0``, ``free``, ``fall_limit``).
+    :param q: Joint positions [rad].
+    :return: The index of the joint furthest beyond the limit, or None.
+    """
+    if config.mode in ('off', 'hold'):
+        return None
+    excursion = np.where(config.free, np.abs(q - config.q0), 0.0)
+    worst = int(np.argmax(excursion))
+    return worst if excursion[worst] > config.fall_limit else None

@@ -1,0 +1,182 @@
+"""The estimated model (Pinocchio) against pybullet and against the paper's eq. 23-25."""
+
+import math
+from pathlib import Path
+
+from natosc_ros.core import find_config, load_arm, NatoscError
+from natosc_ros.core.model import (ArmModel, Factors, link_parameters, load_estimates,
+                                   planar_base_parameters)
+import numpy as np
+import pybullet
+import pybullet_data
+import pytest
+from sim_node.world import ArmWorld
+
+L, M, G = 0.25, 1.0, 9.81
+
+
+def kuka_arm(tmp_path):
+    urdf = Path(pybullet_data.getDataPath()) / 'kuka_iiwa' / 'model.urdf'
+    (tmp_path / 'kuka.yaml').write_text(f'urdf: {urdf}\n')
+    return load_arm(tmp_path / 'kuka.yaml')
+
+
+def arms(tmp_path):
+    return [load_arm(find_config(f'arm_{n}dof')) for n in (1, 2, 3)] + [kuka_arm(tmp_path)]
+
+
+def test_true_model_equals_pybullet_inverse_dynamics(tmp_path):
+    """With the URDF's parameters, Pinocchio's rnea equals pybullet's inverse dynamics."""
+    rng = np.random.default_rng(2)
+    for arm in arms(tmp_path):
+        model = ArmModel(arm)
+        with ArmWorld(arm) as world:
+            for _ in range(10):
+                q, dq, ddq = rng.uniform(-1.5, 1.5, size=(3, arm.dof))
+                expected = pybullet.calculateInverseDynamics(
+                    world._body, q.tolist(), dq.tolist(), ddq.tolist(),
+                    physicsClientId=world._client)
+                np.testing.assert_allclose(model.inverse_dynamics(q, dq, ddq), expected,
+                                           rtol=1e-7, atol=1e-9, err_msg=arm.name)
+
+
+def test_true_model_equals_pybullet_mass_matrix(tmp_path):
+    """With the URDF's parameters, Pinocchio's A(q) equals pybullet's mass matrix."""
+    rng = np.random.default_rng(3)
+    for arm in arms(tmp_path):
+        model = ArmModel(arm)
+        with ArmWorld(arm) as world:
+            for q in rng.uniform(-1.5, 1.5, size=(10, arm.dof)):
+                np.testing.assert_allclose(model.mass_matrix(q), world.mass_matrix(q),
+                                           rtol=1e-7, atol=1e-9, err_msg=arm.name)
+
+
+def test_regressor_times_parameters_is_inverse_dynamics(tmp_path):
+    """Y(q, dq, ddq) theta equals the inverse dynamics, with any factors applied."""
+    rng = np.random.default_rng(4)
+    for arm in arms(tmp_path):
+        factors = Factors(rng.uniform(0.9, 1.1, arm.dof), rng.uniform(0.9, 1.1, arm.dof))
+        model = ArmModel(arm, factors=factors)
+        q, dq, ddq = rng.uniform(-1.0, 1.0, size=(3, arm.dof))
+        np.testing.assert_allclose(model.regressor(q, dq, ddq) @ model.theta,
+                                   model.inverse_dynamics(q, dq, ddq), rtol=1e-9, atol=1e-12)
+
+
+def paper_gravity(q, fm):
+    """Paper eq. 23-25: gravity terms with per joint factors (for g(q) = dP/dq, sign -)."""
+    n = len(q)
+    s = [math.sin(sum(q[:k + 1])) for k in range(n)]
+    # Joint k's term: fm_k (m_k / 2 + sum_{i>k} m_i) L g sin(phi_k).
+    terms = [fm[k] * (0.5 * M + (n - 1 - k) * M) * L * G * s[k] for k in range(n)]
+    return -np.array([sum(terms[j:]) for j in range(n)])
+
+
+def paper_mass_matrix(q, n):
+    """Paper eq. 23-25 inertia matrices of the 1/2/3-DOF bars (all factors 1)."""
+    c = [math.cos(x) for x in q]
+    if n == 1:
+        return np.array([[M * L * L / 3.0]])
+    if n == 2:
+        a11 = M * L * L / 3.0 + M * L * L * (4.0 / 3.0 + c[1])
+        a12 = M * L * L * (1.0 / 3.0 + 0.5 * c[1])
+        return np.array([[a11, a12], [a12, M * L * L / 3.0]])
+    c23 = math.cos(q[1] + q[2])
+    m1 = m2 = m3 = M
+    a11 = ((m1 + 4 * m2 + 7 * m3) * L * L / 3.0 + (m2 + 2 * m3) * L * L * c[1]
+           + m3 * L * L * (c[2] + c23))
+    a12 = ((m2 + 4 * m3) * L * L / 3.0 + 0.5 * (m2 + 2 * m3) * L * L * c[1]
+           + 0.5 * m3 * L * L * (2 * c[2] + c23))
+    a13 = m3 * L * L * (2 + 3 * c[2] + 3 * c23) / 6.0
+    a23 = m3 * L * L * (2 + 3 * c[2]) / 6.0
+    # The paper prints A_22 = fm6 (m2 + 4 m3) L^2 / 3 + fm4 3 m3 L^2 C3; the C3 term is
+    # m3 L^2 C3 (the 3 is a misprint: A_22 of links 2-3 alone is the 2-DOF A_11).
+    a22 = (m2 + 4 * m3) * L * L / 3.0 + m3 * L * L * c[2]
+    return np.array([[a11, a12, a13], [a12, a22, a23], [a13, a23, m3 * L * L / 3.0]])
+
+
+@pytest.mark.parametrize('n', [1, 2, 3])
+def test_gravity_with_factors_equals_paper_symbolic_model(n):
+    """g~(q) with distinct gravity factors equals the paper's eq. 23-25."""
+    rng = np.random.default_rng(n)
+    fm = rng.uniform(0.95, 1.05, n)
+    model = ArmModel(load_arm(find_config(f'arm_{n}dof')), factors=Factors(fm, np.ones(n)))
+    for q in rng.uniform(-1.0, 1.0, size=(10, n)):
+        np.testing.assert_allclose(model.gravity(q), paper_gravity(q, fm), rtol=1e-12,
+                                   atol=1e-12)
+
+
+@pytest.mark.parametrize('n', [1, 2, 3])
+def test_mass_matrix_equals_paper_symbolic_model(n):
+    """A(q) of the bars equals the paper's eq. 23-25 (with its A_22 misprint corrected)."""
+    model = ArmModel(load_arm(find_config(f'arm_{n}dof')))
+    for q in np.random.default_rng(n).uniform(-1.0, 1.0, size=(10, n)):
+        np.testing.assert_allclose(model.mass_matrix(q), paper_mass_matrix(q, n),
+                                   rtol=1e-12, atol=1e-12)
+
+
+def test_inertia_factor_scales_the_one_link_inertia():
+    """On one bar, an inertia factor f gives I~ = f m L^2 / 3 (eq. 23)."""
+    model = ArmModel(load_arm(find_config('arm_1dof')),
+                     factors=Factors(np.ones(1), np.array([1.1])))
+    assert model.mass_matrix(np.zeros(1))[0, 0] == pytest.approx(1.1 * M * L * L / 3.0)
+
+
+def test_inertia_factors_scale_the_second_moments_not_the_gravity():
+    """Inertia factors change A~ by (f - 1) ZZR_k and leave g~ untouched."""
+    arm = load_arm(find_config('arm_3dof'))
+    f = np.array([1.1, 0.9, 1.05])
+    plain, scaled = ArmModel(arm), ArmModel(arm, factors=Factors(np.ones(3), f))
+    base = planar_base_parameters(arm)
+    q = np.array([0.3, -0.2, 0.4])
+    np.testing.assert_allclose(scaled.gravity(q), plain.gravity(q), atol=1e-14)
+    # Column k of A~ - A at q: ZZR_k enters A_ij for all i, j <= k.
+    delta = scaled.mass_matrix(q) - plain.mass_matrix(q)
+    expected = np.zeros((3, 3))
+    for k in range(3):
+        expected[:k + 1, :k + 1] += (f[k] - 1.0) * base[f'ZZR_{k + 1}']
+    np.testing.assert_allclose(delta, expected, atol=1e-14)
+
+
+def test_planar_base_parameters_of_the_paper_bars():
+    """MZR_k = m c + L sum m_beyond, ZZR_k = m L^2 / 3 + L^2 sum m_beyond (1 kg, 0.25 m)."""
+    base = planar_base_parameters(load_arm(find_config('arm_3dof')))
+    assert base['MZR_1'] == pytest.approx(0.125 + 0.5) and base['MZR_3'] == 0.125
+    assert base['ZZR_1'] == pytest.approx(L * L / 3 + 2 * L * L)
+    assert base['MXR_2'] == 0.0
+
+
+def test_estimates_file_overrides_named_links(tmp_path):
+    """An estimates file replaces the named links' parameters and keeps the others."""
+    arm = load_arm(find_config('arm_2dof'))
+    path = tmp_path / 'identified.yaml'
+    path.write_text('links:\n  joint_2: {mass: 1.5, com: [0, 0, 0.1], '
+                    'inertia: [0.01, 0, 0, 0.01, 0, 0.0001]}\n')
+    theta = load_estimates(path, arm)
+    prior = link_parameters(ArmModel(arm).model)
+    np.testing.assert_allclose(theta[:10], prior[:10], rtol=1e-15, atol=1e-18)
+    assert theta[10] == 1.5 and theta[13] == pytest.approx(0.15)
+
+
+@pytest.mark.parametrize('text, problem', [
+    ('links: {joint_9: {mass: 1, com: [0, 0, 0], inertia: [1, 0, 0, 1, 0, 1]}}', 'no such'),
+    ('links: {joint_1: {mass: -1, com: [0, 0, 0], inertia: [1, 0, 0, 1, 0, 1]}}', '> 0'),
+    ('links: {joint_1: {mass: 1, com: [0, 0], inertia: [1, 0, 0, 1, 0, 1]}}', '3 finite'),
+    ('links: {joint_1: {mass: 1, com: [0, 0, 0], inertia: [1, 0, 0, -1, 0, 1]}}', 'definite'),
+    ('links: {joint_1: {mass: 1}}', 'exactly mass'),
+    ('nothing: 1', 'mapping'),
+])
+def test_bad_estimates_are_refused_with_the_key(tmp_path, text, problem):
+    """A bad estimates file names the file, the key and the problem."""
+    path = tmp_path / 'est.yaml'
+    path.write_text(text)
+    with pytest.raises(NatoscError, match=f'est.yaml: links.*{problem}'):
+        load_estimates(path, load_arm(find_config('arm_2dof')))
+
+
+def test_bad_factors_are_refused():
+    """Factors of the wrong length or not positive are refused."""
+    model = ArmModel(load_arm(find_config('arm_2dof')))
+    with pytest.raises(NatoscError, match='gravity_factors'):
+        model.update(factors=Factors(np.ones(3), np.ones(2)))
+    with pytest.raises(NatoscError, match='inertia_factors'):
+        model.update(factors=Factors(np.ones(2), np.array([1.0, -1.0])))
