@@ -1,10 +1,12 @@
 #!/usr/bin/env python3
 """
-Bring up the simulated arm as its own process and drive it from this one.
+Bring up the simulated arm and the controller as two processes and watch the arm.
 
-Until the controller and identifier exist this is the main job: it starts ``sim_node`` on the
-default 2-DOF arm, resets it to the paper's initial displacement and applies zero torque in
-lockstep, printing the state as the unsupported arm falls, then stops the node with SIGINT.
+Until the identifier exists this is the main job: ``sim_node`` (lockstep) and ``controller``
+on the default 2-DOF arm, the controller in gravity mode with its gravity factors 2 % high
+(the paper's first row, fm = 1.020), so the released arm oscillates about the upright pose
+instead of falling. Prints the joint states once per simulated second and the measured
+period, then stops both nodes with SIGINT.
 """
 
 import argparse
@@ -14,71 +16,78 @@ import subprocess
 import sys
 import time
 
+import numpy as np
 import rclpy
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
-from std_msgs.msg import Float64MultiArray
-from std_srvs.srv import Trigger
 
 
 def main() -> int:
     """Run the demo; return the exit code."""
     parser = argparse.ArgumentParser(description=__doc__.split('\n\n')[1])
     parser.add_argument('--arm', default='arm_2dof.yaml', help='arm file or config name')
-    parser.add_argument('--steps', type=int, default=100, help='lockstep updates to run')
+    parser.add_argument('--factor', type=float, default=1.02, help='gravity factor [-]')
+    parser.add_argument('--seconds', type=float, default=30.0, help='simulated time [s]')
     args = parser.parse_args()
-    env = dict(os.environ, PATH=f'{os.path.dirname(sys.executable)}{os.pathsep}'
-               f'{os.environ["PATH"]}')
-    env.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
-    os.environ.update(env)
-    sim = subprocess.Popen(['sim_node', '--ros-args', '-p', f'arm:={args.arm}'], env=env,
-                           start_new_session=True)
+    bindir = os.path.dirname(sys.executable)
+    os.environ['PATH'] = f'{bindir}{os.pathsep}{os.environ["PATH"]}'
+    os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
     rclpy.init()
     node = Node('demo')
     executor = SingleThreadedExecutor()
     executor.add_node(node)
     states = []
-    node.create_subscription(JointState, '/joint_states', states.append, 10)
-    commands = node.create_publisher(Float64MultiArray, '/effort_controller/commands', 10)
-    reset = node.create_client(Trigger, '/sim/reset')
-
-    def spin_until(done, timeout=20.0):
-        deadline = time.monotonic() + timeout
-        while not done() and time.monotonic() < deadline:
-            executor.spin_once(timeout_sec=0.01)
-        return done()
-
+    node.create_subscription(JointState, '/joint_states', states.append, 100)
+    processes = []
     try:
-        if not reset.wait_for_service(timeout_sec=20.0) or not spin_until(
-                lambda: commands.get_subscription_count() > 0 and states):
+        # The listener first, so that it sees the loop from its first update.
+        processes.append(subprocess.Popen(
+            ['sim_node', '--ros-args', '-p', f'arm:={args.arm}', '--log-level', 'warn'],
+            start_new_session=True))
+        deadline = time.monotonic() + 30.0
+        while not states and time.monotonic() < deadline:
+            executor.spin_once(timeout_sec=0.05)
+        if not states:
             print('sim_node did not come up', file=sys.stderr)
             return 1
-        future = reset.call_async(Trigger.Request())
-        spin_until(future.done)
-        print(future.result().message)
-        print(f'{"t [s]":>8} ' + ' '.join(f'{n + " [rad]":>14}' for n in states[-1].name))
-        start = time.monotonic()
-        for k in range(args.steps + 1):
-            state = states[-1]
-            if k % 10 == 0:
-                stamp = state.header.stamp.sec + state.header.stamp.nanosec * 1e-9
-                print(f'{stamp:8.2f} ' + ' '.join(f'{q:14.6f}' for q in state.position))
-            count = len(states)
-            commands.publish(Float64MultiArray(data=[0.0] * len(state.name)))
-            if not spin_until(lambda: len(states) > count, timeout=5.0):
-                print('no state came back', file=sys.stderr)
+        dof = len(states[-1].name)
+        factors = '[' + ', '.join([str(args.factor)] * dof) + ']'
+        processes.append(subprocess.Popen(
+            ['controller', '--ros-args', '-p', f'arm:={args.arm}', '-p', 'mode:=gravity',
+             '-p', f'gravity_factors:={factors}'], start_new_session=True))
+        names = states[-1].name
+        print(f'{"t [s]":>8} ' + ' '.join(f'{n + " [rad]":>14}' for n in names))
+        printed, start = -1, time.monotonic()
+        while True:
+            executor.spin_once(timeout_sec=0.05)
+            stamp = states[-1].header.stamp.sec + states[-1].header.stamp.nanosec * 1e-9
+            if int(stamp) > printed:
+                printed = int(stamp)
+                print(f'{stamp:8.2f} ' + ' '.join(f'{q:14.6f}' for q in states[-1].position))
+            if stamp >= args.seconds:
+                break
+            if time.monotonic() - start > 300.0:
+                print('the loop did not advance', file=sys.stderr)
                 return 1
-        elapsed = time.monotonic() - start
-        print(f'{args.steps} lockstep updates over ROS 2 in {elapsed:.2f} s wall '
-              f'({args.steps / elapsed:.0f} updates/s); zero torque: the arm falls, '
-              'as an uncompensated arm must.')
+        wall = time.monotonic() - start
+        q = np.array([s.position[0] for s in states])
+        t = np.array([s.header.stamp.sec + s.header.stamp.nanosec * 1e-9 for s in states])
+        crossings = t[1:][np.signbit(q[1:]) != np.signbit(q[:-1])]
+        if crossings.size >= 3:
+            period = 2.0 * (crossings[-1] - crossings[0]) / (crossings.size - 1)
+            print(f'joint_1 oscillates about upright with a period of {period:.3f} s '
+                  f'(gravity over-compensated by {100 * (args.factor - 1):.1f} %)')
+        print(f'{len(states)} lockstep updates, {stamp:.1f} s simulated in {wall:.1f} s wall')
         return 0
     finally:
+        for process in processes:
+            os.killpg(process.pid, signal.SIGINT)
+        for process in processes:
+            process.wait(timeout=20)
+        executor.shutdown()
         node.destroy_node()
         rclpy.try_shutdown()
-        os.killpg(sim.pid, signal.SIGINT)
-        sim.wait(timeout=20)
 
 
 if __name__ == '__main__':

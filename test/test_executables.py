@@ -28,11 +28,12 @@ def child_env():
 
 
 def test_ament_index_and_lib_executables_are_installed():
-    """The package is in the ament index, with sim_node executable in lib/natosc_ros/."""
+    """The package is in the ament index, its executables in lib/natosc_ros/."""
     prefix = installed_prefix()
     assert (prefix / 'share' / 'natosc_ros' / 'package.xml').is_file()
     assert (prefix / 'share' / 'natosc_ros' / 'config' / 'arm_2dof.yaml').is_file()
-    assert os.access(prefix / 'lib' / 'natosc_ros' / 'sim_node', os.X_OK)
+    for name in ('sim_node', 'controller'):
+        assert os.access(prefix / 'lib' / 'natosc_ros' / name, os.X_OK), name
 
 
 def test_sim_node_executable_publishes_and_exits_cleanly_on_sigint(ros):
@@ -55,11 +56,12 @@ def test_sim_node_executable_publishes_and_exits_cleanly_on_sigint(ros):
     assert 'Traceback' not in output
 
 
-def test_console_script_with_a_bad_arm_exits_1_with_the_reason(tmp_path):
-    """The sim_node console script refuses a bad arm file: exit 1, file and key named."""
+@pytest.mark.parametrize('script', ['sim_node', 'controller'])
+def test_console_script_with_a_bad_arm_exits_1_with_the_reason(tmp_path, script):
+    """Each console script refuses a bad arm file: exit 1, file and key named."""
     bad = tmp_path / 'broken.yaml'
     bad.write_text('links:\n  - {length: 0.25, mass: .nan, effort_limit: 5.0}\n')
-    result = subprocess.run([str(BIN / 'sim_node'), '--ros-args', '-p', f'arm:={bad}'],
+    result = subprocess.run([str(BIN / script), '--ros-args', '-p', f'arm:={bad}'],
                             env=child_env(), capture_output=True, text=True, timeout=60)
     assert result.returncode == 1
     assert 'broken.yaml: links[0].mass: must be finite' in result.stderr + result.stdout

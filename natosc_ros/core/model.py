@@ -1,11 +1,11 @@
-"""
+r"""
 The estimated dynamics model: Pinocchio, built from the arm's URDF, with estimated parameters.
 
 The inverse dynamics of a serial arm is linear in the inertial parameters of its links,
 
 .. math::
 
-    \\tau = A(q) \\ddot q + c(q, \\dot q) + g(q) = Y(q, \\dot q, \\ddot q) \\theta,
+    \tau = A(q) \ddot q + c(q, \dot q) + g(q) = Y(q, \dot q, \ddot q) \theta,
 
 with ``theta`` the stacked 10-vectors of Pinocchio's dynamic parameters per link
 ``[m, m c_x, m c_y, m c_z, I_xx, I_xy, I_yy, I_xz, I_yz, I_zz]`` (inertia about the joint

@@ -1,0 +1,165 @@
+"""The controller node driving the real simulated arm, in-process, over real topics."""
+
+import json
+import math
+
+from natosc_ros.controller import ControllerNode
+from natosc_ros.conversions import from_time
+import numpy as np
+from physics import bar_inertia_about_joint, measured_period
+import pytest
+from rclpy.parameter import Parameter
+from rclpy.qos import DurabilityPolicy, QoSProfile
+from scipy.special import ellipk
+from sensor_msgs.msg import JointState
+from sim_node.node import SimulatorNode
+from std_msgs.msg import Float64MultiArray, String
+
+G, C, DT = 9.81, 0.125, 0.01
+INERTIA = bar_inertia_about_joint(1.0, 0.25)
+Q0 = math.radians(15.0)
+
+
+def discrete_period(period):
+    """Period [s] under pybullet's semi-implicit Euler (see test_world.discrete_period)."""
+    return math.pi * DT / math.asin(math.pi / period * DT)
+
+
+class Loop:
+    """sim_node and the controller in this test's executor, with a recorder of the states."""
+
+    def __init__(self, ros, arm, sim_params=(), **controller_params):
+        self.ros = ros
+        overrides = [Parameter('arm', value=arm)]
+        self.recorder = ros.node('recorder')
+        self.states, self.commands, self.events = [], [], []
+        self.recorder.create_subscription(JointState, '/joint_states', self.states.append, 1000)
+        self.recorder.create_subscription(
+            Float64MultiArray, '/effort_controller/commands',
+            lambda msg: self.commands.append(list(msg.data)), 1000)
+        events_qos = QoSProfile(depth=20, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+        self.recorder.create_subscription(
+            String, '/controller/events', lambda msg: self.events.append(json.loads(msg.data)),
+            events_qos)
+        self.controller = ros.add(ControllerNode(
+            context=ros.context, parameter_overrides=overrides + [
+                Parameter(name, value=value) for name, value in controller_params.items()]))
+        self.sim = ros.add(SimulatorNode(
+            context=ros.context, parameter_overrides=overrides + [
+                Parameter(name, value=value) for name, value in sim_params]))
+
+    def run(self, updates, timeout=120.0):
+        """Let the lockstep loop run `updates` more updates; return times and positions."""
+        target = self.sim.world.state().steps + updates
+        assert self.ros.spin_until(lambda: self.sim.world.state().steps >= target, timeout)
+        self.ros.spin_for(0.05)
+        t = np.array([from_time(s.header.stamp) for s in self.states])
+        q = np.array([list(s.position) for s in self.states])
+        return t, q
+
+
+@pytest.mark.parametrize('arm', ['arm_1dof.yaml', 'arm_2dof.yaml', 'arm_3dof.yaml'])
+def test_exact_gravity_compensation_holds_the_displaced_arm(ros, arm):
+    """With exact estimates in gravity mode, the arm released at +-15 deg stays within 1e-6."""
+    loop = Loop(ros, arm, mode='gravity')
+    _, q = loop.run(5000)
+    assert len(q) >= 5000
+    assert np.max(np.abs(q - q[0])) < 1e-6
+    np.testing.assert_allclose(np.abs(q[0]), Q0)
+
+
+def test_overcompensated_bar_oscillates_at_the_predicted_frequency(ros):
+    """Gravity factor 1.02: the exact pendulum period with k = (fm - 1) m g c, within 1 %."""
+    loop = Loop(ros, 'arm_1dof.yaml', mode='gravity', gravity_factors=[1.02])
+    t, q = loop.run(3000)
+    stiffness = 0.02 * 1.0 * G * C
+    expected = 4.0 * math.sqrt(INERTIA / stiffness) * ellipk(math.sin(Q0 / 2.0) ** 2)
+    assert measured_period(t, q[:, 0]) == pytest.approx(discrete_period(expected), rel=0.01)
+
+
+def test_undercompensated_bar_is_caught_by_the_fall_guard_and_held(ros):
+    """Gravity factor 0.99: the fall guard trips, reports it and holds the arm still."""
+    loop = Loop(ros, 'arm_1dof.yaml', mode='gravity', gravity_factors=[0.99],
+                fall_limit=0.5)
+    _, q = loop.run(3000)
+    assert loop.controller.get_parameter('mode').value == 'hold'
+    falls = [e for e in loop.events if e['event'] == 'fall']
+    assert len(falls) == 1 and falls[0]['joint'] == 'joint_1'
+    assert np.max(np.abs(q[:, 0])) < 0.5 + 0.1
+    assert abs(loop.states[-1].velocity[0]) < 1e-3
+
+
+@pytest.mark.parametrize('factor', [1.0, 1.1])
+def test_proportional_mode_oscillates_at_factor_times_kp(ros, factor):
+    """Proportional mode, kp = 1.25: omega^2 = (I~ / I) kp, within 0.5 %."""
+    loop = Loop(ros, 'arm_1dof.yaml', mode='proportional', kp=1.25, inertia_factors=[factor])
+    t, q = loop.run(3000)
+    expected = 2.0 * math.pi / math.sqrt(factor * 1.25)
+    assert measured_period(t, q[:, 0]) == pytest.approx(discrete_period(expected), rel=0.005)
+
+
+def test_mode_change_takes_effect_on_the_next_command(ros):
+    """Setting mode to off at run time makes the next command all zeros."""
+    loop = Loop(ros, 'arm_2dof.yaml', mode='gravity')
+    loop.run(20)
+    assert any(abs(v) > 0.1 for v in loop.commands[-1])
+    assert loop.controller.set_parameters([Parameter('mode', value='off')])[0].successful
+    count = len(loop.commands)
+    loop.sim._on_watchdog_timer()  # nudge: the loop stalls when nothing is commanded
+    loop.run(1)
+    assert loop.commands[count:] and all(v == 0.0 for v in loop.commands[-1])
+
+
+@pytest.mark.parametrize('name, value, problem', [
+    ('mode', 'spin', 'mode must be one of'),
+    ('kp', -1.0, ''),
+    ('gravity_factors', [1.0], 'gravity_factors'),
+    ('inertia_factors', [1.0, 0.0], 'inertia_factors'),
+    ('q0', [0.0, math.nan], 'q0'),
+    ('free_joints', ['elbow'], 'no such joints'),
+    ('estimates_file', '/nonexistent/identified.yaml', 'cannot read'),
+])
+def test_invalid_parameter_is_refused_with_a_reason(ros, name, value, problem):
+    """An invalid parameter value is refused, the reason says why, nothing changes."""
+    controller = ros.add(ControllerNode(context=ros.context, parameter_overrides=[
+        Parameter('arm', value='arm_2dof.yaml'), Parameter('mode', value='gravity')]))
+    result = controller.set_parameters([Parameter(name, value=value)])[0]
+    assert not result.successful and problem in result.reason
+    assert controller.config.mode == 'gravity'
+    np.testing.assert_array_equal(controller.model.factors.gravity, [1.0, 1.0])
+
+
+def test_commands_never_exceed_the_effort_limits(ros):
+    """A hold far from its target with stiff gains commands at most the effort limit."""
+    loop = Loop(ros, 'arm_2dof.yaml', mode='hold', hold_kp=1e5, q0=[1.5, -1.5])
+    loop.run(200)
+    commands = np.abs(np.array(loop.commands))
+    assert np.max(commands) == pytest.approx(10.0)
+    assert np.all(commands <= loop.controller.limits)
+
+
+def test_held_joints_stay_while_the_free_one_oscillates(ros):
+    """With free_joints = [joint_2], joint_1 is held at q0 while joint_2 swings."""
+    loop = Loop(ros, 'arm_2dof.yaml', sim_params=[('initial_positions', [0.0, 0.2])],
+                mode='gravity', gravity_factors=[1.0, 1.05], free_joints=['joint_2'])
+    _, q = loop.run(1000)
+    # The held joint gives way to the free link's unmodelled reaction, A_12 q2'' ~ 0.04 N.m,
+    # against a hold stiffness of A_11 hold_kp ~ 20 N.m/rad: a few mrad.
+    assert np.max(np.abs(q[:, 0])) < 1e-2
+    assert np.min(q[:, 1]) < -0.15
+
+
+def test_stale_joint_states_are_reported(ros):
+    """When joint states stop coming, the controller reports them stale."""
+    ros.add(ControllerNode(context=ros.context, parameter_overrides=[
+        Parameter('arm', value='arm_1dof.yaml'), Parameter('mode', value='gravity'),
+        Parameter('state_timeout', value=0.2)]))
+    helper = ros.node('driver')
+    events = []
+    helper.create_subscription(String, '/controller/events',
+                               lambda msg: events.append(json.loads(msg.data)),
+                               QoSProfile(depth=20, durability=DurabilityPolicy.TRANSIENT_LOCAL))
+    publisher = helper.create_publisher(JointState, '/joint_states', 10)
+    assert ros.spin_until(lambda: publisher.get_subscription_count() > 0)
+    publisher.publish(JointState(name=['joint_1'], position=[0.1], velocity=[0.0]))
+    assert ros.spin_until(lambda: any(e['event'] == 'stale' for e in events), timeout=5.0)
