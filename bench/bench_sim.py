@@ -6,8 +6,10 @@ Prints a Markdown table and writes it to ``results/bench_sim.md``:
 
 - steps per second of :class:`sim_node.world.ArmWorld` (1/2/3-DOF bars and kuka_iiwa);
 - updates per second of ``sim_node`` (lockstep) with a trivial controller in another process
-  (one zero-torque command per state received), beside a bare JointState ping-pong between
-  two processes measured in the same run: the ceiling of any lockstep loop over ROS 2.
+  (one zero-torque command per state received), and with the real ``controller`` in gravity
+  mode (a third process listens and times the loop), beside a bare JointState ping-pong
+  between two processes measured in the same run: the ceiling of any lockstep loop over ROS 2;
+- the controller's compute time per command, in-process.
 """
 
 import argparse
@@ -171,6 +173,67 @@ def lockstep_loop(arm_file: str, updates: int):
     return int(count) / float(wall), int(count) * time_step, float(wall)
 
 
+def controller_loop(arm_file: str, updates: int):
+    """Return updates per second of sim_node + controller (gravity mode), two processes."""
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.node import Node
+    from sensor_msgs.msg import JointState
+
+    bindir = os.path.dirname(sys.executable)
+    rclpy.init()
+    node = Node('bench_listener')
+    executor = SingleThreadedExecutor()
+    executor.add_node(node)
+    stamps = []
+    node.create_subscription(JointState, '/joint_states', lambda msg: stamps.append(
+        (time.perf_counter(), msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9)), 100)
+    processes = [subprocess.Popen(
+        [os.path.join(bindir, name), '--ros-args', '-p', f'arm:={arm_file}', *extra,
+         '--log-level', 'warn'], start_new_session=True)
+        for name, extra in (('sim_node', []), ('controller', ['-p', 'mode:=gravity']))]
+    try:
+        # Skip the start-up (discovery), then time `updates` updates of the running loop.
+        spin_until(executor, lambda: len(stamps) > 200, 60.0)
+        first = len(stamps)
+        spin_until(executor, lambda: len(stamps) >= first + updates, 600.0)
+        (wall0, sim0), (wall1, sim1) = stamps[first], stamps[-1]
+    finally:
+        for process in processes:
+            os.killpg(process.pid, signal.SIGINT)
+        for process in processes:
+            process.wait(timeout=20)
+        executor.shutdown()
+        node.destroy_node()
+        rclpy.try_shutdown()
+    count = len(stamps) - 1 - first
+    return count / (wall1 - wall0), sim1 - sim0, wall1 - wall0
+
+
+def compute_time(arm_file: str, repeats: int = 20000):
+    """Return the controller's compute time per command [us]: state in, torque out."""
+    from natosc_ros.conversions import (effort_command_message, joint_index,
+                                        joint_state_arrays, joint_state_message)
+    from natosc_ros.core import find_config, load_arm
+    from natosc_ros.core.control import control_torque, ControlConfig
+    from natosc_ros.core.model import ArmModel
+    import numpy as np
+
+    arm = load_arm(find_config(arm_file))
+    model = ArmModel(arm)
+    n = arm.dof
+    config = ControlConfig('gravity', 1.25, 0.0, 100.0, 20.0, np.zeros(n),
+                           np.ones(n, dtype=bool), 0.5)
+    msg = joint_state_message(arm.joint_names, 1.0, np.full(n, 0.1), np.zeros(n), np.zeros(n))
+    index = joint_index(msg.name, arm.joint_names)
+    limits = np.array(arm.effort_limits)
+    start = time.perf_counter()
+    for _ in range(repeats):
+        _, q, dq, _ = joint_state_arrays(msg, index)
+        effort_command_message(control_torque(model, config, q, dq, q, limits))
+    return 1e6 * (time.perf_counter() - start) / repeats
+
+
 def main() -> int:
     """Run the benchmark (or one of its helper roles)."""
     parser = argparse.ArgumentParser(description='Benchmark the simulated arm.')
@@ -211,6 +274,17 @@ def main() -> int:
         rows.append(f'| lockstep sim_node + zero-torque controller, 2 processes | {label} '
                     f'| {args.updates} | {simulated:.1f} | {wall:.2f} | {rate:,.0f} updates/s '
                     f'({100.0 * rate / pong_rate:.0f} % of ping-pong) |')
+        print(rows[-1], flush=True)
+    for arm_file, label in arms:
+        rate, simulated, wall = controller_loop(arm_file, args.updates)
+        rows.append(f'| lockstep sim_node + controller (gravity mode), 2 processes | {label} '
+                    f'| {args.updates} | {simulated:.1f} | {wall:.2f} | {rate:,.0f} updates/s '
+                    f'({100.0 * rate / pong_rate:.0f} % of ping-pong) |')
+        print(rows[-1], flush=True)
+    for arm_file, label in arms:
+        micros = compute_time(arm_file)
+        rows.append(f'| controller compute per command (convert, rnea, clamp, convert) '
+                    f'| {label} | 20000 | - | {micros * 0.02:.2f} | {micros:.1f} us each |')
         print(rows[-1], flush=True)
     os.unlink(kuka)
     header = (f'# sim_node benchmark\n\n{time.strftime("%Y-%m-%d %H:%M")}, '
