@@ -12,11 +12,7 @@ import time
 from typing import List
 
 import numpy as np
-from rcl_interfaces.msg import (FloatingPointRange, ParameterDescriptor, ParameterType,
-                                SetParametersResult)
-import rclpy
-from rclpy.executors import ExternalShutdownException
-import rclpy.logging
+from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, QoSProfile
@@ -27,6 +23,7 @@ from .conversions import effort_command_message, joint_index, joint_state_arrays
 from .core import find_config, load_arm, NatoscError
 from .core.control import (control_torque, ControlConfig, fallen_joint, MODES)
 from .core.model import ArmModel, Factors, load_estimates
+from .node_tools import describe, run_node
 
 #: Parameters the node re-reads when they change; the others are read-only.
 DYNAMIC = ('mode', 'kp', 'kv', 'hold_kp', 'hold_kv', 'q0', 'gravity_factors',
@@ -52,7 +49,7 @@ class ControllerNode(Node):
             raise
 
     def _setup(self) -> None:
-        self.declare_parameter('arm', 'arm_2dof.yaml', _describe(
+        self.declare_parameter('arm', 'arm_2dof.yaml', describe(
             'Arm description: a YAML path, or a file name in the package config/'))
         self.arm = load_arm(find_config(self.get_parameter('arm').value))
         n = self.arm.dof
@@ -81,31 +78,31 @@ class ControllerNode(Node):
             f'effort limits {self.limits.tolist()} N.m')
 
     def _declare_dynamic(self, n: int) -> None:
-        self.declare_parameter('mode', 'off', _describe(
+        self.declare_parameter('mode', 'off', describe(
             f'One of {", ".join(MODES)}', read_only=False))
-        self.declare_parameter('kp', 1.25, _describe(
+        self.declare_parameter('kp', 1.25, describe(
             'Proportional gain of proportional and tracking [1/s^2]', False, 0.0, 1e4))
-        self.declare_parameter('kv', 0.0, _describe(
+        self.declare_parameter('kv', 0.0, describe(
             'Derivative gain of tracking [1/s]', False, 0.0, 1e3))
-        self.declare_parameter('hold_kp', 100.0, _describe(
+        self.declare_parameter('hold_kp', 100.0, describe(
             'Proportional gain of hold and of the held joints [1/s^2]', False, 0.0, 1e5))
-        self.declare_parameter('hold_kv', 20.0, _describe(
+        self.declare_parameter('hold_kv', 20.0, describe(
             'Derivative gain of hold and of the held joints [1/s]', False, 0.0, 1e3))
-        self.declare_parameter('q0', [0.0] * n, _describe(
+        self.declare_parameter('q0', [0.0] * n, describe(
             'Experiment centre and target of the held joints [rad]', read_only=False))
-        self.declare_parameter('gravity_factors', [1.0] * n, _describe(
+        self.declare_parameter('gravity_factors', [1.0] * n, describe(
             "The paper's factors on each link's lumped first moment (gravity) [-]", False))
-        self.declare_parameter('inertia_factors', [1.0] * n, _describe(
+        self.declare_parameter('inertia_factors', [1.0] * n, describe(
             "The paper's factors on each link's lumped second moment (inertia) [-]", False))
-        self.declare_parameter('estimates_file', '', _describe(
+        self.declare_parameter('estimates_file', '', describe(
             'YAML of estimated link parameters (identified.yaml); empty: the URDF values',
             read_only=False))
-        self.declare_parameter('free_joints', Parameter.Type.STRING_ARRAY, _describe(
+        self.declare_parameter('free_joints', Parameter.Type.STRING_ARRAY, describe(
             'Joints the experiment leaves free, the others are held; unset: all',
             read_only=False))
-        self.declare_parameter('fall_limit', 0.5, _describe(
+        self.declare_parameter('fall_limit', 0.5, describe(
             'Fall guard: largest excursion of a free joint from q0 [rad]', False, 1e-3, 10.0))
-        self.declare_parameter('state_timeout', 1.0, _describe(
+        self.declare_parameter('state_timeout', 1.0, describe(
             'Watchdog: joint states older than this stop the commands [s]', True, 1e-3, 60.0))
 
     def _values(self) -> dict:
@@ -200,16 +197,6 @@ class ControllerNode(Node):
             {'event': kind, 'stamp': stamp, **fields})))
 
 
-def _describe(text: str, read_only: bool = True, low: float = None,
-              high: float = None) -> ParameterDescriptor:
-    descriptor = ParameterDescriptor(description=text, read_only=read_only)
-    if low is not None:
-        descriptor.type = ParameterType.PARAMETER_DOUBLE
-        descriptor.floating_point_range = [
-            FloatingPointRange(from_value=low, to_value=high, step=0.0)]
-    return descriptor
-
-
 def main(args=None) -> int:
     """
     Run the controller until interrupted.
@@ -217,18 +204,4 @@ def main(args=None) -> int:
     :param args: Command line arguments for rclpy.
     :return: Process exit code: 0, or 1 if the arm, estimates or a parameter is invalid.
     """
-    rclpy.init(args=args)
-    try:
-        node = ControllerNode()
-    except NatoscError as err:
-        rclpy.logging.get_logger('controller').fatal(str(err))
-        rclpy.try_shutdown()
-        return 1
-    try:
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        node.destroy_node()
-        rclpy.try_shutdown()
-    return 0
+    return run_node(ControllerNode, 'controller', args)

@@ -13,11 +13,9 @@ from natosc_ros.conversions import (clock_message, effort_command_array,
                                     joint_state_message)
 from natosc_ros.core import (ArmDescription, CommandError, default_initial_positions,
                              find_config, load_arm, NatoscError)
+from natosc_ros.node_tools import describe, run_node
 import numpy as np
-from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor, SetParametersResult
-import rclpy
-from rclpy.executors import ExternalShutdownException
-import rclpy.logging
+from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rosgraph_msgs.msg import Clock
@@ -91,14 +89,6 @@ class SimulatorNode(Node):
         self._publish_state()
 
     def _declare_parameters(self) -> None:
-        def describe(text: str, read_only: bool = True, low: float = None,
-                     high: float = None) -> ParameterDescriptor:
-            descriptor = ParameterDescriptor(description=text, read_only=read_only)
-            if low is not None:
-                descriptor.floating_point_range = [
-                    FloatingPointRange(from_value=low, to_value=high, step=0.0)]
-            return descriptor
-
         self.declare_parameter('arm', 'arm_2dof.yaml', describe(
             'Arm description: a YAML path, or a file name in the package config/'))
         self.declare_parameter('time_step', 0.0, describe(
@@ -203,18 +193,4 @@ def main(args=None) -> int:
     :param args: Command line arguments for rclpy.
     :return: Process exit code: 0, or 1 if the arm or a parameter is invalid.
     """
-    rclpy.init(args=args)
-    try:
-        node = SimulatorNode()
-    except NatoscError as err:
-        rclpy.logging.get_logger('sim').fatal(str(err))
-        rclpy.try_shutdown()
-        return 1
-    try:
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        node.destroy_node()
-        rclpy.try_shutdown()
-    return 0
+    return run_node(SimulatorNode, 'sim', args)

@@ -1,0 +1,60 @@
+"""What every node of the package shares: parameter descriptors and the Jazzy main()."""
+
+from typing import Callable, Optional
+
+from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor, ParameterType
+import rclpy
+from rclpy.executors import ExternalShutdownException
+import rclpy.logging
+from rclpy.node import Node
+
+from .core import NatoscError
+
+
+def describe(text: str, read_only: bool = True, low: Optional[float] = None,
+             high: Optional[float] = None) -> ParameterDescriptor:
+    """
+    Describe a parameter.
+
+    :param text: What it is, with its unit.
+    :param read_only: Whether it is fixed after start-up.
+    :param low: Smallest value of a double parameter, if it has a range.
+    :param high: Largest value of a double parameter.
+    :return: The descriptor.
+    """
+    descriptor = ParameterDescriptor(description=text, read_only=read_only)
+    if low is not None:
+        descriptor.type = ParameterType.PARAMETER_DOUBLE
+        descriptor.floating_point_range = [
+            FloatingPointRange(from_value=low, to_value=high, step=0.0)]
+    return descriptor
+
+
+def run_node(make_node: Callable[[], Node], name: str, args=None) -> int:
+    """
+    Run a node until interrupted: the Jazzy ``main()`` pattern.
+
+    ``rclpy.init``; construct; ``spin`` until Ctrl-C or an external shutdown; then destroy the
+    node and ``try_shutdown``. A node that cannot start (bad arm file, bad parameter) logs
+    why, without a traceback.
+
+    :param make_node: Builds the node (after ``rclpy.init``).
+    :param name: Logger name for a start-up failure.
+    :param args: Command line arguments for rclpy.
+    :return: Process exit code: 0, or 1 if the node could not start.
+    """
+    rclpy.init(args=args)
+    try:
+        node = make_node()
+    except NatoscError as err:
+        rclpy.logging.get_logger(name).fatal(str(err))
+        rclpy.try_shutdown()
+        return 1
+    try:
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
