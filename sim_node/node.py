@@ -69,6 +69,12 @@ class SimulatorNode(Node):
         self._watchdog_period = get('watchdog_period').value
         self._last_command_wall = time.monotonic()
         self.rejected_commands = 0
+        # Lockstep keeps exactly one state-command pair in flight: `_awaiting` counts states
+        # sent whose command has not come; a reset while one is in flight is published in
+        # place of the next step, so that the stale command is dropped and no second pair
+        # starts circulating (every later command would then be one step stale).
+        self._awaiting = 0
+        self._reset_pending = False
         self.add_on_set_parameters_callback(self._on_set_parameters)
 
         self.joint_state_publisher = self.create_publisher(JointState, '/joint_states', 10)
@@ -138,6 +144,8 @@ class SimulatorNode(Node):
         return SetParametersResult(successful=True)
 
     def _publish_state(self) -> None:
+        if self.step_mode == 'lockstep':
+            self._awaiting += 1
         state = self._state
         self.joint_state_publisher.publish(joint_state_message(
             self.arm.joint_names, state.time, state.position, state.velocity, state.effort))
@@ -158,9 +166,14 @@ class SimulatorNode(Node):
             return
         self._command = tau
         self._last_command_wall = time.monotonic()
-        if self.step_mode == 'lockstep':
+        if self.step_mode != 'lockstep':
+            return
+        self._awaiting = max(0, self._awaiting - 1)
+        if self._reset_pending:
+            self._reset_pending = False
+        else:
             self._state = self.world.step(tau)
-            self._publish_state()
+        self._publish_state()
 
     def _on_step_timer(self) -> None:
         self._state = self.world.step(self._command)
@@ -168,12 +181,18 @@ class SimulatorNode(Node):
 
     def _on_watchdog_timer(self) -> None:
         if time.monotonic() - self._last_command_wall >= self._watchdog_period:
+            # Whatever was in flight is taken as lost: start one pair afresh.
+            self._awaiting = 0
+            self._reset_pending = False
             self._publish_state()
 
     def _on_reset(self, request: Trigger.Request, response: Trigger.Response):
         self._state = self.world.reset(self._initial_positions)
         self._command = np.zeros(self.arm.dof)
-        self._publish_state()
+        if self.step_mode == 'lockstep' and self._awaiting > 0:
+            self._reset_pending = True
+        else:
+            self._publish_state()
         response.success = True
         response.message = (f'arm at rest at {np.round(self._initial_positions, 6).tolist()} '
                             f'rad, t = {self._state.time:.3f} s')

@@ -43,12 +43,16 @@ class ArmClient:
         return self.states[-1]
 
     def reset(self):
+        """Reset and wait for the reset state (sent at once, or by the watchdog if idle)."""
+        count = len(self.states)
         response = self.ros.call(self.reset_client, Trigger.Request())
         assert response.success
+        assert self.ros.spin_until(lambda: len(self.states) > count), 'no reset state'
         return response
 
 
 def start_sim(ros, arm='arm_1dof.yaml', **parameters):
+    parameters.setdefault('watchdog_period', 0.05)
     overrides = [Parameter('arm', value=arm)]
     overrides += [Parameter(name, value=value) for name, value in parameters.items()]
     sim = ros.add(SimulatorNode(context=ros.context, parameter_overrides=overrides))
@@ -118,6 +122,24 @@ def test_bad_command_is_rejected_and_the_sim_goes_on(ros, bad):
     assert from_time(arm.step([0.0]).header.stamp) == pytest.approx(first + DT)
 
 
+def test_reset_during_a_running_loop_keeps_one_command_per_state(ros):
+    """A reset while a command is in flight drops it: every step then uses the latest state."""
+    sim, arm = start_sim(ros, initial_positions=[math.pi])
+
+    def echo(state):
+        # A command that names the state it answers: 1e-4 N.m per second of its stamp.
+        arm.send([1e-4 * from_time(state.header.stamp)])
+
+    arm.node.create_subscription(JointState, '/joint_states', echo, 100)
+    arm.ros.spin_until(lambda: len(arm.states) > 50)
+    arm.reset()
+    count = len(arm.states)
+    arm.ros.spin_until(lambda: len(arm.states) > count + 50)
+    for before, after in zip(arm.states[count:-1], arm.states[count + 1:]):
+        if from_time(after.header.stamp) > from_time(before.header.stamp):
+            assert after.effort[0] == pytest.approx(1e-4 * from_time(before.header.stamp))
+
+
 def test_applied_effort_is_the_command_clamped_to_its_limit(ros):
     """joint_states reports the torque actually applied: the command clamped to the limit."""
     sim, arm = start_sim(ros, arm='arm_2dof.yaml')
@@ -127,7 +149,7 @@ def test_applied_effort_is_the_command_clamped_to_its_limit(ros):
 
 def test_watchdog_resends_the_state_when_no_command_comes(ros):
     """In lockstep, without commands the last state is re-sent, unchanged, and time stands."""
-    sim, arm = start_sim(ros, watchdog_period=0.05)
+    sim, arm = start_sim(ros)
     count = len(arm.states)
     assert arm.ros.spin_until(lambda: len(arm.states) >= count + 3, timeout=5.0)
     assert len({from_time(s.header.stamp) for s in arm.states[count:]}) == 1
