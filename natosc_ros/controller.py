@@ -144,8 +144,10 @@ class ControllerNode(Node):
         except NatoscError as err:
             self.model.update(*previous)
             return SetParametersResult(successful=False, reason=str(err))
-        if config.mode == 'hold' and self.config.mode != 'hold':
-            # A hold asked for by a user goes to q0: the place to put the arm.
+        changed = {parameter.name for parameter in parameters}
+        if config.mode == 'hold' and (self.config.mode != 'hold' or 'q0' in changed):
+            # A hold asked for (or moved) by a user goes to q0: the place to put the arm.
+            # Only the fall guard holds elsewhere, where it caught the arm.
             self.hold_target = config.q0.copy()
         self.config = config
         return SetParametersResult(successful=True)

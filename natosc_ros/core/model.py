@@ -113,11 +113,35 @@ def _chain_geometry(model: pin.Model):
     return offsets
 
 
+def lumped_moments(model: pin.Model, theta: np.ndarray):
+    """
+    Compute each link's lumped first and second moments about its joint frame.
+
+    ``h_k = m_k c_k + t_k M_k`` [kg.m] and ``K_k = I_k + M_k (|t_k|^2 1 - t_k t_k^T)``
+    [kg.m^2], with ``t_k`` the next joint's position in link k's frame and ``M_k`` the mass
+    of all links beyond (module docstring). On the planar bars ``h_k = (MXR_k, 0, MZR_k)``
+    and ``K_k[1, 1] = ZZR_k``.
+
+    :param model: The Pinocchio model (for the joint placements).
+    :param theta: Link parameters (10 per joint).
+    :return: (list of h_k, list of K_k).
+    """
+    offsets = _chain_geometry(model)
+    masses = np.asarray(theta)[0::10]
+    beyond = np.concatenate([np.cumsum(masses[::-1])[::-1][1:], [0.0]])
+    first, second = [], []
+    for k in range(model.njoints - 1):
+        pi = np.asarray(theta)[10 * k:10 * (k + 1)]
+        first.append(pi[1:4] + beyond[k] * offsets[k])
+        second.append(_unpack_inertia(pi[4:10]) + beyond[k] * _point_inertia(offsets[k]))
+    return first, second
+
+
 def apply_factors(model: pin.Model, theta: np.ndarray, factors: Factors) -> np.ndarray:
     """
     Scale the lumped first and second moments of each link by the paper's factors.
 
-    ``h_k -> fm_k h_k`` and ``K_k -> fi_k K_k`` (see the module docstring), realised by
+    ``h_k -> fm_k h_k`` and ``K_k -> fi_k K_k`` (see :func:`lumped_moments`), realised by
     changing each link's own first moment and inertia; the masses are kept.
 
     :param model: The Pinocchio model (for the joint placements).
@@ -125,19 +149,14 @@ def apply_factors(model: pin.Model, theta: np.ndarray, factors: Factors) -> np.n
     :param factors: Per joint gravity and inertia factors [-].
     :return: The scaled link parameters.
     """
-    n = model.njoints - 1
     theta = np.array(theta, dtype=float)
-    offsets = _chain_geometry(model)
-    masses = theta[0::10]
-    beyond = np.concatenate([np.cumsum(masses[::-1])[::-1][1:], [0.0]])
-    for k in range(n):
+    first, second = lumped_moments(model, theta)
+    for k, (h, inertia) in enumerate(zip(first, second)):
         pi = theta[10 * k:10 * (k + 1)]
-        t, m_beyond = offsets[k], beyond[k]
-        lumped_first = pi[1:4] + m_beyond * t
-        pi[1:4] = factors.gravity[k] * lumped_first - m_beyond * t
-        point = m_beyond * _point_inertia(t)
-        lumped_second = _unpack_inertia(pi[4:10]) + point
-        pi[4:10] = _pack_inertia(factors.inertia[k] * lumped_second - point)
+        carried_first = h - pi[1:4]
+        carried_second = inertia - _unpack_inertia(pi[4:10])
+        pi[1:4] = factors.gravity[k] * h - carried_first
+        pi[4:10] = _pack_inertia(factors.inertia[k] * inertia - carried_second)
     return theta
 
 

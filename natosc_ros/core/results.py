@@ -1,0 +1,236 @@
+"""
+Result files: the experiments log, the identified parameters, the plots.
+
+The log gets one JSON line per finished experiment, written whole and flushed to disk before
+the next one starts, so a crash loses at most the experiment under way. Every other file is
+written to a temporary file and renamed, so it is either the old or the new one, never half.
+"""
+
+import datetime
+import json
+import math
+import os
+from pathlib import Path
+import tempfile
+from typing import Iterable, List, Mapping, Optional, Sequence
+
+import numpy as np
+import yaml
+
+from .arm import ArmDescription
+from .model import ArmModel, Factors, lumped_moments
+
+
+def new_run_directory(results_dir: str | Path, stage: str) -> Path:
+    """
+    Create a fresh folder for one stage run: ``<results_dir>/<stage>-<UTC time>``.
+
+    :param results_dir: Parent folder (created if missing).
+    :param stage: Stage name, e.g. ``gravity``.
+    :return: The new folder.
+    """
+    stamp = datetime.datetime.now(datetime.timezone.utc).strftime('%Y%m%dT%H%M%S')
+    base = Path(results_dir).expanduser() / f'{stage}-{stamp}'
+    path, k = base, 1
+    while True:
+        try:
+            path.mkdir(parents=True)
+            return path
+        except FileExistsError:
+            k += 1
+            path = base.with_name(f'{base.name}-{k}')
+
+
+def _clean(value):
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    if isinstance(value, np.generic):
+        return _clean(value.item())
+    if isinstance(value, np.ndarray):
+        return [_clean(v) for v in value.tolist()]
+    if isinstance(value, Mapping):
+        return {str(k): _clean(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_clean(v) for v in value]
+    return value
+
+
+def to_json(record: Mapping) -> str:
+    """
+    Serialise a record on one line (NaN and inf become null).
+
+    :param record: The record.
+    :return: One line of JSON, without the newline.
+    """
+    return json.dumps(_clean(record), separators=(',', ':'), allow_nan=False)
+
+
+def append_jsonl(path: str | Path, record: Mapping) -> None:
+    """
+    Append one record as one line, flushed and synced to disk.
+
+    :param path: The log file.
+    :param record: The record.
+    """
+    line = to_json(record) + '\n'
+    with open(path, 'a', encoding='utf-8') as handle:
+        handle.write(line)
+        handle.flush()
+        os.fsync(handle.fileno())
+
+
+def read_jsonl(path: str | Path) -> List[dict]:
+    """
+    Read a log, skipping a torn last line (a crash mid-write).
+
+    :param path: The log file.
+    :return: The records that are whole.
+    """
+    records = []
+    with open(path, encoding='utf-8') as handle:
+        for line in handle:
+            if not line.endswith('\n'):
+                break
+            records.append(json.loads(line))
+    return records
+
+
+def write_atomic(path: str | Path, text: str) -> None:
+    """
+    Write a file by writing a temporary file beside it and renaming it.
+
+    :param path: The file.
+    :param text: Its new content.
+    """
+    path = Path(path)
+    handle = tempfile.NamedTemporaryFile('w', dir=path.parent, prefix=f'.{path.name}.',
+                                         delete=False, encoding='utf-8')
+    try:
+        with handle:
+            handle.write(text)
+            handle.flush()
+            os.fsync(handle.fileno())
+        os.replace(handle.name, path)
+    except BaseException:
+        Path(handle.name).unlink(missing_ok=True)
+        raise
+
+
+def identified_parameters(arm: ArmDescription, factors: Factors) -> dict:
+    """
+    Turn identified factors into the parameter file the controller loads.
+
+    :param arm: The arm (its URDF values are the prior the factors scale).
+    :param factors: Identified gravity and inertia factors [-].
+    :return: A mapping with ``base_parameters`` (``MZR_k``, ``MXR_k`` [kg.m], ``ZZR_k``
+        [kg.m^2], joints numbered from the base), ``factors`` and ``links`` (per joint:
+        mass [kg], com [m], inertia about the com [kg.m^2]: ``estimates_file`` format).
+    """
+    model = ArmModel(arm, factors=factors)
+    first, second = lumped_moments(model.model, model.theta)
+    base = {}
+    for k in range(arm.dof):
+        base[f'MZR_{k + 1}'] = float(first[k][2])
+        base[f'MXR_{k + 1}'] = float(first[k][0])
+        base[f'ZZR_{k + 1}'] = float(second[k][1, 1])
+    links = {}
+    for j, name in enumerate(arm.joint_names):
+        inertia = model.model.inertias[j + 1]
+        tensor = inertia.inertia
+        links[name] = {
+            'mass': float(inertia.mass),
+            'com': [float(v) for v in inertia.lever],
+            'inertia': [float(tensor[0, 0]), float(tensor[0, 1]), float(tensor[0, 2]),
+                        float(tensor[1, 1]), float(tensor[1, 2]), float(tensor[2, 2])]}
+    return {'arm': arm.name,
+            'base_parameters': base,
+            'factors': {'gravity': factors.gravity.tolist(),
+                        'inertia': factors.inertia.tolist()},
+            'links': links}
+
+
+def write_identified(path: str | Path, parameters: Mapping, header: str = '') -> None:
+    """
+    Write ``identified.yaml`` atomically.
+
+    :param path: The file.
+    :param parameters: From :func:`identified_parameters` (plus any report keys).
+    :param header: Comment lines to put on top (without ``#``).
+    """
+    comment = ''.join(f'# {line}\n' for line in header.splitlines())
+    write_atomic(path, comment + yaml.safe_dump(_clean(parameters), sort_keys=False))
+
+
+def plot_sweep(path: str | Path, records: Sequence[Mapping], title: str,
+               paper: Optional[Mapping] = None) -> None:
+    """
+    Plot periods per record against the factor, with the paper's points beside ours.
+
+    :param path: PNG file to write.
+    :param records: Experiment records (``factor``, ``periods``, ``periods_crude``, ``fell``).
+    :param title: Plot title.
+    :param paper: The paper's table (``factor``, ``periods``; None = fell), if any.
+    """
+    import matplotlib
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+
+    figure, axes = plt.subplots(figsize=(6.4, 4.0))
+    standing = [r for r in records if not r['fell']]
+    axes.plot([r['factor'] for r in standing], [_zero(r['periods']) for r in standing], 'o-',
+              label='ours: duration / period')
+    axes.plot([r['factor'] for r in standing], [_zero(r['periods_crude']) for r in standing],
+              'x', label='ours: crossings / 2 (paper metric)')
+    fallen = [r['factor'] for r in records if r['fell']]
+    if fallen:
+        axes.plot(fallen, [0.0] * len(fallen), 'v', color='red', label='ours: fell')
+    if paper:
+        points = [(f, p) for f, p in zip(paper['factor'], paper['periods']) if p is not None]
+        axes.plot(*zip(*points), 's--', mfc='none', label='paper')
+    axes.set_xlabel('factor [-]')
+    axes.set_ylabel('periods in the record [-]')
+    axes.set_title(title)
+    axes.grid(True, alpha=0.3)
+    axes.legend(fontsize=8)
+    figure.tight_layout()
+    _save(figure, path)
+
+
+def plot_trace(path: str | Path, t: np.ndarray, q: np.ndarray, names: Iterable[str],
+               title: str) -> None:
+    """
+    Plot the joint trajectories of one experiment.
+
+    :param path: PNG file to write.
+    :param t: Times [s].
+    :param q: Positions, one column per joint [rad].
+    :param names: Joint names.
+    :param title: Plot title.
+    """
+    import matplotlib
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+
+    figure, axes = plt.subplots(figsize=(6.4, 3.6))
+    for column, name in zip(np.atleast_2d(np.asarray(q).T), names):
+        axes.plot(t, column, label=name)
+    axes.set_xlabel('t [s]')
+    axes.set_ylabel('q [rad]')
+    axes.set_title(title)
+    axes.grid(True, alpha=0.3)
+    axes.legend(fontsize=8)
+    figure.tight_layout()
+    _save(figure, path)
+
+
+def _zero(value):
+    return 0.0 if value is None else value
+
+
+def _save(figure, path) -> None:
+    import matplotlib.pyplot as plt
+    path = Path(path)
+    temporary = path.with_name(f'.{path.stem}.tmp{path.suffix}')
+    figure.savefig(temporary, dpi=100)
+    plt.close(figure)
+    os.replace(temporary, path)
