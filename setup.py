@@ -28,6 +28,7 @@ setup(
         'console_scripts': [
             'sim_node = sim_node.node:main',
             'controller = natosc_ros.controller:main',
+            'identifier = natosc_ros.identifier:main',
         ],
     },
 )

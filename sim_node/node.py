@@ -86,9 +86,14 @@ class SimulatorNode(Node):
         if self.step_mode == 'realtime':
             self.timer = self.create_timer(self.world.time_step, self._on_step_timer)
         else:
-            # The loop runs on commands; this timer only re-sends the state when none
-            # came for a while (a lost message, a controller that started late).
-            self.timer = self.create_timer(self._watchdog_period, self._on_watchdog_timer)
+            # The loop runs on commands. This timer re-sends the state when a controller
+            # (re)appears, whose first state was lost with the old one or sent before it
+            # subscribed, and when no command came for watchdog_period. Re-sending while a
+            # command is only late would start a second state-command pair, so the idle
+            # period is long: a stall that long is worth a warning anyway.
+            self._peers = (0, 0)
+            self.timer = self.create_timer(min(0.1, self._watchdog_period),
+                                           self._on_watchdog_timer)
         self.get_logger().info(
             f'arm {self.arm.name!r} ({self.arm.dof} joints {list(self.arm.joint_names)}) '
             f'from {self.arm.source}, time step {self.world.time_step} s, {self.step_mode}')
@@ -112,7 +117,7 @@ class SimulatorNode(Node):
             'Per joint viscous friction [N.m.s/rad]; unset: none'))
         self.declare_parameter('coulomb_friction', Parameter.Type.DOUBLE_ARRAY, describe(
             'Per joint Coulomb friction [N.m]; unset: none'))
-        self.declare_parameter('watchdog_period', 0.5, describe(
+        self.declare_parameter('watchdog_period', 2.0, describe(
             'lockstep: re-send the state after this long without a command [s]',
             low=0.01, high=10.0))
         self.declare_parameter('publish_clock', False, describe(
@@ -180,10 +185,18 @@ class SimulatorNode(Node):
         self._publish_state()
 
     def _on_watchdog_timer(self) -> None:
-        if time.monotonic() - self._last_command_wall >= self._watchdog_period:
+        peers = (self.joint_state_publisher.get_subscription_count(),
+                 self.count_publishers('/effort_controller/commands'))
+        idle = time.monotonic() - self._last_command_wall
+        if peers != self._peers or idle >= self._watchdog_period:
+            if peers == self._peers and peers[1] > 0:
+                self.get_logger().warning(f'no command for {idle:.2f} s: re-sending the state',
+                                          throttle_duration_sec=5.0)
+            self._peers = peers
             # Whatever was in flight is taken as lost: start one pair afresh.
             self._awaiting = 0
             self._reset_pending = False
+            self._last_command_wall = time.monotonic()
             self._publish_state()
 
     def _on_reset(self, request: Trigger.Request, response: Trigger.Response):

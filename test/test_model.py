@@ -7,6 +7,7 @@ from natosc_ros.core import find_config, load_arm, NatoscError
 from natosc_ros.core.model import (ArmModel, Factors, link_parameters, load_estimates,
                                    planar_base_parameters)
 import numpy as np
+import pinocchio as pin
 import pybullet
 import pybullet_data
 import pytest
@@ -52,10 +53,10 @@ def test_true_model_equals_pybullet_mass_matrix(tmp_path):
 
 
 def test_regressor_times_parameters_is_inverse_dynamics(tmp_path):
-    """Y(q, dq, ddq) theta equals the inverse dynamics, with any factors applied."""
+    """Y(q, dq, ddq) theta equals the inverse dynamics, with any gravity factors applied."""
     rng = np.random.default_rng(4)
     for arm in arms(tmp_path):
-        factors = Factors(rng.uniform(0.9, 1.1, arm.dof), rng.uniform(0.9, 1.1, arm.dof))
+        factors = Factors(rng.uniform(0.9, 1.1, arm.dof), np.ones(arm.dof))
         model = ArmModel(arm, factors=factors)
         q, dq, ddq = rng.uniform(-1.0, 1.0, size=(3, arm.dof))
         np.testing.assert_allclose(model.regressor(q, dq, ddq) @ model.theta,
@@ -121,20 +122,35 @@ def test_inertia_factor_scales_the_one_link_inertia():
     assert model.mass_matrix(np.zeros(1))[0, 0] == pytest.approx(1.1 * M * L * L / 3.0)
 
 
-def test_inertia_factors_scale_the_second_moments_not_the_gravity():
-    """Inertia factors change A~ by (f - 1) ZZR_k and leave g~ untouched."""
+def test_common_inertia_factor_scales_inertial_forces_not_gravity(tmp_path):
+    """A common inertia factor f gives A~ = f A and c~ = f c, with g~ unchanged."""
+    rng = np.random.default_rng(5)
+    for arm in arms(tmp_path):
+        plain = ArmModel(arm)
+        scaled = ArmModel(arm, factors=Factors(np.ones(arm.dof), np.full(arm.dof, 1.1)))
+        q, dq = rng.uniform(-1.0, 1.0, size=(2, arm.dof))
+        np.testing.assert_allclose(scaled.mass_matrix(q), 1.1 * plain.mass_matrix(q),
+                                   rtol=1e-9, atol=1e-12)
+        np.testing.assert_allclose(scaled.coriolis(q, dq), 1.1 * plain.coriolis(q, dq),
+                                   rtol=1e-9, atol=1e-12)
+        np.testing.assert_allclose(scaled.gravity(q), plain.gravity(q), atol=1e-12)
+
+
+def test_inertia_factor_scales_one_links_share_of_the_mass_matrix():
+    """Inertia factors f_k give A~ = sum_k f_k A_k, A_k from link k's parameters alone."""
     arm = load_arm(find_config('arm_3dof'))
     f = np.array([1.1, 0.9, 1.05])
-    plain, scaled = ArmModel(arm), ArmModel(arm, factors=Factors(np.ones(3), f))
-    base = planar_base_parameters(arm)
+    scaled = ArmModel(arm, factors=Factors(np.ones(3), f))
     q = np.array([0.3, -0.2, 0.4])
-    np.testing.assert_allclose(scaled.gravity(q), plain.gravity(q), atol=1e-14)
-    # Column k of A~ - A at q: ZZR_k enters A_ij for all i, j <= k.
-    delta = scaled.mass_matrix(q) - plain.mass_matrix(q)
     expected = np.zeros((3, 3))
     for k in range(3):
-        expected[:k + 1, :k + 1] += (f[k] - 1.0) * base[f'ZZR_{k + 1}']
-    np.testing.assert_allclose(delta, expected, atol=1e-14)
+        alone = ArmModel(arm).model
+        for j in range(1, alone.njoints):
+            if j != k + 1:
+                alone.inertias[j] = pin.Inertia.Zero()
+        matrix = pin.crba(alone, alone.createData(), q)
+        expected += f[k] * (np.triu(matrix) + np.triu(matrix, 1).T)
+    np.testing.assert_allclose(scaled.mass_matrix(q), expected, rtol=1e-12, atol=1e-14)
 
 
 def test_planar_base_parameters_of_the_paper_bars():

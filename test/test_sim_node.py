@@ -124,7 +124,8 @@ def test_bad_command_is_rejected_and_the_sim_goes_on(ros, bad):
 
 def test_reset_during_a_running_loop_keeps_one_command_per_state(ros):
     """A reset while a command is in flight drops it: every step then uses the latest state."""
-    sim, arm = start_sim(ros, initial_positions=[math.pi])
+    # A watchdog shorter than an in-process stall would itself start a second pair.
+    sim, arm = start_sim(ros, initial_positions=[math.pi], watchdog_period=1.0)
 
     def echo(state):
         # A command that names the state it answers: 1e-4 N.m per second of its stamp.

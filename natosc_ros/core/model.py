@@ -16,8 +16,10 @@ The paper's factors (eq. 23-25) act on the lumped moments of each link ``k``: it
 where ``t_k`` is the position of the next joint in link k's frame and ``M_k`` the mass of all
 links beyond it. For the planar bars these are exactly the base parameters
 ``MZR_k = m_k c_k + L_k sum_{i>k} m_i`` and ``ZZR_k = I_k,joint + L_k^2 sum_{i>k} m_i``
-(DESIGN.md section 4). A gravity factor ``fm_k`` scales ``h_k``, an inertia factor scales
-``K_k``; the link masses stay as they are.
+(DESIGN.md section 4). A gravity factor ``fm_k`` scales ``h_k`` (the link masses stay as
+they are). An inertia factor ``fi_k`` scales link k's share of the inertial forces
+``A(q) u + c(q, dq)`` in the controller (:meth:`ArmModel.inverse_dynamics`); written out as
+parameters (:func:`apply_factors`) it scales ``K_k``.
 """
 
 from dataclasses import dataclass
@@ -221,19 +223,34 @@ class ArmModel:
             self.factors = factors
         elif not hasattr(self, 'factors'):
             self.factors = Factors.ones(self.dof)
-        self.theta = apply_factors(self.model, self.estimate, self.factors)
+        # Gravity factors change the parameters; inertia factors scale each link's inertial
+        # forces in inverse_dynamics (see there), so that a common factor f gives exactly
+        # A~ = f A, as the paper's eq. 24 (its fm3 multiplies every m2 term, coupling too).
+        ones = np.ones(self.dof)
+        self.theta = apply_factors(self.model, self.estimate, Factors(self.factors.gravity,
+                                                                      ones))
         set_link_parameters(self.model, self.theta)
+        self._scaled = not np.array_equal(self.factors.inertia, ones)
+        self._link_scale = np.repeat(self.factors.inertia, 10)
 
     def inverse_dynamics(self, q: np.ndarray, dq: np.ndarray, u: np.ndarray) -> np.ndarray:
         """
         Compute ``tau = A~(q) u + c~(q, dq) + g~(q)`` (paper eq. 9, 14, 20).
+
+        With inertia factors ``fi_k``, link k's share of the inertial forces is scaled:
+        ``tau = g~(q) + sum_k fi_k (Y_k(q, dq, u) - Y_k(q, 0, 0)) theta_k``.
 
         :param q: Joint positions [rad].
         :param dq: Joint velocities [rad/s].
         :param u: Commanded joint accelerations [rad/s^2].
         :return: Joint torques [N.m].
         """
-        return pin.rnea(self.model, self.data, q, dq, u).copy()
+        if not self._scaled:
+            return pin.rnea(self.model, self.data, q, dq, u).copy()
+        zeros = np.zeros(self.dof)
+        inertial = (pin.computeJointTorqueRegressor(self.model, self.data, q, dq, u)
+                    - pin.computeJointTorqueRegressor(self.model, self.data, q, zeros, zeros))
+        return inertial @ (self._link_scale * self.theta) + self.gravity(q)
 
     def gravity(self, q: np.ndarray) -> np.ndarray:
         """
@@ -251,8 +268,9 @@ class ArmModel:
         :param q: Joint positions [rad].
         :return: Symmetric positive definite matrix [kg.m^2].
         """
-        matrix = pin.crba(self.model, self.data, q)
-        return np.triu(matrix) + np.triu(matrix, 1).T
+        zeros = np.zeros(self.dof)
+        return np.column_stack([self.inverse_dynamics(q, zeros, e) - self.gravity(q)
+                                for e in np.eye(self.dof)])
 
     def coriolis(self, q: np.ndarray, dq: np.ndarray) -> np.ndarray:
         """
@@ -262,7 +280,7 @@ class ArmModel:
         :param dq: Joint velocities [rad/s].
         :return: ``c~`` [N.m].
         """
-        return (pin.nonLinearEffects(self.model, self.data, q, dq) - self.gravity(q)).copy()
+        return self.inverse_dynamics(q, dq, np.zeros(self.dof)) - self.gravity(q)
 
     def regressor(self, q: np.ndarray, dq: np.ndarray, ddq: np.ndarray) -> np.ndarray:
         """

@@ -20,6 +20,7 @@ import math
 from typing import Optional
 
 import numpy as np
+from scipy.optimize import least_squares
 
 
 @dataclass(frozen=True)
@@ -107,8 +108,6 @@ def fit_damped_sinusoid(t: np.ndarray, x: np.ndarray, omega0: float):
     :return: (omega [rad/s], omega_std [rad/s], zeta, a [rad], c [rad]), or None if the fit
         does not converge.
     """
-    from scipy.optimize import least_squares
-
     t = np.asarray(t, dtype=float) - t[0]
     x = np.asarray(x, dtype=float)
     c0 = 0.5 * (x.max() + x.min())
@@ -160,8 +159,9 @@ def analyse(t: np.ndarray, x: np.ndarray, center: float = 0.0, fall_limit: float
     nan = math.nan
     if fell is None:
         fell = bool(np.any(np.abs(x - center) > fall_limit))
-    common = dict(duration=duration, periods_crude=nan, periods=nan, period=nan, omega=nan,
-                  omega_std=nan, damping=nan, amplitude=nan, center=nan)
+    common = {'duration': duration, 'periods_crude': nan, 'periods': nan, 'period': nan,
+              'omega': nan, 'omega_std': nan, 'damping': nan, 'amplitude': nan,
+              'center': nan}
     if t.size < 10:
         return Oscillation(fell=fell, still=False, enough=False, crossings=0,
                            reason=f'only {t.size} samples', **common)

@@ -14,6 +14,7 @@ from pathlib import Path
 import tempfile
 from typing import Iterable, List, Mapping, Optional, Sequence
 
+from matplotlib.figure import Figure
 import numpy as np
 import yaml
 
@@ -171,11 +172,9 @@ def plot_sweep(path: str | Path, records: Sequence[Mapping], title: str,
     :param title: Plot title.
     :param paper: The paper's table (``factor``, ``periods``; None = fell), if any.
     """
-    import matplotlib
-    matplotlib.use('Agg')
-    import matplotlib.pyplot as plt
-
-    figure, axes = plt.subplots(figsize=(6.4, 4.0))
+    # Figure without pyplot: no GUI backend, no global state, safe in a node.
+    figure = Figure(figsize=(6.4, 4.0))
+    axes = figure.subplots()
     standing = [r for r in records if not r['fell']]
     axes.plot([r['factor'] for r in standing], [_zero(r['periods']) for r in standing], 'o-',
               label='ours: duration / period')
@@ -207,11 +206,8 @@ def plot_trace(path: str | Path, t: np.ndarray, q: np.ndarray, names: Iterable[s
     :param names: Joint names.
     :param title: Plot title.
     """
-    import matplotlib
-    matplotlib.use('Agg')
-    import matplotlib.pyplot as plt
-
-    figure, axes = plt.subplots(figsize=(6.4, 3.6))
+    figure = Figure(figsize=(6.4, 3.6))
+    axes = figure.subplots()
     for column, name in zip(np.atleast_2d(np.asarray(q).T), names):
         axes.plot(t, column, label=name)
     axes.set_xlabel('t [s]')
@@ -227,10 +223,8 @@ def _zero(value):
     return 0.0 if value is None else value
 
 
-def _save(figure, path) -> None:
-    import matplotlib.pyplot as plt
+def _save(figure: Figure, path) -> None:
     path = Path(path)
     temporary = path.with_name(f'.{path.stem}.tmp{path.suffix}')
     figure.savefig(temporary, dpi=100)
-    plt.close(figure)
     os.replace(temporary, path)

@@ -29,8 +29,10 @@ class Trial:
 @dataclass
 class PaperGravitySearch:
     """
-    Gravity stage: step the gravity factors down from a large value; the best is the smallest
-    omega before the first fall, refined with a finer step below the last coarse success.
+    Search the gravity factor as the paper's gravity stage does.
+
+    Step the factors down from a large value; the best is the smallest omega before the
+    first fall, refined with a finer step below the last coarse success.
 
     :ivar start: First factor, large (over-compensated) [-].
     :ivar coarse: Coarse step [-].
@@ -110,8 +112,10 @@ def _faster(trial: Trial, before: Trial) -> bool:
 @dataclass
 class PaperInertiaSearch:
     """
-    Inertia stage: step the inertia factors down until ``omega^2 / kp`` crosses 1, then
-    interpolate linearly between the two trials that bracket it.
+    Search the inertia factor as the paper's inertia stage does.
+
+    Step the factors down until ``omega^2 / kp`` crosses 1, then interpolate linearly
+    between the two trials that bracket it.
 
     :ivar kp: Proportional gain of the experiments [1/s^2].
     :ivar start: First factor [-].

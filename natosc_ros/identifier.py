@@ -1,0 +1,467 @@
+"""
+The identifier node: runs the paper's experiments through the controller, measures, decides.
+
+Each experiment places the arm at the initial displacement with the controller's ``hold``
+mode (as on a real arm; on the simulator ``/sim/reset`` then puts it there exactly, at rest),
+switches the controller to the experiment's mode and factors, records the joint states for a
+number of updates, and measures the oscillation. Services start a stage; a stage never
+blocks the executor: every wait is an ``await`` in a coroutine callback.
+"""
+
+import math
+import time
+from typing import List, Optional
+
+from natosc_ros.core.oscillation import analyse
+import numpy as np
+from rcl_interfaces.srv import SetParameters, SetParametersAtomically
+from rclpy.callback_groups import ReentrantCallbackGroup
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.task import Future
+from sensor_msgs.msg import JointState
+from std_msgs.msg import String
+from std_srvs.srv import Trigger
+
+from .conversions import joint_index, joint_state_arrays
+from .core import default_initial_positions, find_config, load_arm, NatoscError
+from .core.model import Factors
+from .core.results import (append_jsonl, identified_parameters, new_run_directory,
+                           plot_sweep, plot_trace, to_json, write_identified)
+from .core.strategy import PaperGravitySearch, PaperInertiaSearch, Trial
+from .node_tools import describe, run_node
+
+STAGES = ('gravity', 'inertia')
+
+
+class StageError(NatoscError):
+    """A stage cannot go on (a refused parameter, a dead arm, an abort)."""
+
+
+class Aborted(StageError):
+    """The user called ~/abort."""
+
+
+class IdentifierNode(Node):
+    """Orchestrates the identification experiments over ROS 2."""
+
+    def __init__(self, **kwargs):
+        """
+        Declare the parameters and offer the services.
+
+        :param kwargs: Forwarded to :class:`rclpy.node.Node`.
+        :raises NatoscError: If the arm or a parameter is invalid.
+        """
+        super().__init__('identifier', **kwargs)
+        try:
+            self._setup()
+        except Exception:
+            self.destroy_node()
+            raise
+
+    def _setup(self) -> None:
+        self._declare()
+        p = self.get_parameter
+        self.arm = load_arm(find_config(p('arm').value))
+        n = self.arm.dof
+        self.displacement = self._vector('displacement', default_initial_positions(n))
+        self.center = self._vector('center', np.zeros(n))
+        self.gravity_factors = self._vector('gravity_factors', np.ones(n))
+        self.inertia_factors = np.ones(n)
+        self.stage: Optional[str] = None
+        self.experiments_done = 0
+        self._abort = False
+        self._index = None
+        self._index_names = None
+        self._count = 0
+        self._last_state_wall = time.monotonic()
+        self._waiters: List[tuple] = []
+        self._deadlines: List[tuple] = []
+        self._recording: Optional[list] = None
+        self._fell = False
+        self._last_trace = None
+
+        group = ReentrantCallbackGroup()
+        controller = p('controller').value
+        sim = p('sim_node').value
+        self.controller_client = self.create_client(
+            SetParametersAtomically, f'/{controller}/set_parameters_atomically',
+            callback_group=group)
+        self.sim_parameters_client = (self.create_client(
+            SetParameters, f'/{sim}/set_parameters', callback_group=group) if sim else None)
+        self.reset_client = (self.create_client(Trigger, f'/{sim}/reset', callback_group=group)
+                             if sim else None)
+        self.experiment_publisher = self.create_publisher(String, '~/experiments', 100)
+        self.state_subscription = self.create_subscription(
+            JointState, '/joint_states', self._on_joint_state, 100, callback_group=group)
+        self.stage_services = [
+            self.create_service(Trigger, '~/identify_gravity', self._on_identify_gravity,
+                                callback_group=group),
+            self.create_service(Trigger, '~/identify_inertia', self._on_identify_inertia,
+                                callback_group=group),
+            self.create_service(Trigger, '~/identify', self._on_identify, callback_group=group),
+            self.create_service(Trigger, '~/sweep', self._on_sweep, callback_group=group),
+            self.create_service(Trigger, '~/abort', self._on_abort, callback_group=group),
+        ]
+        self.timer = self.create_timer(0.5, self._on_watchdog_timer, callback_group=group)
+        self.get_logger().info(f'arm {self.arm.name!r}, controller /{controller}, '
+                               f'placement: hold{" + /" + sim + "/reset" if sim else ""}')
+
+    def _declare(self) -> None:
+        d = self.declare_parameter
+        d('arm', 'arm_2dof.yaml', describe("Arm description (as the controller's)"))
+        d('strategy', 'paper', describe('paper: the search of section III-C'))
+        d('controller', 'controller', describe('Name of the controller node'))
+        d('sim_node', 'sim', describe(
+            'Name of the simulator node (its ~/reset places the arm exactly); empty on a '
+            "real arm: the controller's hold places it"))
+        d('displacement', Parameter.Type.DOUBLE_ARRAY, describe(
+            'Initial displacement [rad]; unset: +-15 deg alternating'))
+        d('center', Parameter.Type.DOUBLE_ARRAY, describe(
+            'Oscillation centre, the gravity-neutral pose [rad]; unset: zeros (upright)'))
+        d('gravity_factors', Parameter.Type.DOUBLE_ARRAY, describe(
+            'Gravity factors the inertia stage uses until the gravity stage has run; unset: 1'))
+        d('settle_updates', 300, describe('Updates the hold gets to place the arm', False))
+        d('gravity_updates', 5000, describe('Updates recorded per gravity experiment', False))
+        d('inertia_updates', 20000, describe('Updates recorded per inertia experiment', False))
+        d('kp', 1.25, describe('Gain of the inertia stage [1/s^2]', False, 1e-3, 1e4))
+        d('gravity_start', 1.10, describe('First gravity factor [-]', False, 0.5, 2.0))
+        d('gravity_coarse_step', 0.01, describe('Coarse gravity step [-]', False, 1e-5, 0.5))
+        d('gravity_fine_step', 0.001, describe('Fine gravity step [-]', False, 1e-6, 0.5))
+        d('inertia_start', 1.10, describe('First inertia factor [-]', False, 0.5, 2.0))
+        d('inertia_step', 0.01, describe('Inertia step [-]', False, 1e-5, 0.5))
+        d('fall_limit', 0.5, describe('Excursion from the centre that is a fall [rad]', False,
+                                      1e-3, 10.0))
+        d('still_tolerance', 1e-5, describe(
+            'Motion below this is standing still [rad]', False, 0.0, 1.0))
+        d('sweep_stage', 'gravity', describe('Stage of ~/sweep: gravity or inertia', False))
+        d('sweep_factors', Parameter.Type.DOUBLE_ARRAY, describe(
+            'Common factors ~/sweep runs, in order', False))
+        d('results_dir', 'results', describe('Folder of the result folders', False))
+        d('state_timeout', 5.0, describe(
+            'A stage fails when no joint state came for this long [s]', False, 0.1, 600.0))
+        d('plots', True, describe('Write PNG plots at the end of a stage', False))
+
+    def _array(self, name: str) -> list:
+        # Arrays are declared typed without a default (an empty list would type as bytes).
+        return list(self.get_parameter_or(name, Parameter(name, value=None)).value or [])
+
+    def _vector(self, name: str, default: np.ndarray) -> np.ndarray:
+        value = self._array(name)
+        if not value:
+            return np.array(default, dtype=float)
+        array = np.array(value, dtype=float)
+        if array.shape != (self.arm.dof,) or not np.all(np.isfinite(array)):
+            raise NatoscError(f'{name} must be {self.arm.dof} finite values, got {list(value)}')
+        return array
+
+    # --- joint states, waiting ------------------------------------------------------------
+
+    def _on_joint_state(self, msg: JointState) -> None:
+        try:
+            if self._index_names != msg.name:
+                self._index = joint_index(msg.name, self.arm.joint_names)
+                self._index_names = list(msg.name)
+            stamp, q, _, _ = joint_state_arrays(msg, self._index)
+        except NatoscError as err:
+            self.get_logger().error(f'ignoring joint state: {err}', throttle_duration_sec=1.0)
+            return
+        self._count += 1
+        self._last_state_wall = time.monotonic()
+        if self._recording is not None:
+            self._recording.append((stamp, q))
+            limit = self.get_parameter('fall_limit').value
+            if np.any(np.abs(q - self.center) > limit):
+                self._fell = True
+                self._resolve_waiters(None)
+                return
+        self._resolve_waiters(None, due_only=True)
+
+    def _resolve_waiters(self, error, due_only: bool = False) -> None:
+        keep = []
+        for target, future in self._waiters:
+            if due_only and self._count < target:
+                keep.append((target, future))
+            elif not future.done():
+                future.set_result(error)
+        self._waiters = keep
+
+    async def _wait_states(self, updates: int) -> None:
+        future = Future()
+        self._waiters.append((self._count + updates, future))
+        error = await future
+        if self._abort:
+            raise Aborted('aborted')
+        if error:
+            raise StageError(error)
+
+    async def _call(self, client, request, what: str, timeout: float = 10.0):
+        """Call a service without blocking; fail the stage if it does not answer in time."""
+        if not client.service_is_ready():
+            raise StageError(f'{what} ({client.srv_name}) is not there')
+        future = client.call_async(request)
+        self._deadlines.append((time.monotonic() + timeout, future))
+        response = await future
+        if future.cancelled() or response is None:
+            raise StageError(f'{what} ({client.srv_name}) did not answer in {timeout} s')
+        return response
+
+    def _on_watchdog_timer(self) -> None:
+        now = time.monotonic()
+        for deadline, future in self._deadlines:
+            if now > deadline and not future.done():
+                future.cancel()
+        self._deadlines = [(d, f) for d, f in self._deadlines if not f.done()]
+        timeout = self.get_parameter('state_timeout').value
+        if self._waiters and time.monotonic() - self._last_state_wall > timeout:
+            self._resolve_waiters(f'no joint states for {timeout} s: is the arm (sim_node) '
+                                  'and the controller running?')
+
+    # --- talking to the controller and the simulator --------------------------------------
+
+    async def _set_controller(self, **values) -> None:
+        request = SetParametersAtomically.Request(parameters=[
+            _parameter(name, value).to_parameter_msg() for name, value in values.items()])
+        response = await self._call(self.controller_client, request, 'the controller')
+        if not response.result.successful:
+            raise StageError(f'the controller refused {sorted(values)}: '
+                             f'{response.result.reason}')
+
+    async def _place(self, gravity, inertia, kp) -> None:
+        # Hold the arm at the displacement with this experiment's model; the hold's steady
+        # error (the model error over the hold gain) is what the reset then removes.
+        await self._set_controller(mode='hold', q0=self.displacement, gravity_factors=gravity,
+                                   inertia_factors=inertia, kp=kp, free_joints=[],
+                                   fall_limit=self.get_parameter('fall_limit').value)
+        await self._wait_states(self.get_parameter('settle_updates').value)
+        if self.reset_client is not None and self.reset_client.service_is_ready():
+            response = await self._call(self.reset_client, Trigger.Request(), 'the reset')
+            if not response.success:
+                raise StageError(f'{self.reset_client.srv_name} failed: {response.message}')
+            await self._wait_states(2)
+
+    async def _experiment(self, stage: str, factor: float, updates: int, label: str) -> dict:
+        """Run one experiment with a common factor; log it; return its record."""
+        n = self.arm.dof
+        kp = self.get_parameter('kp').value
+        if stage == 'gravity':
+            gravity, inertia, mode = np.full(n, factor), self.inertia_factors, 'gravity'
+        else:
+            gravity, inertia, mode = self.gravity_factors, np.full(n, factor), 'proportional'
+        wall = time.monotonic()
+        await self._place(gravity, inertia, kp)
+        self._recording, self._fell = [], False
+        try:
+            await self._set_controller(mode=mode, q0=self.center)
+            await self._wait_states(updates)
+        finally:
+            trace, self._recording = self._recording, None
+        if len(trace) < 10:
+            raise StageError(f'only {len(trace)} joint states recorded')
+        t = np.array([s for s, _ in trace])
+        q = np.array([q for _, q in trace])
+        self._last_trace = (t, q, label)
+        tolerance = self.get_parameter('still_tolerance').value
+        joints = [analyse(t, q[:, j], self.center[j], self.get_parameter('fall_limit').value,
+                          tolerance, fell=self._fell) for j in range(n)]
+        first = joints[0]
+        record = {
+            'experiment': self.experiments_done + 1, 'stage': stage, 'label': label,
+            'mode': mode, 'factor': factor, 'gravity_factors': gravity,
+            'inertia_factors': inertia, 'kp': kp if mode == 'proportional' else None,
+            'updates': len(trace), 'updates_asked': updates, 'fell': self._fell,
+            'omega': first.omega, 'omega_std': first.omega_std, 'damping': first.damping,
+            'period': first.period, 'periods': first.periods,
+            'periods_crude': first.periods_crude, 'still': first.still,
+            'reason': first.reason, 'simulated_seconds': float(t[-1] - t[0]),
+            'wall_seconds': time.monotonic() - wall,
+            'joints': {name: o.to_dict() for name, o in zip(self.arm.joint_names, joints)}}
+        self.experiments_done += 1
+        append_jsonl(self._run_dir / 'experiments.jsonl', record)
+        self.experiment_publisher.publish(String(data=to_json(record)))
+        omega = 'fell' if self._fell else (
+            'still' if first.still else f'omega {first.omega:.4f} rad/s, '
+            f'{first.periods:.2f} periods ({first.periods_crude:.1f} counted)'
+            if first.enough else first.reason)
+        self.get_logger().info(f'{stage} experiment {self.experiments_done} ({label}): '
+                               f'factor {factor:.4f}: {omega}')
+        return record
+
+    # --- stages ---------------------------------------------------------------------------
+
+    async def _gravity_stage(self) -> str:
+        p = self.get_parameter
+        search = PaperGravitySearch(start=p('gravity_start').value,
+                                    coarse=p('gravity_coarse_step').value,
+                                    fine=p('gravity_fine_step').value)
+        records = []
+        while (factor := search.propose()) is not None:
+            record = await self._experiment('gravity', factor, p('gravity_updates').value,
+                                            f'gravity {len(records) + 1}')
+            records.append(record)
+            search.tell(Trial(factor, record['fell'], _finite(record['omega'])))
+        best, fell_at = search.result()
+        self._plots('gravity', records)
+        if best is None:
+            raise StageError(f'the arm fell at every factor down from {search.start}')
+        self.gravity_factors = np.full(self.arm.dof, best)
+        bracket = f'fell at {fell_at:.4f}' if fell_at is not None else 'no fall seen'
+        return f'gravity factor {best:.4f} ({bracket}; {len(records)} experiments)'
+
+    async def _inertia_stage(self) -> str:
+        p = self.get_parameter
+        search = PaperInertiaSearch(kp=p('kp').value, start=p('inertia_start').value,
+                                    step=p('inertia_step').value)
+        records = []
+        while (factor := search.propose()) is not None:
+            record = await self._experiment('inertia', factor, p('inertia_updates').value,
+                                            f'inertia {len(records) + 1}')
+            records.append(record)
+            search.tell(Trial(factor, record['fell'], _finite(record['omega'])))
+        best = search.result()
+        self._plots('inertia', records)
+        if best is None:
+            raise StageError('omega^2 = kp was not bracketed (see experiments.jsonl)')
+        self.inertia_factors = np.full(self.arm.dof, best)
+        return f'inertia factor {best:.4f} ({len(records)} experiments)'
+
+    async def _run(self, name: str, stages, response: Trigger.Response) -> Trigger.Response:
+        if self.stage is not None:
+            response.success = False
+            response.message = (f'busy: {self.stage} is running ({self.experiments_done} '
+                                'experiments done); call ~/abort to stop it')
+            return response
+        self.stage, self._abort, self.experiments_done = name, False, 0
+        summary = []
+        try:
+            self._run_dir = new_run_directory(self.get_parameter('results_dir').value, name)
+            if self.sim_parameters_client is not None and \
+                    self.sim_parameters_client.service_is_ready():
+                request = SetParameters.Request(parameters=[Parameter(
+                    'initial_positions', value=self.displacement.tolist()).to_parameter_msg()])
+                await self._call(self.sim_parameters_client, request, 'the simulator')
+            for stage in stages:
+                summary.append(await stage())
+            self._write_identified(summary)
+            await self._set_controller(mode='hold', q0=self.center,
+                                       gravity_factors=self.gravity_factors,
+                                       inertia_factors=self.inertia_factors)
+            response.success = True
+            response.message = f'{"; ".join(summary)}; results in {self._run_dir}'
+        except (StageError, NatoscError) as err:
+            kept = f'{self.experiments_done} experiments kept in {self._run_dir}'
+            if isinstance(err, Aborted):
+                self.get_logger().warning(f'{name} aborted: {kept}')
+                response.message = f'aborted after {self.experiments_done} experiments; {kept}'
+            else:
+                self.get_logger().error(f'{name} failed: {err}')
+                response.message = f'failed: {err}; {kept}'
+            response.success = False
+            await self._hold_where_it_is()
+        finally:
+            self.stage = None
+        return response
+
+    async def _hold_where_it_is(self) -> None:
+        self._abort = False
+        try:
+            await self._set_controller(mode='hold', q0=self._last_position())
+        except (StageError, NatoscError) as err:
+            self.get_logger().error(f'could not hold the arm: {err}')
+
+    def _last_position(self) -> np.ndarray:
+        if self._last_trace is not None and len(self._last_trace[1]):
+            return self._last_trace[1][-1]
+        return self.center
+
+    def _write_identified(self, summary: List[str]) -> None:
+        parameters = identified_parameters(
+            self.arm, Factors(self.gravity_factors, self.inertia_factors))
+        write_identified(self._run_dir / 'identified.yaml', parameters, header=(
+            f'natosc_ros identifier, arm {self.arm.name}, strategy paper\n'
+            + '\n'.join(summary) + '\nController: -p estimates_file:=<this file>'))
+
+    def _plots(self, stage: str, records: List[dict]) -> None:
+        if not self.get_parameter('plots').value or not records:
+            return
+        try:
+            plot_sweep(self._run_dir / f'{stage}_periods.png', records,
+                       f'{self.arm.name}: {stage} stage')
+            if self._last_trace is not None:
+                t, q, label = self._last_trace
+                plot_trace(self._run_dir / f'{stage}_last_trace.png', t, q,
+                           self.arm.joint_names, f'{self.arm.name}: {label}')
+        except (OSError, ValueError) as err:
+            self.get_logger().warning(f'no plots: {err}')
+
+    async def _sweep_stage(self) -> str:
+        p = self.get_parameter
+        stage = p('sweep_stage').value
+        factors = self._array('sweep_factors')
+        updates = p(f'{stage}_updates').value
+        records = []
+        for k, factor in enumerate(factors):
+            records.append(await self._experiment(stage, float(factor), updates,
+                                                  f'sweep {k + 1} of {len(factors)}'))
+        self._plots(f'sweep_{stage}', records)
+        return f'sweep of {len(records)} {stage} factors'
+
+    # --- services -------------------------------------------------------------------------
+
+    async def _on_identify_gravity(self, request, response):
+        return await self._run('identify_gravity', [self._gravity_stage], response)
+
+    async def _on_identify_inertia(self, request, response):
+        return await self._run('identify_inertia', [self._inertia_stage], response)
+
+    async def _on_identify(self, request, response):
+        return await self._run('identify', [self._gravity_stage, self._inertia_stage],
+                               response)
+
+    async def _on_sweep(self, request, response):
+        p = self.get_parameter
+        factors = self._array('sweep_factors')
+        problem = None
+        if p('sweep_stage').value not in STAGES:
+            problem = f'sweep_stage must be one of {STAGES}, got {p("sweep_stage").value!r}'
+        elif not factors:
+            problem = 'sweep_factors is empty: set it to the factors to run'
+        elif not all(math.isfinite(f) and 0.0 < f < 10.0 for f in factors):
+            problem = f'sweep_factors must be finite and in (0, 10), got {factors}'
+        if problem:
+            response.success, response.message = False, problem
+            return response
+        return await self._run('sweep', [self._sweep_stage], response)
+
+    def _on_abort(self, request, response):
+        if self.stage is None:
+            response.success, response.message = False, 'nothing is running'
+            return response
+        self._abort = True
+        self._resolve_waiters(None)
+        response.success = True
+        response.message = f'aborting {self.stage} after {self.experiments_done} experiments'
+        return response
+
+
+def _parameter(name: str, value) -> Parameter:
+    if isinstance(value, np.ndarray):
+        value = [float(v) for v in value]
+    if isinstance(value, list) and not value:
+        # The only empty list the controller takes is free_joints (strings).
+        return Parameter(name, Parameter.Type.STRING_ARRAY, [])
+    return Parameter(name, value=value)
+
+
+def _finite(value) -> float:
+    return math.nan if value is None else float(value)
+
+
+def main(args=None) -> int:
+    """
+    Run the identifier until interrupted.
+
+    :param args: Command line arguments for rclpy.
+    :return: Process exit code: 0, or 1 if the arm or a parameter is invalid.
+    """
+    return run_node(IdentifierNode, 'identifier', args)
