@@ -19,7 +19,7 @@ import numpy as np
 import yaml
 
 from .arm import ArmDescription
-from .model import ArmModel, Factors, lumped_moments
+from .model import apply_factors, ArmModel, Factors, lumped_moments, set_link_parameters
 
 
 def new_run_directory(results_dir: str | Path, stage: str) -> Path:
@@ -127,8 +127,11 @@ def identified_parameters(arm: ArmDescription, factors: Factors) -> dict:
         [kg.m^2], joints numbered from the base), ``factors`` and ``links`` (per joint:
         mass [kg], com [m], inertia about the com [kg.m^2]: ``estimates_file`` format).
     """
-    model = ArmModel(arm, factors=factors)
-    first, second = lumped_moments(model.model, model.theta)
+    model = ArmModel(arm)
+    # As parameters, an inertia factor scales the link's lumped second moment K_k.
+    theta = apply_factors(model.model, model.prior, factors)
+    set_link_parameters(model.model, theta)
+    first, second = lumped_moments(model.model, theta)
     base = {}
     for k in range(arm.dof):
         base[f'MZR_{k + 1}'] = float(first[k][2])

@@ -1,0 +1,140 @@
+"""The identifier end to end: real sim_node, controller and identifier, through services."""
+
+import json
+
+from natosc_ros.controller import ControllerNode
+from natosc_ros.core import find_config, load_arm
+from natosc_ros.core.model import planar_base_parameters
+from natosc_ros.core.results import read_jsonl
+from natosc_ros.identifier import IdentifierNode
+import pytest
+from rclpy.parameter import Parameter
+from sim_node.node import SimulatorNode
+from std_msgs.msg import String
+from std_srvs.srv import Trigger
+import yaml
+
+# Short records keep the suite fast: 2,000 updates hold two to four periods down to
+# fm = 1.01, and the interpolated period needs no more.
+QUICK = {'gravity_updates': 2000, 'gravity_start': 1.02, 'inertia_updates': 2000,
+         'inertia_start': 1.10, 'inertia_step': 0.05, 'settle_updates': 200}
+
+
+def true_base_parameters(arm_name):
+    """Base parameters from the arm file's own bar values (m c + L m_beyond, ...)."""
+    links = yaml.safe_load(find_config(arm_name).read_text())['links']
+    result = {}
+    for k, link in enumerate(links):
+        beyond = sum(other['mass'] for other in links[k + 1:])
+        length, mass = link['length'], link['mass']
+        result[f'MZR_{k + 1}'] = mass * link['com'][0] + length * beyond
+        result[f'ZZR_{k + 1}'] = mass * length ** 2 / 3.0 + length ** 2 * beyond
+    return result
+
+
+class Rig:
+    """The three nodes in this test's executor, and a client of the identifier."""
+
+    def __init__(self, ros, tmp_path, arm, **identifier):
+        self.ros = ros
+        overrides = [Parameter('arm', value=arm)]
+        ros.add(SimulatorNode(context=ros.context, parameter_overrides=overrides))
+        self.controller = ros.add(ControllerNode(context=ros.context, parameter_overrides=[
+            *overrides, Parameter('mode', value='hold')]))
+        values = dict(QUICK, results_dir=str(tmp_path), **identifier)
+        self.identifier = ros.add(IdentifierNode(context=ros.context, parameter_overrides=[
+            *overrides, *[Parameter(k, value=v) for k, v in values.items()]]))
+        self.client = ros.node('client')
+        self.messages = []
+        self.client.create_subscription(
+            String, '/identifier/experiments', lambda m: self.messages.append(json.loads(m.data)),
+            100)
+        self.clients = {}
+
+    def call_async(self, service):
+        if service not in self.clients:
+            self.clients[service] = self.client.create_client(Trigger, f'/identifier/{service}')
+        client = self.clients[service]
+        assert client.wait_for_service(timeout_sec=10.0)
+        return client.call_async(Trigger.Request())
+
+    def call(self, service, timeout=600.0):
+        future = self.call_async(service)
+        assert self.ros.spin_until(future.done, timeout), f'{service} did not answer'
+        return future.result()
+
+
+def results_dir(response):
+    return response.message.rsplit(' in ', 1)[-1]
+
+
+@pytest.mark.parametrize('arm', ['arm_1dof.yaml', 'arm_2dof.yaml'])
+def test_identify_brackets_gravity_and_finds_inertia(ros, tmp_path, arm):
+    """Both stages: gravity within the paper's +-0.002, inertia within its 5 %, as files."""
+    rig = Rig(ros, tmp_path, arm)
+    response = rig.call('identify')
+    assert response.success, response.message
+    folder = tmp_path / results_dir(response).split('/')[-1]
+    identified = yaml.safe_load((folder / 'identified.yaml').read_text())
+    gravity, inertia = identified['factors']['gravity'][0], identified['factors']['inertia'][0]
+    assert abs(gravity - 1.0) <= 0.002 and abs(inertia - 1.0) <= 0.05
+    truth = true_base_parameters(arm)
+    for name, value in truth.items():
+        tolerance = 0.002 if name.startswith('MZR') else 0.05
+        assert identified['base_parameters'][name] == pytest.approx(value, rel=tolerance)
+    log = read_jsonl(folder / 'experiments.jsonl')
+    assert [r['experiment'] for r in log] == list(range(1, len(log) + 1))
+    assert rig.ros.spin_until(lambda: len(rig.messages) == len(log), 5.0)
+    assert any(r['fell'] for r in log if r['stage'] == 'gravity')
+    assert rig.controller.get_parameter('mode').value == 'hold'
+
+
+def test_identified_file_matches_the_base_parameters_written_by_hand():
+    """The test's own truth agrees with the model's planar base parameters (the oracle)."""
+    arm = load_arm(find_config('arm_3dof.yaml'))
+    model = planar_base_parameters(arm)
+    for name, value in true_base_parameters('arm_3dof.yaml').items():
+        assert model[name] == pytest.approx(value, rel=1e-12)
+
+
+def test_busy_call_is_refused_and_abort_keeps_the_results(ros, tmp_path):
+    """While a stage runs a second call is refused; abort ends it held, results kept."""
+    rig = Rig(ros, tmp_path, 'arm_1dof.yaml', gravity_updates=3000)
+    running = rig.call_async('identify_gravity')
+    assert rig.ros.spin_until(lambda: len(rig.messages) >= 1, 120.0)
+    busy = rig.call('identify')
+    assert not busy.success and busy.message.startswith('busy: identify_gravity')
+    abort = rig.call('abort')
+    assert abort.success
+    assert rig.ros.spin_until(running.done, 60.0)
+    result = running.result()
+    assert not result.success and result.message.startswith('aborted after')
+    folder = tmp_path / result.message.rsplit(' in ', 1)[-1].split('/')[-1]
+    log = read_jsonl(folder / 'experiments.jsonl')
+    assert len(log) == len(rig.messages) >= 1
+    assert len((folder / 'experiments.jsonl').read_text().splitlines()) == len(log)
+    assert rig.controller.get_parameter('mode').value == 'hold'
+    assert not rig.call('abort').success
+
+
+@pytest.mark.parametrize('factors, problem', [(None, 'empty'), ([1.0, float('nan')], 'finite')])
+def test_sweep_with_a_bad_factor_list_is_refused(ros, tmp_path, factors, problem):
+    """~/sweep refuses an empty or non-finite factor list and runs nothing."""
+    extra = {} if factors is None else {'sweep_factors': factors}
+    rig = Rig(ros, tmp_path, 'arm_1dof.yaml', **extra)
+    response = rig.call('sweep')
+    assert not response.success and problem in response.message
+    assert not list(tmp_path.iterdir())
+
+
+def test_sweep_logs_one_line_per_factor(ros, tmp_path):
+    """~/sweep runs the factors in order, one log line and one message each."""
+    rig = Rig(ros, tmp_path, 'arm_1dof.yaml', sweep_factors=[1.02, 1.01, 0.99],
+              gravity_updates=1500)
+    response = rig.call('sweep')
+    assert response.success, response.message
+    folder = tmp_path / results_dir(response).split('/')[-1]
+    log = read_jsonl(folder / 'experiments.jsonl')
+    assert [r['factor'] for r in log] == [1.02, 1.01, 0.99]
+    assert [r['fell'] for r in log] == [False, False, True]
+    assert log[0]['omega'] > log[1]['omega']
