@@ -6,7 +6,7 @@ SOURCES := $(shell find natosc_ros sim_node config scripts -type f -not -name '*
            setup.py setup.cfg package.xml
 STAMP := $(VENV)/.natosc_installed
 
-.PHONY: install test test-fast lint demo bench clean
+.PHONY: install test test-fast lint identify reproduce demo bench clean
 
 install: $(STAMP)
 
@@ -31,6 +31,12 @@ test-fast: install
 
 lint: install
 	$(PY) -m pytest -m linter
+
+identify: install
+	$(PY) scripts/identify.py
+
+reproduce: install
+	$(PY) scripts/reproduce.py
 
 demo: install
 	$(PY) scripts/demo.py

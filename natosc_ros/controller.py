@@ -170,7 +170,7 @@ class ControllerNode(Node):
             self._trip(joint, stamp, q)
         tau = control_torque(self.model, self.config, q, dq, self.hold_target, self.limits)
         self.last_torque = tau
-        self.command_publisher.publish(effort_command_message(tau))
+        self.command_publisher.publish(effort_command_message(tau, msg.header.stamp))
 
     def _trip(self, joint: int, stamp: float, q: np.ndarray) -> None:
         name = self.arm.joint_names[joint]

@@ -6,13 +6,13 @@ publish its joints in any order, or more joints than the arm description has.
 """
 
 import math
-from typing import Dict, Sequence, Tuple
+from typing import Dict, Optional, Sequence, Tuple
 
 from builtin_interfaces.msg import Time
 import numpy as np
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
-from std_msgs.msg import Float64MultiArray
+from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 
 from .core.exceptions import CommandError
 
@@ -113,14 +113,54 @@ def joint_state_arrays(msg: JointState,
     return from_time(msg.header.stamp), q, dq, tau
 
 
-def effort_command_message(effort: np.ndarray) -> Float64MultiArray:
+def stamp_key(seconds: float) -> Tuple[int, int]:
+    """
+    Give the exact (sec, nanosec) of a time, for comparing stamps without rounding.
+
+    :param seconds: Time [s].
+    :return: The stamp as integers.
+    """
+    stamp = to_time(seconds)
+    return stamp.sec, stamp.nanosec
+
+
+def effort_command_message(effort: np.ndarray,
+                           answers: Optional[Time] = None) -> Float64MultiArray:
     """
     Build a JointGroupEffortController command.
 
+    The one dimension of its layout is labelled ``effort@<sec>.<nanosec>`` with the stamp of
+    the joint state it answers; ros2_control ignores the layout, the lockstep simulator uses
+    it to step exactly once per state.
+
     :param effort: Joint torques in the controller's joint order [N.m].
+    :param answers: Stamp of the joint state the torques were computed from.
     :return: The message.
     """
-    return Float64MultiArray(data=effort.tolist())
+    msg = Float64MultiArray(data=effort.tolist())
+    label = 'effort' if answers is None else f'effort@{answers.sec}.{answers.nanosec:09d}'
+    msg.layout.dim = [MultiArrayDimension(label=label, size=len(msg.data),
+                                          stride=len(msg.data))]
+    return msg
+
+
+def command_stamp(msg: Float64MultiArray) -> Optional[Tuple[int, int]]:
+    """
+    Read which joint state a command answers.
+
+    :param msg: A command.
+    :return: (sec, nanosec) of the state, or None if the command does not say.
+    """
+    if not msg.layout.dim:
+        return None
+    label = msg.layout.dim[0].label
+    if not label.startswith('effort@'):
+        return None
+    try:
+        sec, nanosec = label[7:].split('.')
+        return int(sec), int(nanosec)
+    except ValueError:
+        return None
 
 
 def effort_command_array(msg: Float64MultiArray, dof: int) -> np.ndarray:

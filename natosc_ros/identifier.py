@@ -81,7 +81,7 @@ class IdentifierNode(Node):
         self._fell = False
         self._last_trace = None
 
-        group = ReentrantCallbackGroup()
+        group = self._group = ReentrantCallbackGroup()
         controller = p('controller').value
         sim = p('sim_node').value
         self.controller_client = self.create_client(
@@ -195,10 +195,26 @@ class IdentifierNode(Node):
         if error:
             raise StageError(error)
 
+    async def _sleep(self, seconds: float) -> None:
+        """Wait without blocking the executor (a one-shot timer resolves a future)."""
+        future = Future()
+
+        def wake():
+            timer.cancel()
+            future.set_result(None)
+
+        timer = self.create_timer(seconds, wake, callback_group=self._group)
+        await future
+        self.destroy_timer(timer)
+
     async def _call(self, client, request, what: str, timeout: float = 10.0):
         """Call a service without blocking; fail the stage if it does not answer in time."""
-        if not client.service_is_ready():
-            raise StageError(f'{what} ({client.srv_name}) is not there')
+        deadline = time.monotonic() + self.get_parameter('state_timeout').value
+        while not client.service_is_ready():
+            # Nodes started together discover each other within a second or so.
+            if time.monotonic() > deadline or self._abort:
+                raise StageError(f'{what} ({client.srv_name}) is not there')
+            await self._sleep(0.1)
         future = client.call_async(request)
         self._deadlines.append((time.monotonic() + timeout, future))
         response = await future
@@ -250,9 +266,11 @@ class IdentifierNode(Node):
             gravity, inertia, mode = self.gravity_factors, np.full(n, factor), 'proportional'
         wall = time.monotonic()
         await self._place(gravity, inertia, kp)
+        await self._set_controller(mode=mode, q0=self.center)
+        # Recording starts when the controller has confirmed the release, so that no state
+        # of the hold is taken for part of the oscillation (the answer can take a while).
         self._recording, self._fell = [], False
         try:
-            await self._set_controller(mode=mode, q0=self.center)
             await self._wait_states(updates)
         finally:
             trace, self._recording = self._recording, None

@@ -54,6 +54,11 @@ def run_node(make_node: Callable[[], Node], name: str, args=None) -> int:
         rclpy.spin(node)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
+    except Exception:
+        if rclpy.ok(context=node.context):
+            raise
+        # Ctrl-C shut the context down while a callback was publishing or taking a message:
+        # that callback's error is the shutdown itself, not a fault.
     finally:
         node.destroy_node()
         rclpy.try_shutdown()

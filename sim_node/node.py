@@ -9,8 +9,8 @@ offers ``~/reset`` (``/sim/reset``) to put the arm at rest at ``initial_position
 import time
 from typing import List
 
-from natosc_ros.conversions import (clock_message, effort_command_array,
-                                    joint_state_message)
+from natosc_ros.conversions import (clock_message, command_stamp, effort_command_array,
+                                    joint_state_message, stamp_key)
 from natosc_ros.core import (ArmDescription, CommandError, default_initial_positions,
                              find_config, load_arm, NatoscError)
 from natosc_ros.node_tools import describe, run_node
@@ -69,12 +69,13 @@ class SimulatorNode(Node):
         self._watchdog_period = get('watchdog_period').value
         self._last_command_wall = time.monotonic()
         self.rejected_commands = 0
-        # Lockstep keeps exactly one state-command pair in flight: `_awaiting` counts states
-        # sent whose command has not come; a reset while one is in flight is published in
-        # place of the next step, so that the stale command is dropped and no second pair
-        # starts circulating (every later command would then be one step stale).
-        self._awaiting = 0
-        self._reset_pending = False
+        # Lockstep steps once per state: a command that names the stamp of the state it
+        # answers (natosc_ros.conversions.effort_command_message) is taken only for the
+        # latest state sent; a late or duplicate one is dropped. Without that, a reset or a
+        # re-sent state would start a second state-command pair, and every command would
+        # then be applied one step late. Commands without a stamp are taken as they come.
+        self._sent_stamp = None
+        self.stale_commands = 0
         self.add_on_set_parameters_callback(self._on_set_parameters)
 
         self.joint_state_publisher = self.create_publisher(JointState, '/joint_states', 10)
@@ -88,9 +89,7 @@ class SimulatorNode(Node):
         else:
             # The loop runs on commands. This timer re-sends the state when a controller
             # (re)appears, whose first state was lost with the old one or sent before it
-            # subscribed, and when no command came for watchdog_period. Re-sending while a
-            # command is only late would start a second state-command pair, so the idle
-            # period is long: a stall that long is worth a warning anyway.
+            # subscribed, and when no command came for watchdog_period (a lost message).
             self._peers = (0, 0)
             self.timer = self.create_timer(min(0.1, self._watchdog_period),
                                            self._on_watchdog_timer)
@@ -149,9 +148,8 @@ class SimulatorNode(Node):
         return SetParametersResult(successful=True)
 
     def _publish_state(self) -> None:
-        if self.step_mode == 'lockstep':
-            self._awaiting += 1
         state = self._state
+        self._sent_stamp = stamp_key(state.time)
         self.joint_state_publisher.publish(joint_state_message(
             self.arm.joint_names, state.time, state.position, state.velocity, state.effort))
         if self.clock_publisher is not None:
@@ -169,16 +167,16 @@ class SimulatorNode(Node):
         tau = self._read_command(msg)
         if tau is None:
             return
+        answers = command_stamp(msg)
+        if (self.step_mode == 'lockstep' and answers is not None
+                and answers != self._sent_stamp):
+            self.stale_commands += 1
+            return
         self._command = tau
         self._last_command_wall = time.monotonic()
-        if self.step_mode != 'lockstep':
-            return
-        self._awaiting = max(0, self._awaiting - 1)
-        if self._reset_pending:
-            self._reset_pending = False
-        else:
+        if self.step_mode == 'lockstep':
             self._state = self.world.step(tau)
-        self._publish_state()
+            self._publish_state()
 
     def _on_step_timer(self) -> None:
         self._state = self.world.step(self._command)
@@ -188,24 +186,19 @@ class SimulatorNode(Node):
         peers = (self.joint_state_publisher.get_subscription_count(),
                  self.count_publishers('/effort_controller/commands'))
         idle = time.monotonic() - self._last_command_wall
-        if peers != self._peers or idle >= self._watchdog_period:
+        # A running loop needs no help when a listener comes or goes.
+        if (peers != self._peers and idle > 0.05) or idle >= self._watchdog_period:
             if peers == self._peers and peers[1] > 0:
                 self.get_logger().warning(f'no command for {idle:.2f} s: re-sending the state',
                                           throttle_duration_sec=5.0)
             self._peers = peers
-            # Whatever was in flight is taken as lost: start one pair afresh.
-            self._awaiting = 0
-            self._reset_pending = False
             self._last_command_wall = time.monotonic()
             self._publish_state()
 
     def _on_reset(self, request: Trigger.Request, response: Trigger.Response):
         self._state = self.world.reset(self._initial_positions)
         self._command = np.zeros(self.arm.dof)
-        if self.step_mode == 'lockstep' and self._awaiting > 0:
-            self._reset_pending = True
-        else:
-            self._publish_state()
+        self._publish_state()
         response.success = True
         response.message = (f'arm at rest at {np.round(self._initial_positions, 6).tolist()} '
                             f'rad, t = {self._state.time:.3f} s')

@@ -84,7 +84,7 @@ class ArmWorld:
             pybullet.disconnect(self._client)
             raise
         self._effort = np.zeros(n)
-        self._steps = 0
+        self._steps = -1
         self.reset(default_initial_positions(n))
 
     def _load(self, arm: ArmDescription):
@@ -150,7 +150,8 @@ class ArmWorld:
         """
         Put the arm at rest at the given joint positions.
 
-        The clock goes on: simulated time never runs backwards for ``/clock`` users.
+        The clock goes on: simulated time never runs backwards for ``/clock`` users, and a
+        reset takes one time step, so that no two different states share a stamp.
 
         :param positions: Joint positions [rad].
         :return: The state after the reset.
@@ -160,6 +161,7 @@ class ArmWorld:
         for j, qj in zip(self._joints, q):
             pybullet.resetJointState(self._body, j, float(qj), 0.0, physicsClientId=self._client)
         self._effort = np.zeros(self.dof)
+        self._steps += 1
         return self.state()
 
     def clamp(self, effort: Sequence[float]) -> np.ndarray:

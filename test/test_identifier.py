@@ -21,7 +21,7 @@ QUICK = {'gravity_updates': 2000, 'gravity_start': 1.02, 'inertia_updates': 2000
 
 
 def true_base_parameters(arm_name):
-    """Base parameters from the arm file's own bar values (m c + L m_beyond, ...)."""
+    """Compute the base parameters from the arm file's own bar values (m c + L m_beyond)."""
     links = yaml.safe_load(find_config(arm_name).read_text())['links']
     result = {}
     for k, link in enumerate(links):

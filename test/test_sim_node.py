@@ -2,7 +2,7 @@
 
 import math
 
-from natosc_ros.conversions import from_time
+from natosc_ros.conversions import effort_command_message, from_time
 import numpy as np
 from physics import bar_inertia_about_joint, planar_holding_torque
 import pytest
@@ -36,18 +36,22 @@ class ArmClient:
         self.commands.publish(Float64MultiArray(data=[float(v) for v in values]))
 
     def step(self, values):
-        """Send one command and wait for the state it produces."""
-        before = len(self.states)
-        self.send(values)
-        assert self.ros.spin_until(lambda: len(self.states) > before), 'no state came back'
+        """Send one command for the latest state and wait for the state it produces."""
+        answered = self.states[-1].header.stamp
+        self.commands.publish(effort_command_message(np.asarray(values, dtype=float), answered))
+        # The watchdog may re-send the answered state meanwhile: wait for a newer one.
+        assert self.ros.spin_until(
+            lambda: from_time(self.states[-1].header.stamp) > from_time(answered)), \
+            'no state came back'
         return self.states[-1]
 
     def reset(self):
-        """Reset and wait for the reset state (sent at once, or by the watchdog if idle)."""
-        count = len(self.states)
+        """Reset and wait for the reset state (a reset takes one time step)."""
+        before = from_time(self.states[-1].header.stamp) if self.states else -1.0
         response = self.ros.call(self.reset_client, Trigger.Request())
         assert response.success
-        assert self.ros.spin_until(lambda: len(self.states) > count), 'no reset state'
+        assert self.ros.spin_until(
+            lambda: from_time(self.states[-1].header.stamp) > before), 'no reset state'
         return response
 
 
@@ -58,6 +62,7 @@ def start_sim(ros, arm='arm_1dof.yaml', **parameters):
     sim = ros.add(SimulatorNode(context=ros.context, parameter_overrides=overrides))
     client = ArmClient(ros)
     client.wait_connected(sim)
+    assert ros.spin_until(lambda: client.states), 'no first state'
     return sim, client
 
 
@@ -123,13 +128,14 @@ def test_bad_command_is_rejected_and_the_sim_goes_on(ros, bad):
 
 
 def test_reset_during_a_running_loop_keeps_one_command_per_state(ros):
-    """A reset while a command is in flight drops it: every step then uses the latest state."""
+    """A reset while a command is in flight drops it: every step then answers the latest state."""
     # A watchdog shorter than an in-process stall would itself start a second pair.
     sim, arm = start_sim(ros, initial_positions=[math.pi], watchdog_period=1.0)
 
     def echo(state):
-        # A command that names the state it answers: 1e-4 N.m per second of its stamp.
-        arm.send([1e-4 * from_time(state.header.stamp)])
+        # A command that says which state it answers, and 1e-4 N.m per second of its stamp.
+        arm.commands.publish(effort_command_message(
+            np.array([1e-4 * from_time(state.header.stamp)]), state.header.stamp))
 
     arm.node.create_subscription(JointState, '/joint_states', echo, 100)
     arm.ros.spin_until(lambda: len(arm.states) > 50)
@@ -139,6 +145,20 @@ def test_reset_during_a_running_loop_keeps_one_command_per_state(ros):
     for before, after in zip(arm.states[count:-1], arm.states[count + 1:]):
         if from_time(after.header.stamp) > from_time(before.header.stamp):
             assert after.effort[0] == pytest.approx(1e-4 * from_time(before.header.stamp))
+
+
+def test_command_answering_an_older_state_is_dropped(ros):
+    """In lockstep a command stamped for a state that is not the latest advances nothing."""
+    sim, arm = start_sim(ros)
+    old = arm.step([0.0])
+    new = arm.step([0.0])
+    arm.commands.publish(effort_command_message(np.array([0.0]), old.header.stamp))
+    assert arm.ros.spin_until(lambda: sim.stale_commands == 1)
+    arm.commands.publish(effort_command_message(np.array([0.0]), new.header.stamp))
+    assert arm.ros.spin_until(lambda: from_time(arm.states[-1].header.stamp) > from_time(
+        new.header.stamp))
+    assert from_time(arm.states[-1].header.stamp) == pytest.approx(
+        from_time(new.header.stamp) + DT)
 
 
 def test_applied_effort_is_the_command_clamped_to_its_limit(ros):

@@ -7,7 +7,7 @@ import pytest
 
 
 def gravity_oracle(truth):
-    """An arm whose gravity factor is `truth`: falls below it, omega^2 ~ (f - truth) above."""
+    """Make an arm whose gravity factor is `truth`: falls below, omega^2 ~ f - truth above."""
     def measure(factor):
         fell = factor < truth - 1e-12
         return Trial(factor, fell, math.nan if fell else math.sqrt(max(factor - truth, 0.0)))

@@ -1,0 +1,77 @@
+"""
+Start sim_node, controller and identifier as processes and call their services (scripts).
+
+Separate processes, not composition: it is how they run against a real arm (the driver
+replaces sim_node) and a slow identifier (analysis, plots) then never stalls the loop.
+"""
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from typing import List
+
+import rclpy
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.node import Node
+from std_srvs.srv import Trigger
+
+BIN = os.path.dirname(sys.executable)
+
+
+class Rig:
+    """sim_node, controller and identifier processes, and a client node in this one."""
+
+    def __init__(self, arm: str, identifier_args: List[str], log_level: str = 'info'):
+        os.environ['PATH'] = f'{BIN}{os.pathsep}{os.environ["PATH"]}'
+        os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+        self.processes = []
+        rclpy.init()
+        self.node = Node('natosc_script')
+        self.executor = SingleThreadedExecutor()
+        self.executor.add_node(self.node)
+        common = ['-p', f'arm:={arm}']
+        for name, extra in (('sim_node', ['--log-level', 'warn']),
+                            ('controller', ['-p', 'mode:=hold', '--log-level', 'warn']),
+                            ('identifier', identifier_args + ['--log-level', log_level])):
+            self.processes.append(subprocess.Popen(
+                [os.path.join(BIN, name), '--ros-args', *common, *extra],
+                start_new_session=True))
+
+    def call(self, service: str, timeout: float = 7200.0) -> Trigger.Response:
+        """Call a Trigger service and wait for its answer, spinning this process's node."""
+        client = self.node.create_client(Trigger, service)
+        deadline = time.monotonic() + 60.0
+        while not client.service_is_ready():
+            self._check_alive()
+            if time.monotonic() > deadline:
+                raise RuntimeError(f'{service} did not come up')
+            self.executor.spin_once(timeout_sec=0.1)
+        future = client.call_async(Trigger.Request())
+        deadline = time.monotonic() + timeout
+        while not future.done():
+            self._check_alive()
+            if time.monotonic() > deadline:
+                raise RuntimeError(f'{service} did not answer in {timeout} s')
+            self.executor.spin_once(timeout_sec=0.1)
+        return future.result()
+
+    def _check_alive(self) -> None:
+        for process in self.processes:
+            if process.poll() is not None:
+                raise RuntimeError(f'{process.args[0]} exited with {process.returncode}')
+
+    def close(self) -> None:
+        """Stop the processes (SIGINT to each process group) and this node."""
+        for process in self.processes:
+            if process.poll() is None:
+                os.killpg(process.pid, signal.SIGINT)
+        for process in self.processes:
+            try:
+                process.wait(timeout=20)
+            except subprocess.TimeoutExpired:
+                os.killpg(process.pid, signal.SIGKILL)
+        self.executor.shutdown()
+        self.node.destroy_node()
+        rclpy.try_shutdown()
