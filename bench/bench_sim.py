@@ -7,7 +7,7 @@ Prints a Markdown table and writes it to ``results/bench_sim.md``:
 - steps per second of :class:`sim_node.world.ArmWorld` (1/2/3-DOF bars and kuka_iiwa);
 - updates per second of ``sim_node`` (lockstep) with a trivial controller in another process
   (one zero-torque command per state received), and with the real ``controller`` in gravity
-  mode (a third process listens and times the loop), beside a bare JointState ping-pong
+  mode (timed from two sampled stamps, no listener in between), beside a bare JointState ping-pong
   between two processes measured in the same run: the ceiling of any lockstep loop over ROS 2;
 - the controller's compute time per command, in-process.
 """
@@ -180,24 +180,34 @@ def controller_loop(arm_file: str, updates: int):
     from rclpy.node import Node
     from sensor_msgs.msg import JointState
 
+    from natosc_ros.core import find_config, load_arm
+    time_step = load_arm(find_config(arm_file)).time_step
     bindir = os.path.dirname(sys.executable)
     rclpy.init()
     node = Node('bench_listener')
     executor = SingleThreadedExecutor()
     executor.add_node(node)
-    stamps = []
-    node.create_subscription(JointState, '/joint_states', lambda msg: stamps.append(
-        (time.perf_counter(), msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9)), 100)
+
+    def sample():
+        # Listen only for one message: a listener that stayed would be a third busy process
+        # on two cores and a second subscriber for the simulator to serve.
+        got = []
+        subscription = node.create_subscription(
+            JointState, '/joint_states', lambda msg: got.append(
+                (time.perf_counter(), msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9)),
+            10)
+        spin_until(executor, lambda: got, 60.0)
+        node.destroy_subscription(subscription)
+        return got[0]
+
     processes = [subprocess.Popen(
         [os.path.join(bindir, name), '--ros-args', '-p', f'arm:={arm_file}', *extra,
          '--log-level', 'warn'], start_new_session=True)
         for name, extra in (('sim_node', []), ('controller', ['-p', 'mode:=gravity']))]
     try:
-        # Skip the start-up (discovery), then time `updates` updates of the running loop.
-        spin_until(executor, lambda: len(stamps) > 200, 60.0)
-        first = len(stamps)
-        spin_until(executor, lambda: len(stamps) >= first + updates, 600.0)
-        (wall0, sim0), (wall1, sim1) = stamps[first], stamps[-1]
+        wall0, sim0 = sample()
+        time.sleep(max(updates / 1000.0, 2.0))
+        wall1, sim1 = sample()
     finally:
         for process in processes:
             os.killpg(process.pid, signal.SIGINT)
@@ -206,7 +216,7 @@ def controller_loop(arm_file: str, updates: int):
         executor.shutdown()
         node.destroy_node()
         rclpy.try_shutdown()
-    count = len(stamps) - 1 - first
+    count = round((sim1 - sim0) / time_step)
     return count / (wall1 - wall0), sim1 - sim0, wall1 - wall0
 
 
@@ -234,6 +244,17 @@ def compute_time(arm_file: str, repeats: int = 20000):
     return 1e6 * (time.perf_counter() - start) / repeats
 
 
+def median_run(runs):
+    """Return the run with the median rate (runs are tuples, rate first)."""
+    return sorted(runs, key=lambda run: run[0])[len(runs) // 2]
+
+
+def spread(runs) -> str:
+    """Format the range of the rates of several runs."""
+    rates = [run[0] for run in runs]
+    return f'[{min(rates):,.0f}-{max(rates):,.0f}]' if len(rates) > 1 else ''
+
+
 def main() -> int:
     """Run the benchmark (or one of its helper roles)."""
     parser = argparse.ArgumentParser(description='Benchmark the simulated arm.')
@@ -242,6 +263,7 @@ def main() -> int:
                         help='lockstep updates and ping-pong round trips per row')
     parser.add_argument('--world-steps', type=int, default=20000,
                         help='world steps per planar arm (kuka: a quarter)')
+    parser.add_argument('--repeats', type=int, default=3, help='runs per ROS row (median)')
     parser.add_argument('--output', default=str(ROOT / 'results' / 'bench_sim.md'))
     args = parser.parse_args()
     if args.role == 'controller':
@@ -265,21 +287,27 @@ def main() -> int:
         rows.append(f'| world alone (pybullet DIRECT) | {label} | {steps} | {simulated:.1f} '
                     f'| {wall:.2f} | {rate:,.0f} steps/s |')
         print(rows[-1], flush=True)
-    pong_rate, pong_wall = ping_pong(args.updates)
+    # Two processes on two cores: scheduling makes single runs vary by a factor of two, so
+    # every ROS row is the median of `repeats` runs, with the range.
+    runs = [ping_pong(args.updates) for _ in range(args.repeats)]
+    pong_rate, pong_wall = median_run(runs)
     rows.append(f'| bare JointState ping-pong, 2 processes | - | {args.updates} | - '
-                f'| {pong_wall:.2f} | {pong_rate:,.0f} round trips/s |')
+                f'| {pong_wall:.2f} | {pong_rate:,.0f} round trips/s {spread(runs)} |')
     print(rows[-1], flush=True)
     for arm_file, label in arms:
-        rate, simulated, wall = lockstep_loop(arm_file, args.updates)
+        runs = [lockstep_loop(arm_file, args.updates) for _ in range(args.repeats)]
+        rate, simulated, wall = median_run(runs)
         rows.append(f'| lockstep sim_node + zero-torque controller, 2 processes | {label} '
                     f'| {args.updates} | {simulated:.1f} | {wall:.2f} | {rate:,.0f} updates/s '
-                    f'({100.0 * rate / pong_rate:.0f} % of ping-pong) |')
+                    f'{spread(runs)} ({100.0 * rate / pong_rate:.0f} % of ping-pong) |')
         print(rows[-1], flush=True)
     for arm_file, label in arms:
-        rate, simulated, wall = controller_loop(arm_file, args.updates)
+        runs = [controller_loop(arm_file, args.updates) for _ in range(args.repeats)]
+        rate, simulated, wall = median_run(runs)
+        count = round(rate * wall)
         rows.append(f'| lockstep sim_node + controller (gravity mode), 2 processes | {label} '
-                    f'| {args.updates} | {simulated:.1f} | {wall:.2f} | {rate:,.0f} updates/s '
-                    f'({100.0 * rate / pong_rate:.0f} % of ping-pong) |')
+                    f'| {count} | {simulated:.1f} | {wall:.2f} | {rate:,.0f} updates/s '
+                    f'{spread(runs)} ({100.0 * rate / pong_rate:.0f} % of ping-pong) |')
         print(rows[-1], flush=True)
     for arm_file, label in arms:
         micros = compute_time(arm_file)

@@ -5,7 +5,9 @@ Reproduce the paper's Tables I-VI: the same factors and update counts, our perio
 For each table it starts sim_node, controller and identifier on that table's arm, runs
 ``/identifier/sweep`` over the table's factors (the gravity tables in gravity mode, the
 inertia tables in proportional mode with kp = 1.25 and exact gravity), and writes the
-comparison to ``results/reproduction.md`` (and prints it). All six tables take about
+comparison to ``results/reproduction.md`` (and prints it), with a plot per table beside it
+(``reproduction_table_<N>.png``: periods against the factor, the paper's points and ours).
+All six tables take about
 25 minutes (the inertia tables are 11 x 20,000 updates each); ``--tables I,III,V`` runs the
 gravity ones only.
 """
@@ -16,6 +18,7 @@ from pathlib import Path
 import sys
 import time
 
+from natosc_ros.core.results import plot_sweep
 from natosc_ros.rig import Rig
 
 
@@ -68,6 +71,9 @@ def main() -> int:
     for name in args.tables.split(','):
         table = tables[name]
         records, wall, folder = run_table(name, table, results)
+        plot = Path(args.output).with_name(f'reproduction_table_{name}.png')
+        plot_sweep(plot, records, f'Table {name}: {table["dof"]}-DOF {table["stage"]}, '
+                   f'{table["updates"]} updates', paper=table)
         parts.append(f'\n## Table {name}: {table["dof"]}-DOF, {table["stage"]} stage, '
                      f'{table["updates"]} updates ({wall:.0f} s wall, {folder.name})\n')
         parts.append('| factor | paper periods | ours: duration / T | ours: crossings / 2 '
