@@ -33,6 +33,9 @@ from .node_tools import describe, run_node
 
 STAGES = ('gravity', 'inertia')
 
+#: How long a stage waits for a service of the controller or the simulator to appear [s].
+DISCOVERY_TIMEOUT = 30.0
+
 
 class StageError(NatoscError):
     """A stage cannot go on (a refused parameter, a dead arm, an abort)."""
@@ -74,10 +77,12 @@ class IdentifierNode(Node):
         self._index = None
         self._index_names = None
         self._count = 0
+        self._stage_count = 0
         self._last_state_wall = time.monotonic()
         self._waiters: List[tuple] = []
         self._deadlines: List[tuple] = []
         self._recording: Optional[list] = None
+        self._record_span = 0.0
         self._fell = False
         self._last_trace = None
 
@@ -169,10 +174,16 @@ class IdentifierNode(Node):
         self._count += 1
         self._last_state_wall = time.monotonic()
         if self._recording is not None:
-            self._recording.append((stamp, q))
+            if not self._recording or stamp > self._recording[-1][0]:
+                # By stamp: a re-sent state is not a new sample.
+                self._recording.append((stamp, q))
             limit = self.get_parameter('fall_limit').value
+            span = self._recording[-1][0] - self._recording[0][0]
             if np.any(np.abs(q - self.center) > limit):
                 self._fell = True
+                self._resolve_waiters(None)
+                return
+            if span >= self._record_span - 1e-9:
                 self._resolve_waiters(None)
                 return
         self._resolve_waiters(None, due_only=True)
@@ -207,20 +218,28 @@ class IdentifierNode(Node):
         await future
         self.destroy_timer(timer)
 
-    async def _call(self, client, request, what: str, timeout: float = 10.0):
+    async def _call(self, client, request, what: str, timeout: float = 5.0,
+                    attempts: int = 2):
         """Call a service without blocking; fail the stage if it does not answer in time."""
-        deadline = time.monotonic() + self.get_parameter('state_timeout').value
+        deadline = time.monotonic() + DISCOVERY_TIMEOUT
         while not client.service_is_ready():
-            # Nodes started together discover each other within a second or so.
+            # Nodes started together discover each other within a second or so, several on a
+            # loaded machine.
             if time.monotonic() > deadline or self._abort:
                 raise StageError(f'{what} ({client.srv_name}) is not there')
             await self._sleep(0.1)
-        future = client.call_async(request)
-        self._deadlines.append((time.monotonic() + timeout, future))
-        response = await future
-        if future.cancelled() or response is None:
-            raise StageError(f'{what} ({client.srv_name}) did not answer in {timeout} s')
-        return response
+        for _ in range(attempts):
+            # A request sent while a restarted server is still being matched (a killed one
+            # stays discoverable for a while) is lost: ask again.
+            future = client.call_async(request)
+            self._deadlines.append((time.monotonic() + timeout, future))
+            response = await future
+            if not future.cancelled() and response is not None:
+                return response
+            if self._abort:
+                break
+        raise StageError(f'{what} ({client.srv_name}) did not answer in {attempts} x '
+                         f'{timeout} s')
 
     def _on_watchdog_timer(self) -> None:
         now = time.monotonic()
@@ -229,16 +248,20 @@ class IdentifierNode(Node):
                 future.cancel()
         self._deadlines = [(d, f) for d, f in self._deadlines if not f.done()]
         timeout = self.get_parameter('state_timeout').value
+        if self._count == self._stage_count:
+            # No state yet in this stage: the nodes may still be discovering each other.
+            timeout = max(timeout, DISCOVERY_TIMEOUT)
         if self._waiters and time.monotonic() - self._last_state_wall > timeout:
             self._resolve_waiters(f'no joint states for {timeout} s: is the arm (sim_node) '
                                   'and the controller running?')
 
     # --- talking to the controller and the simulator --------------------------------------
 
-    async def _set_controller(self, **values) -> None:
+    async def _set_controller(self, attempts: int = 2, **values) -> None:
         request = SetParametersAtomically.Request(parameters=[
             _parameter(name, value).to_parameter_msg() for name, value in values.items()])
-        response = await self._call(self.controller_client, request, 'the controller')
+        response = await self._call(self.controller_client, request, 'the controller',
+                                    attempts=attempts)
         if not response.result.successful:
             raise StageError(f'the controller refused {sorted(values)}: '
                              f'{response.result.reason}')
@@ -268,10 +291,12 @@ class IdentifierNode(Node):
         await self._place(gravity, inertia, kp)
         await self._set_controller(mode=mode, q0=self.center)
         # Recording starts when the controller has confirmed the release, so that no state
-        # of the hold is taken for part of the oscillation (the answer can take a while).
+        # of the hold is taken for part of the oscillation (the answer can take a while), and
+        # lasts `updates` time steps of simulated time, however many messages that is.
         self._recording, self._fell = [], False
+        self._record_span = updates * self.arm.time_step
         try:
-            await self._wait_states(updates)
+            await self._wait_states(math.inf)
         finally:
             trace, self._recording = self._recording, None
         if len(trace) < 10:
@@ -287,7 +312,8 @@ class IdentifierNode(Node):
             'experiment': self.experiments_done + 1, 'stage': stage, 'label': label,
             'mode': mode, 'factor': factor, 'gravity_factors': gravity,
             'inertia_factors': inertia, 'kp': kp if mode == 'proportional' else None,
-            'updates': len(trace), 'updates_asked': updates, 'fell': self._fell,
+            'updates': int(round((t[-1] - t[0]) / self.arm.time_step)),
+            'updates_asked': updates, 'samples': len(trace), 'fell': self._fell,
             'omega': first.omega, 'omega_std': first.omega_std, 'damping': first.damping,
             'period': first.period, 'periods': first.periods,
             'periods_crude': first.periods_crude, 'still': first.still,
@@ -350,6 +376,7 @@ class IdentifierNode(Node):
                                 'experiments done); call ~/abort to stop it')
             return response
         self.stage, self._abort, self.experiments_done = name, False, 0
+        self._stage_count, self._last_state_wall = self._count, time.monotonic()
         summary = []
         try:
             self._run_dir = new_run_directory(self.get_parameter('results_dir').value, name)
@@ -382,8 +409,11 @@ class IdentifierNode(Node):
 
     async def _hold_where_it_is(self) -> None:
         self._abort = False
+        if not self.controller_client.service_is_ready():
+            self.get_logger().error('the controller is gone: the arm is not held')
+            return
         try:
-            await self._set_controller(mode='hold', q0=self._last_position())
+            await self._set_controller(attempts=1, mode='hold', q0=self._last_position())
         except (StageError, NatoscError) as err:
             self.get_logger().error(f'could not hold the arm: {err}')
 

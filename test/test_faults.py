@@ -1,0 +1,266 @@
+"""
+Faults and bad input: nothing crashes silently, nothing is lost, the arm stays safe.
+
+Run alone with ``pytest -m faults``.
+"""
+
+import json
+import math
+import os
+from pathlib import Path
+import signal
+import subprocess
+import sys
+
+from hypothesis import given, HealthCheck, settings
+from hypothesis import strategies as st
+from natosc_ros.controller import ControllerNode
+from natosc_ros.conversions import from_time
+from natosc_ros.core import arm_from_dict, ArmFileError, load_arm, NatoscError
+from natosc_ros.core.results import read_jsonl
+import numpy as np
+import pytest
+from rclpy.parameter import Parameter
+from sensor_msgs.msg import JointState
+from sim_node.node import SimulatorNode
+from std_msgs.msg import Float64MultiArray, String
+from std_srvs.srv import Trigger
+import yaml
+
+pytestmark = pytest.mark.faults
+
+BIN = Path(sys.executable).parent
+TOP_KEYS = ['name', 'time_step', 'gravity', 'links', 'urdf', 'effort_limits', 'colour']
+LINK_KEYS = ['name', 'joint', 'length', 'mass', 'com', 'inertia', 'effort_limit', 'size']
+SCALARS = st.one_of(
+    st.none(), st.booleans(), st.integers(-3, 3),
+    st.floats(allow_nan=True, allow_infinity=True, width=32), st.text(max_size=4))
+VALUES = st.one_of(SCALARS, st.lists(SCALARS, max_size=4))
+LINKS = st.lists(st.dictionaries(st.sampled_from(LINK_KEYS), VALUES, max_size=8), max_size=3)
+ARMS = st.dictionaries(st.sampled_from(TOP_KEYS), st.one_of(VALUES, LINKS), max_size=6)
+GOOD_LINK = st.fixed_dictionaries({
+    'length': st.floats(0.05, 1.0), 'mass': st.floats(0.1, 5.0),
+    'effort_limit': st.floats(1.0, 50.0)})
+
+
+@settings(max_examples=400, deadline=None)
+@given(ARMS)
+def test_any_arm_mapping_loads_or_is_refused_naming_the_key(data):
+    """Whatever the YAML holds, the arm loads or an ArmFileError names the file and key."""
+    try:
+        arm = arm_from_dict(data, source='fuzz.yaml')
+    except ArmFileError as err:
+        assert str(err).startswith('fuzz.yaml: ')
+        assert err.key or 'exactly one of' in err.problem or 'mapping' in err.problem
+        return
+    assert arm.dof >= 1 and np.all(np.isfinite(arm.effort_limits))
+
+
+@settings(max_examples=200, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(st.text(max_size=200))
+def test_any_file_text_loads_or_is_refused(tmp_path_factory, text):
+    """Any text in an arm file loads or is refused with an ArmFileError, never a traceback."""
+    path = tmp_path_factory.mktemp('arm') / 'arm.yaml'
+    path.write_text(text)
+    try:
+        load_arm(path)
+    except ArmFileError as err:
+        assert str(err).startswith(str(path))
+
+
+@settings(max_examples=25, deadline=None,
+          suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])
+@given(st.lists(GOOD_LINK, min_size=1, max_size=3), st.booleans())
+def test_sim_node_starts_or_refuses_every_generated_arm(ros, tmp_path, links, negative):
+    """A node given a generated arm file starts, or refuses it with a NatoscError."""
+    if negative:
+        links = [dict(links[0], mass=-links[0]['mass'])] + links[1:]
+    path = tmp_path / 'generated.yaml'
+    path.write_text(yaml.safe_dump({'links': links}))
+    try:
+        node = SimulatorNode(context=ros.context,
+                             parameter_overrides=[Parameter('arm', value=str(path))])
+    except NatoscError as err:
+        assert negative and 'links[0].mass' in str(err)
+        return
+    assert not negative and node.arm.dof == len(links)
+    node.destroy_node()
+
+
+def test_command_storm_never_applies_more_than_the_limit(ros):
+    """A storm of absurd and malformed commands: every applied effort is within the limit."""
+    sim = ros.add(SimulatorNode(context=ros.context, parameter_overrides=[
+        Parameter('arm', value='arm_2dof.yaml'), Parameter('watchdog_period', value=0.05)]))
+    helper = ros.node('storm')
+    states = []
+    helper.create_subscription(JointState, '/joint_states', states.append, 1000)
+    publisher = helper.create_publisher(Float64MultiArray, '/effort_controller/commands', 1000)
+    assert ros.spin_until(lambda: publisher.get_subscription_count() > 0 and states)
+    rng = np.random.default_rng(0)
+    choices = [[1e300, -1e300], [math.nan, 0.0], [math.inf, 1.0], [1.0], [1.0, 2.0, 3.0],
+               [-5e3, 5e3], [0.0, -math.inf]]
+    for k in range(3000):
+        values = choices[k % len(choices)] if k % 3 else list(rng.normal(0.0, 1e4, 2))
+        publisher.publish(Float64MultiArray(data=[float(v) for v in values]))
+        if k % 50 == 0:
+            ros.executor.spin_once(timeout_sec=0.0)
+    ros.spin_for(1.0)
+    efforts = np.array([s.effort for s in states])
+    # The subscription keeps the last 10 commands: most of a burst is dropped, as it should.
+    assert len(states) > 10
+    assert np.all(np.abs(efforts) <= np.array(sim.arm.effort_limits))
+    assert sim.rejected_commands > 0
+    last = from_time(states[-1].header.stamp)
+    publisher.publish(Float64MultiArray(data=[0.0, 0.0]))
+    assert ros.spin_until(lambda: from_time(states[-1].header.stamp) > last)
+
+
+def test_joint_states_with_other_joints_get_no_command(ros):
+    """States that lack the arm's joints are refused (logged) and not answered."""
+    ros.add(ControllerNode(context=ros.context, parameter_overrides=[
+        Parameter('arm', value='arm_2dof.yaml'), Parameter('mode', value='gravity')]))
+    helper = ros.node('driver')
+    commands = []
+    helper.create_subscription(Float64MultiArray, '/effort_controller/commands',
+                               commands.append, 10)
+    publisher = helper.create_publisher(JointState, '/joint_states', 10)
+    assert ros.spin_until(lambda: publisher.get_subscription_count() > 0)
+    publisher.publish(JointState(name=['shoulder', 'elbow'], position=[0.1, 0.2]))
+    ros.spin_for(0.3)
+    assert not commands
+    publisher.publish(JointState(name=['joint_2', 'joint_1'], position=[0.2, 0.1]))
+    assert ros.spin_until(lambda: commands)
+
+
+@pytest.mark.parametrize('mode', ['gravity', 'proportional', 'tracking'])
+def test_fall_is_caught_and_held_in_every_mode(ros, mode):
+    """A 10 % under-compensated arm is caught within a bounded excursion and held still."""
+    overrides = [Parameter('arm', value='arm_2dof.yaml')]
+    controller = ros.add(ControllerNode(context=ros.context, parameter_overrides=[
+        *overrides, Parameter('mode', value=mode), Parameter('kp', value=0.2),
+        Parameter('kv', value=0.1), Parameter('gravity_factors', value=[0.9, 0.9]),
+        Parameter('fall_limit', value=0.4)]))
+    ros.add(SimulatorNode(context=ros.context, parameter_overrides=overrides))
+    helper = ros.node('watch')
+    states, events = [], []
+    helper.create_subscription(JointState, '/joint_states', states.append, 1000)
+    helper.create_subscription(String, '/controller/events',
+                               lambda m: events.append(json.loads(m.data)), 10)
+    assert ros.spin_until(lambda: len(states) > 1500, 120.0)
+    assert controller.get_parameter('mode').value == 'hold'
+    assert [e['mode'] for e in events if e['event'] == 'fall'] == [mode]
+    q = np.array([s.position for s in states])
+    assert np.max(np.abs(q)) < 0.4 + 0.15
+    assert np.max(np.abs(states[-1].velocity)) < 1e-3
+
+
+# --- processes killed mid-run ---------------------------------------------------------------
+
+class Processes:
+    """sim_node, controller and identifier as real processes, restartable one by one."""
+
+    def __init__(self, tmp_path):
+        self.env = dict(os.environ, PATH=f'{BIN}{os.pathsep}{os.environ["PATH"]}')
+        self.tmp_path = tmp_path
+        self.running = {}
+        self.logs = {}
+
+    def start(self, name):
+        args = {'sim_node': [],
+                'controller': ['-p', 'mode:=hold'],
+                'identifier': ['-p', 'gravity_updates:=1000', '-p', 'gravity_start:=1.03',
+                               '-p', 'settle_updates:=100', '-p', 'state_timeout:=2.0',
+                               '-p', f'results_dir:={self.tmp_path}']}[name]
+        log = open(self.tmp_path / f'{name}.log', 'a')
+        self.running[name] = subprocess.Popen(
+            [str(BIN / name), '--ros-args', '-p', 'arm:=arm_1dof.yaml', *args],
+            env=self.env, stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
+
+    def kill(self, name, sig=signal.SIGKILL):
+        process = self.running.pop(name)
+        os.killpg(process.pid, sig)
+        process.wait(timeout=20)
+        return process.returncode
+
+    def close(self):
+        for name in list(self.running):
+            self.kill(name, signal.SIGINT)
+
+
+@pytest.fixture
+def processes(tmp_path):
+    """Start the three processes; stop whatever still runs at the end."""
+    rig = Processes(tmp_path)
+    for name in ('sim_node', 'controller', 'identifier'):
+        rig.start(name)
+    yield rig
+    rig.close()
+
+
+class Client:
+    """The test's node: experiment messages and Trigger calls to the identifier."""
+
+    def __init__(self, ros):
+        self.ros = ros
+        self.node = ros.node('fault_client')
+        self.messages = []
+        self.node.create_subscription(String, '/identifier/experiments',
+                                      lambda m: self.messages.append(json.loads(m.data)), 100)
+        self.identify = self.node.create_client(Trigger, '/identifier/identify_gravity')
+
+    def start(self):
+        assert self.identify.wait_for_service(timeout_sec=30.0)
+        return self.identify.call_async(Trigger.Request())
+
+    def finish(self, future, timeout=180.0):
+        assert self.ros.spin_until(future.done, timeout)
+        return future.result()
+
+
+def folder_of(message):
+    return Path(message.rsplit(' in ', 1)[-1])
+
+
+def test_identifier_killed_mid_stage_leaves_whole_lines_and_restarts_cleanly(
+        ros, processes, tmp_path):
+    """SIGKILL of the identifier mid-stage: every logged experiment is whole; a new one runs."""
+    client = Client(ros)
+    client.start()
+    assert ros.spin_until(lambda: len(client.messages) >= 2, 120.0)
+    processes.kill('identifier')
+    folders = [p for p in tmp_path.iterdir() if p.is_dir()]
+    assert len(folders) == 1
+    log = folders[0] / 'experiments.jsonl'
+    records = read_jsonl(log)
+    assert len(records) >= 2 and len(log.read_text().splitlines()) == len(records)
+    processes.start('identifier')
+    # The killed identifier stays discoverable for a while and takes requests into the void:
+    # wait until the new one answers a quick call before starting a stage.
+    probe = client.node.create_client(Trigger, '/identifier/abort')
+    for _ in range(30):
+        future = probe.call_async(Trigger.Request())
+        if ros.spin_until(future.done, 2.0):
+            break
+    assert future.done(), 'the restarted identifier does not answer'
+    response = client.finish(client.start())
+    assert response.success, response.message
+    assert folder_of(response.message) != folders[0]
+
+
+@pytest.mark.parametrize('victim', ['sim_node', 'controller'])
+def test_a_node_killed_mid_stage_fails_the_stage_clearly_and_keeps_the_results(
+        ros, processes, victim):
+    """Kill the arm or the controller mid-stage: a clear failure, results kept; restart works."""
+    client = Client(ros)
+    running = client.start()
+    assert ros.spin_until(lambda: len(client.messages) >= 1, 120.0)
+    processes.kill(victim)
+    response = client.finish(running, 120.0)
+    assert not response.success
+    assert 'no joint states' in response.message or 'did not answer' in response.message \
+        or 'is not there' in response.message
+    folder = folder_of(response.message)
+    assert len(read_jsonl(folder / 'experiments.jsonl')) >= 1
+    processes.start(victim)
+    response = client.finish(client.start())
+    assert response.success, response.message
