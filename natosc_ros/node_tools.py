@@ -1,14 +1,19 @@
 """What every node of the package shares: parameter descriptors and the Jazzy main()."""
 
+import sys
 from typing import Callable, Optional
 
 from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor, ParameterType
 import rclpy
+from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException
 import rclpy.logging
+from rclpy.impl.implementation_singleton import rclpy_implementation
 from rclpy.node import Node
 
 from .core import NatoscError
+
+RCLError = rclpy_implementation.RCLError
 
 
 def describe(text: str, read_only: bool = True, low: Optional[float] = None,
@@ -43,11 +48,17 @@ def run_node(make_node: Callable[[], Node], name: str, args=None) -> int:
     :param args: Command line arguments for rclpy.
     :return: Process exit code: 0, or 1 if the node could not start.
     """
-    rclpy.init(args=args)
+    try:
+        rclpy.init(args=args)
+    except RCLError as err:
+        # A parameter file that does not parse, or a malformed --ros-args.
+        print(f'[{name}] cannot start: {str(err).split(", at ")[0]}', file=sys.stderr)
+        return 1
     try:
         node = make_node()
-    except NatoscError as err:
-        rclpy.logging.get_logger(name).fatal(str(err))
+    except (NatoscError, ParameterException) as err:
+        # A bad arm file, or a parameter override outside its range or of the wrong type.
+        rclpy.logging.get_logger(name).fatal(f'cannot start: {err}')
         rclpy.try_shutdown()
         return 1
     try:

@@ -87,6 +87,26 @@ def test_sim_node_starts_or_refuses_every_generated_arm(ros, tmp_path, links, ne
     node.destroy_node()
 
 
+@pytest.mark.parametrize('script', ['sim_node', 'controller', 'identifier'])
+@pytest.mark.parametrize('content, expected', [
+    (None, 'Error opening YAML file'),
+    ('{name}: [\n', "Couldn't parse params file"),
+    ('{name}:\n  ros__parameters:\n    {key}: -5.0\n', 'out of range'),
+])
+def test_bad_parameter_file_stops_with_the_reason_and_no_traceback(tmp_path, script, content,
+                                                                   expected):
+    """A missing or malformed parameter file, or a value out of range: exit 1, one reason."""
+    node = {'sim_node': 'sim', 'controller': 'controller', 'identifier': 'identifier'}[script]
+    key = {'sim_node': 'watchdog_period', 'controller': 'kp', 'identifier': 'kp'}[script]
+    path = tmp_path / 'params.yaml'
+    if content is not None:
+        path.write_text(content.format(name=node, key=key))
+    result = subprocess.run([str(BIN / script), '--ros-args', '--params-file', str(path)],
+                            env=dict(os.environ), capture_output=True, text=True, timeout=60)
+    output = result.stdout + result.stderr
+    assert result.returncode == 1 and expected in output and 'Traceback' not in output
+
+
 def test_command_storm_never_applies_more_than_the_limit(ros):
     """A storm of absurd and malformed commands: every applied effort is within the limit."""
     sim = ros.add(SimulatorNode(context=ros.context, parameter_overrides=[
