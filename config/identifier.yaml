@@ -13,4 +13,4 @@ identifier:
     inertia_updates: 10000
     kp: 1.25                     # [1/s^2]
     settle_updates: 300
-    fall_limit: 0.5              # [rad]
+    fall_limit: 1.0              # [rad]

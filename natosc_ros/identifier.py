@@ -135,7 +135,9 @@ class IdentifierNode(Node):
         d('gravity_fine_step', 0.001, describe('Fine gravity step [-]', False, 1e-6, 0.5))
         d('inertia_start', 1.10, describe('First inertia factor [-]', False, 0.5, 2.0))
         d('inertia_step', 0.01, describe('Inertia step [-]', False, 1e-5, 0.5))
-        d('fall_limit', 0.5, describe('Excursion from the centre that is a fall [rad]', False,
+        # 1 rad, not the controller's 0.5: released at +-15 deg, the 3-DOF bars' coupled modes
+        # swing the last joint to 0.53 rad without falling.
+        d('fall_limit', 1.0, describe('Excursion from the centre that is a fall [rad]', False,
                                       1e-3, 10.0))
         d('still_tolerance', 1e-5, describe(
             'Motion below this is standing still [rad]', False, 0.0, 1.0))
