@@ -19,7 +19,7 @@ from rclpy.qos import DurabilityPolicy, QoSProfile
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray, String
 
-from .conversions import effort_command_message, joint_index, joint_state_arrays
+from .conversions import effort_command_message, JointStateReader
 from .core import find_config, load_arm, NatoscError
 from .core.control import (control_torque, ControlConfig, fallen_joint, MODES)
 from .core.model import ArmModel, Factors, load_estimates
@@ -58,8 +58,7 @@ class ControllerNode(Node):
         self.model = ArmModel(self.arm)
         self.config = self._apply(self._values())
         self.hold_target = self.config.q0.copy()
-        self._index = None
-        self._index_names = None
+        self._reader = JointStateReader(self.arm.joint_names)
         self._last_state_wall = None
         self._stale = False
         self.last_torque = np.zeros(n)
@@ -154,10 +153,7 @@ class ControllerNode(Node):
 
     def _on_joint_state(self, msg: JointState) -> None:
         try:
-            if self._index_names != msg.name:
-                self._index = joint_index(msg.name, self.arm.joint_names)
-                self._index_names = list(msg.name)
-            stamp, q, dq, _ = joint_state_arrays(msg, self._index)
+            stamp, q, dq, _ = self._reader.read(msg)
         except NatoscError as err:
             self.get_logger().error(f'ignoring joint state: {err}', throttle_duration_sec=1.0)
             return

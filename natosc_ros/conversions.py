@@ -124,6 +124,33 @@ def stamp_key(seconds: float) -> Tuple[int, int]:
     return stamp.sec, stamp.nanosec
 
 
+class JointStateReader:
+    """Read joint states of one arm, re-matching names only when a message's names change."""
+
+    def __init__(self, joint_names: Sequence[str]):
+        """
+        Read for these joints.
+
+        :param joint_names: The arm's joints, in model order.
+        """
+        self.joint_names = tuple(joint_names)
+        self._names = None
+        self._index = None
+
+    def read(self, msg: JointState) -> Tuple[float, np.ndarray, np.ndarray, np.ndarray]:
+        """
+        Read a message in model order.
+
+        :param msg: The joint state.
+        :return: Stamp [s], positions [rad], velocities [rad/s], efforts [N.m].
+        :raises CommandError: If the message lacks a joint or has non-finite positions.
+        """
+        if self._names != msg.name:
+            self._index = joint_index(msg.name, self.joint_names)
+            self._names = list(msg.name)
+        return joint_state_arrays(msg, self._index)
+
+
 def effort_command_message(effort: np.ndarray,
                            answers: Optional[Time] = None) -> Float64MultiArray:
     """

@@ -23,7 +23,7 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 from std_srvs.srv import Trigger
 
-from .conversions import joint_index, joint_state_arrays
+from .conversions import JointStateReader
 from .core import default_initial_positions, find_config, load_arm, NatoscError
 from .core.model import Factors
 from .core.results import (append_jsonl, identified_parameters, new_run_directory,
@@ -74,8 +74,7 @@ class IdentifierNode(Node):
         self.stage: Optional[str] = None
         self.experiments_done = 0
         self._abort = False
-        self._index = None
-        self._index_names = None
+        self._reader = JointStateReader(self.arm.joint_names)
         self._count = 0
         self._stage_count = 0
         self._last_state_wall = time.monotonic()
@@ -166,10 +165,7 @@ class IdentifierNode(Node):
 
     def _on_joint_state(self, msg: JointState) -> None:
         try:
-            if self._index_names != msg.name:
-                self._index = joint_index(msg.name, self.arm.joint_names)
-                self._index_names = list(msg.name)
-            stamp, q, _, _ = joint_state_arrays(msg, self._index)
+            stamp, q, _, _ = self._reader.read(msg)
         except NatoscError as err:
             self.get_logger().error(f'ignoring joint state: {err}', throttle_duration_sec=1.0)
             return

@@ -7,8 +7,8 @@ from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor, Paramete
 import rclpy
 from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException
-import rclpy.logging
 from rclpy.impl.implementation_singleton import rclpy_implementation
+import rclpy.logging
 from rclpy.node import Node
 
 from .core import NatoscError
