@@ -6,7 +6,7 @@ SOURCES := $(shell find natosc_ros sim_node config scripts -type f -not -name '*
            setup.py setup.cfg package.xml
 STAMP := $(VENV)/.natosc_installed
 
-.PHONY: install test test-fast lint identify reproduce demo bench clean
+.PHONY: install test test-fast lint faults identify reproduce demo bench clean
 
 install: $(STAMP)
 
@@ -27,7 +27,10 @@ test: install
 	$(PY) -m pytest
 
 test-fast: install
-	$(PY) -m pytest -m 'not slow and not linter'
+	$(PY) -m pytest -m 'not linter and not faults'
+
+faults: install
+	$(PY) -m pytest -m faults
 
 lint: install
 	$(PY) -m pytest -m linter
