@@ -61,7 +61,6 @@ class ControllerNode(Node):
         self._reader = JointStateReader(self.arm.joint_names)
         self._last_state_wall = None
         self._stale = False
-        self.last_torque = np.zeros(n)
         self.add_on_set_parameters_callback(self._on_set_parameters)
 
         events_qos = QoSProfile(depth=20, durability=DurabilityPolicy.TRANSIENT_LOCAL)
@@ -165,7 +164,6 @@ class ControllerNode(Node):
         if joint is not None:
             self._trip(joint, stamp, q)
         tau = control_torque(self.model, self.config, q, dq, self.hold_target, self.limits)
-        self.last_torque = tau
         self.command_publisher.publish(effort_command_message(tau, msg.header.stamp))
 
     def _trip(self, joint: int, stamp: float, q: np.ndarray) -> None:

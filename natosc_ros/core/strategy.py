@@ -59,10 +59,8 @@ class PaperGravitySearch:
         if not self.trials:
             return round(self.start, 6)
         step = self.coarse if self._phase == 'coarse' else self.fine
-        factor = round(self._last_standing().factor - step, 6)
-        if factor < self.lowest:
-            self._done = True
-            return None
+        factor = _step_down(self._last_standing().factor, step, self.lowest)
+        self._done = factor is None
         return factor
 
     def tell(self, trial: Trial) -> None:
@@ -102,6 +100,12 @@ class PaperGravitySearch:
     def _last_standing(self) -> Trial:
         standing = [t for t in self.trials if not t.fell]
         return standing[-1] if standing else self.trials[-1]
+
+
+def _step_down(factor: float, step: float, lowest: float) -> Optional[float]:
+    # Rounded so that 1.10 - 10 x 0.01 is 1.0, not 0.9999999999999998.
+    following = round(factor - step, 6)
+    return following if following >= lowest else None
 
 
 def _faster(trial: Trial, before: Trial) -> bool:
@@ -149,10 +153,8 @@ class PaperInertiaSearch:
             return None
         if not self.trials:
             return round(self.start, 6)
-        factor = round(self.trials[-1].factor - self.step, 6)
-        if factor < self.lowest:
-            self._done = True
-            return None
+        factor = _step_down(self.trials[-1].factor, self.step, self.lowest)
+        self._done = factor is None
         return factor
 
     def tell(self, trial: Trial) -> None:
