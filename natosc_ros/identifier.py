@@ -363,7 +363,8 @@ class IdentifierNode(Node):
         best = search.result()
         self._plots('inertia', records)
         if best is None:
-            raise StageError('omega^2 = kp was not bracketed (see experiments.jsonl)')
+            raise StageError(search.reason or 'omega^2 = kp was not bracketed '
+                             '(see experiments.jsonl)')
         self.inertia_factors = np.full(self.arm.dof, best)
         return f'inertia factor {best:.4f} ({len(records)} experiments)'
 

@@ -51,6 +51,23 @@ def test_inertia_search_interpolates_omega_squared_equals_kp(truth):
     assert search.result() == pytest.approx(truth, rel=1e-9)
 
 
+def test_inertia_search_stops_when_the_answer_is_out_of_range():
+    """omega^2 / kp of 2.2 at 1.05 (a gravity error): stop after one trial, say why."""
+    search = run(PaperInertiaSearch(kp=1.25, start=1.05, step=0.01),
+                 lambda f: Trial(f, False, math.sqrt(2.2 * 1.25 * f / 1.05)))
+    assert len(search.trials) == 1 and search.result() is None
+    assert 'identify gravity first' in search.reason
+
+
+def test_gravity_search_goes_on_past_a_noisy_rise_in_omega():
+    """A measured omega that rises on the way down does not end the gravity search."""
+    def measure(factor):
+        noisy = 1.3 if abs(factor - 1.04) < 1e-9 else math.sqrt(max(factor - 1.0, 0.0))
+        return Trial(factor, factor < 1.0, noisy)
+    search = run(PaperGravitySearch(start=1.05), measure)
+    assert search.result() == (pytest.approx(1.0), pytest.approx(0.999))
+
+
 def test_inertia_search_without_a_bracket_gives_none():
     """When omega^2 stays above kp down to the lowest factor, there is no answer."""
     search = run(PaperInertiaSearch(kp=1.0, start=1.1, step=0.1, lowest=0.8),

@@ -72,9 +72,8 @@ class PaperGravitySearch:
         self.trials.append(trial)
         standing = [t for t in self.trials if not t.fell]
         if not trial.fell:
-            if len(standing) > 1 and _faster(trial, standing[-2]):
-                # omega grew although the factor came down: the minimum is behind us.
-                self._done = True
+            # omega falls towards the first fall; a rise on the way is the measurement of a
+            # multi-joint arm's mixed modes, not the minimum: go on down.
             return
         if self._phase == 'coarse' and standing:
             self._phase = 'fine'
@@ -89,13 +88,9 @@ class PaperGravitySearch:
 
         :return: (best, fell_at); best is None if every trial fell.
         """
-        standing = [t for t in self.trials if not t.fell]
+        standing = [t.factor for t in self.trials if not t.fell]
         fallen = [t.factor for t in self.trials if t.fell]
-        best = None
-        if standing:
-            best = min(standing, key=lambda t: (t.omega if math.isfinite(t.omega) else 0.0,
-                                                t.factor)).factor
-        return best, (max(fallen) if fallen else None)
+        return (min(standing) if standing else None), (max(fallen) if fallen else None)
 
     def _last_standing(self) -> Trial:
         standing = [t for t in self.trials if not t.fell]
@@ -106,11 +101,6 @@ def _step_down(factor: float, step: float, lowest: float) -> Optional[float]:
     # Rounded so that 1.10 - 10 x 0.01 is 1.0, not 0.9999999999999998.
     following = round(factor - step, 6)
     return following if following >= lowest else None
-
-
-def _faster(trial: Trial, before: Trial) -> bool:
-    return (math.isfinite(trial.omega) and math.isfinite(before.omega)
-            and trial.omega > before.omega * 1.05)
 
 
 @dataclass
@@ -132,6 +122,7 @@ class PaperInertiaSearch:
     step: float = 0.01
     lowest: float = 0.5
     trials: List[Trial] = field(default_factory=list)
+    reason: str = ''
     _done: bool = False
 
     def ratio(self, trial: Trial) -> float:
@@ -161,11 +152,21 @@ class PaperInertiaSearch:
         """
         Take an experiment's result.
 
-        :param trial: What was tried and measured.
+        :param trial: What was tried and measured; ends the search when omega^2 <= kp,
+            or when the answer is predictably below ``lowest`` (see ``reason``).
         """
         self.trials.append(trial)
         if trial.fell or not math.isfinite(trial.omega) or self.ratio(trial) <= 1.0:
             self._done = True
+        elif trial.omega > 0.0 and trial.factor / self.ratio(trial) < self.lowest:
+            # omega^2 is about proportional to the factor: the answer lies below the range,
+            # most likely because a gravity error adds stiffness. Say so rather than walk there.
+            self._done = True
+            self.reason = (f'omega^2 / kp = {self.ratio(trial):.3f} at factor '
+                           f'{trial.factor:.3f} puts the answer near '
+                           f'{trial.factor / self.ratio(trial):.3f}, below {self.lowest}: '
+                           'identify gravity first, or raise kp above the residual gravity '
+                           'stiffness')
 
     def result(self) -> Optional[float]:
         """
