@@ -16,6 +16,7 @@ import time
 from natosc_ros.core import find_config, load_arm
 from natosc_ros.core.model import planar_base_parameters
 from natosc_ros.rig import Rig
+from rclpy.executors import ExternalShutdownException
 import yaml
 
 
@@ -64,4 +65,9 @@ def main() -> int:
 
 
 if __name__ == '__main__':
-    sys.exit(main())
+    try:
+        sys.exit(main())
+    except (KeyboardInterrupt, ExternalShutdownException):
+        # Ctrl-C: the nodes were stopped by Rig.close(); the results so far are on disk.
+        print('interrupted', file=sys.stderr)
+        sys.exit(130)

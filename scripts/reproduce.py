@@ -20,6 +20,7 @@ import time
 
 from natosc_ros.core.results import plot_sweep
 from natosc_ros.rig import Rig
+from rclpy.executors import ExternalShutdownException
 
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -96,4 +97,9 @@ def main() -> int:
 
 
 if __name__ == '__main__':
-    sys.exit(main())
+    try:
+        sys.exit(main())
+    except (KeyboardInterrupt, ExternalShutdownException):
+        # Ctrl-C: the nodes were stopped by Rig.close(); the results so far are on disk.
+        print('interrupted', file=sys.stderr)
+        sys.exit(130)
