@@ -9,6 +9,8 @@ blocks the executor: every wait is an ``await`` in a coroutine callback.
 """
 
 import math
+from pathlib import Path
+import threading
 import time
 from typing import List, Optional
 
@@ -25,13 +27,17 @@ from std_srvs.srv import Trigger
 
 from .conversions import JointStateReader
 from .core import default_initial_positions, find_config, load_arm, NatoscError
+from .core.base import link_scales, nearest_parameters, planar_link_values
 from .core.model import Factors
-from .core.results import (append_jsonl, identified_parameters, new_run_directory,
+from .core.model_strategy import (Experiment, ModelIdentification, ModelSettings,
+                                  StrategyError)
+from .core.results import (append_jsonl, identified_parameters, links_of, new_run_directory,
                            plot_sweep, plot_trace, to_json, write_identified)
 from .core.strategy import PaperGravitySearch, PaperInertiaSearch, Trial
 from .node_tools import describe, run_node
 
 STAGES = ('gravity', 'inertia')
+STRATEGIES = ('model', 'paper')
 
 #: How long a stage waits for a service of the controller or the simulator to appear [s].
 DISCOVERY_TIMEOUT = 30.0
@@ -81,9 +87,16 @@ class IdentifierNode(Node):
         self._waiters: List[tuple] = []
         self._deadlines: List[tuple] = []
         self._recording: Optional[list] = None
+        self._watched = np.ones(n, dtype=bool)
         self._record_span = 0.0
         self._fell = False
         self._last_trace = None
+        self._strategy: Optional[ModelIdentification] = None
+        self._sim_start: Optional[list] = None
+        if self.get_parameter('strategy').value not in STRATEGIES:
+            raise NatoscError(f'strategy must be one of {STRATEGIES}, got '
+                              f'{self.get_parameter("strategy").value!r}')
+        self._model_settings().validated()
 
         group = self._group = ReentrantCallbackGroup()
         controller = p('controller').value
@@ -114,7 +127,22 @@ class IdentifierNode(Node):
     def _declare(self) -> None:
         d = self.declare_parameter
         d('arm', 'arm_2dof.yaml', describe("Arm description (as the controller's)"))
-        d('strategy', 'paper', describe('paper: the search of section III-C'))
+        d('strategy', 'model', describe(
+            'model: two oscillations per joint and stage, solved per link (default); '
+            'paper: the common-factor search of section III-C'))
+        d('model_gravity_omega', [4.0, 5.7], describe(
+            'model: target omega of the two gravity experiments [rad/s]'))
+        d('model_inertia_omega', [4.0, 5.7], describe(
+            'model: target omega of the two inertia experiments [rad/s]'))
+        d('model_periods', 2.0, describe('model: periods recorded per experiment', False,
+                                         0.6, 100.0))
+        d('model_prior_uncertainty', 0.25, describe(
+            "model: largest relative error of the prior's first moments (the first gravity "
+            'factor stays above it, so the arm never falls) [-]', False, 0.0, 0.95))
+        d('model_hold_kp', 100.0, describe('model: gain of the held joints [1/s^2]', False,
+                                           1.0, 1e5))
+        d('model_hold_kv', 8.0, describe('model: damping of the held joints [1/s]', False,
+                                         0.0, 1e3))
         d('controller', 'controller', describe('Name of the controller node'))
         d('sim_node', 'sim', describe(
             'Name of the simulator node (its ~/reset places the arm exactly); empty on a '
@@ -165,7 +193,7 @@ class IdentifierNode(Node):
 
     def _on_joint_state(self, msg: JointState) -> None:
         try:
-            stamp, q, _, _ = self._reader.read(msg)
+            stamp, q, dq, _ = self._reader.read(msg)
         except NatoscError as err:
             self.get_logger().error(f'ignoring joint state: {err}', throttle_duration_sec=1.0)
             return
@@ -174,10 +202,10 @@ class IdentifierNode(Node):
         if self._recording is not None:
             if not self._recording or stamp > self._recording[-1][0]:
                 # By stamp: a re-sent state is not a new sample.
-                self._recording.append((stamp, q))
+                self._recording.append((stamp, q, dq))
             limit = self.get_parameter('fall_limit').value
             span = self._recording[-1][0] - self._recording[0][0]
-            if np.any(np.abs(q - self.center) > limit):
+            if np.any(np.abs(q - self.center)[self._watched] > limit):
                 self._fell = True
                 self._resolve_waiters(None)
                 return
@@ -264,13 +292,22 @@ class IdentifierNode(Node):
             raise StageError(f'the controller refused {sorted(values)}: '
                              f'{response.result.reason}')
 
-    async def _place(self, gravity, inertia, kp) -> None:
-        # Hold the arm at the displacement with this experiment's model; the hold's steady
+    async def _place(self, gravity, inertia, kp, start: Optional[np.ndarray] = None,
+                     **extra) -> None:
+        # Hold the arm at the release with this experiment's model; the hold's steady
         # error (the model error over the hold gain) is what the reset then removes.
-        await self._set_controller(mode='hold', q0=self.displacement, gravity_factors=gravity,
+        start = self.displacement if start is None else start
+        await self._set_controller(mode='hold', q0=start, gravity_factors=gravity,
                                    inertia_factors=inertia, kp=kp, free_joints=[],
-                                   fall_limit=self.get_parameter('fall_limit').value)
+                                   fall_limit=self.get_parameter('fall_limit').value, **extra)
         await self._wait_states(self.get_parameter('settle_updates').value)
+        if self.sim_parameters_client is not None and \
+                self.sim_parameters_client.service_is_ready() and \
+                self._sim_start != list(start):
+            request = SetParameters.Request(parameters=[Parameter(
+                'initial_positions', value=[float(v) for v in start]).to_parameter_msg()])
+            await self._call(self.sim_parameters_client, request, 'the simulator')
+            self._sim_start = list(start)
         if self.reset_client is not None and self.reset_client.service_is_ready():
             response = await self._call(self.reset_client, Trigger.Request(), 'the reset')
             if not response.success:
@@ -286,22 +323,9 @@ class IdentifierNode(Node):
         else:
             gravity, inertia, mode = self.gravity_factors, np.full(n, factor), 'proportional'
         wall = time.monotonic()
-        await self._place(gravity, inertia, kp)
+        await self._place(gravity, inertia, kp, estimates_file='')
         await self._set_controller(mode=mode, q0=self.center)
-        # Recording starts when the controller has confirmed the release, so that no state
-        # of the hold is taken for part of the oscillation (the answer can take a while), and
-        # lasts `updates` time steps of simulated time, however many messages that is.
-        self._recording, self._fell = [], False
-        self._record_span = updates * self.arm.time_step
-        try:
-            await self._wait_states(math.inf)
-        finally:
-            trace, self._recording = self._recording, None
-        if len(trace) < 10:
-            raise StageError(f'only {len(trace)} joint states recorded')
-        t = np.array([s for s, _ in trace])
-        q = np.array([q for _, q in trace])
-        self._last_trace = (t, q, label)
+        t, q, _ = await self._record(updates, label, np.ones(n, dtype=bool))
         tolerance = self.get_parameter('still_tolerance').value
         joints = [analyse(t, q[:, j], self.center[j], self.get_parameter('fall_limit').value,
                           tolerance, fell=self._fell) for j in range(n)]
@@ -311,7 +335,7 @@ class IdentifierNode(Node):
             'mode': mode, 'factor': factor, 'gravity_factors': gravity,
             'inertia_factors': inertia, 'kp': kp if mode == 'proportional' else None,
             'updates': int(round((t[-1] - t[0]) / self.arm.time_step)),
-            'updates_asked': updates, 'samples': len(trace), 'fell': self._fell,
+            'updates_asked': updates, 'samples': len(t), 'fell': self._fell,
             'omega': first.omega, 'omega_std': first.omega_std, 'damping': first.damping,
             'period': first.period, 'periods': first.periods,
             'periods_crude': first.periods_crude, 'still': first.still,
@@ -329,10 +353,120 @@ class IdentifierNode(Node):
                                f'factor {factor:.4f}: {omega}')
         return record
 
+    async def _record(self, updates: int, label: str, watched: np.ndarray):
+        """Record the joint states of a released experiment: (t [s], q [rad], dq [rad/s])."""
+        # Recording starts when the controller has confirmed the release, so that no state
+        # of the hold is taken for part of the oscillation (the answer can take a while), and
+        # lasts `updates` time steps of simulated time, however many messages that is.
+        self._recording, self._fell, self._watched = [], False, watched
+        self._record_span = updates * self.arm.time_step
+        try:
+            await self._wait_states(math.inf)
+        finally:
+            trace, self._recording = self._recording, None
+        if len(trace) < 10:
+            raise StageError(f'only {len(trace)} joint states recorded')
+        t = np.array([sample[0] for sample in trace])
+        q = np.array([sample[1] for sample in trace])
+        dq = np.array([sample[2] for sample in trace])
+        self._last_trace = (t, q, label)
+        return t, q, dq
+
+    async def _model_experiment(self, experiment: Experiment) -> dict:
+        """Run one experiment the model strategy planned; log it; hand it back."""
+        wall = time.monotonic()
+        free = [self.arm.joint_names[experiment.joint]]
+        await self._place(experiment.gravity_factors, experiment.inertia_factors,
+                          experiment.kp, start=experiment.start, estimates_file='',
+                          hold_kp=experiment.hold_kp, hold_kv=experiment.hold_kv)
+        await self._set_controller(mode=experiment.mode, q0=experiment.center,
+                                   free_joints=free)
+        watched = np.zeros(self.arm.dof, dtype=bool)
+        watched[experiment.joint] = True
+        t, q, dq = await self._record(experiment.updates, experiment.label, watched)
+        # Solving a joint simulates its experiments for a second or more: in a thread, so
+        # that the executor goes on serving the other callbacks.
+        observation = await self._in_thread(self._strategy.tell, experiment, t, q, dq,
+                                            self._fell)
+        o = observation.oscillation
+        record = {
+            'experiment': self.experiments_done + 1, 'stage': experiment.stage,
+            'strategy': 'model', 'label': experiment.label, 'mode': experiment.mode,
+            'free_joint': free[0], 'factor': float(experiment.gravity_factors[
+                experiment.joint]) if experiment.stage == 'gravity' else None,
+            'gravity_factors': experiment.gravity_factors,
+            'inertia_factors': experiment.inertia_factors,
+            'kp': experiment.kp if experiment.mode == 'proportional' else None,
+            'hold_kp': experiment.hold_kp, 'hold_kv': experiment.hold_kv,
+            'start': experiment.start,
+            'updates': int(round((t[-1] - t[0]) / self.arm.time_step)),
+            'updates_asked': experiment.updates, 'samples': len(t), 'fell': self._fell,
+            'omega': o.omega, 'omega_std': o.omega_std, 'damping': o.damping,
+            'period': o.period, 'periods': o.periods, 'periods_crude': o.periods_crude,
+            'still': o.still, 'reason': o.reason,
+            'simulated_seconds': float(t[-1] - t[0]),
+            'wall_seconds': time.monotonic() - wall,
+            'estimate': self._strategy.base_values()}
+        self.experiments_done += 1
+        append_jsonl(self._run_dir / 'experiments.jsonl', record)
+        self.experiment_publisher.publish(String(data=to_json(record)))
+        self.get_logger().info(
+            f'{experiment.stage} experiment {self.experiments_done} ({experiment.label}): '
+            + ('fell' if self._fell else f'omega {o.omega:.5f} rad/s, {o.periods:.2f} periods'))
+        if self._fell:
+            # The fall guard holds the arm where it caught it; the strategy plans again.
+            await self._set_controller(mode='hold', q0=self.center)
+        return record
+
+    async def _in_thread(self, function, *args):
+        """Run a long computation in a thread and await its result without blocking."""
+        future = Future()
+
+        def work():
+            try:
+                future.set_result((True, function(*args)))
+            except Exception as err:  # noqa: B902 (handed to the awaiting coroutine)
+                future.set_result((False, err))
+
+        threading.Thread(target=work, daemon=True).start()
+        ok, value = await future
+        if not ok:
+            raise value
+        return value
+
+    def _model_settings(self) -> ModelSettings:
+        p = self.get_parameter
+        return ModelSettings(
+            gravity_omega=tuple(self._array('model_gravity_omega')),
+            inertia_omega=tuple(self._array('model_inertia_omega')),
+            periods=p('model_periods').value,
+            prior_uncertainty=p('model_prior_uncertainty').value,
+            hold_kp=p('model_hold_kp').value, hold_kv=p('model_hold_kv').value,
+            still_tolerance=p('still_tolerance').value)
+
+    async def _model_stage(self, stage: str) -> str:
+        if self._strategy is None:
+            self._strategy = ModelIdentification(self.arm, self.displacement, self.center,
+                                                 self._model_settings())
+            self.get_logger().info(f'model strategy on {self.arm.dof} joints')
+        records = []
+        try:
+            while (experiment := self._strategy.propose(stage)) is not None:
+                records.append(await self._model_experiment(experiment))
+            summary = await self._in_thread(self._strategy.finish, stage)
+        except StrategyError as err:
+            raise StageError(str(err)) from None
+        self._plots(stage, records)
+        if stage == 'gravity':
+            self.gravity_factors = self._strategy.gravity_factors()
+        return summary
+
     # --- stages ---------------------------------------------------------------------------
 
     async def _gravity_stage(self) -> str:
         p = self.get_parameter
+        if p('strategy').value == 'model':
+            return await self._model_stage('gravity')
         search = PaperGravitySearch(start=p('gravity_start').value,
                                     coarse=p('gravity_coarse_step').value,
                                     fine=p('gravity_fine_step').value)
@@ -352,6 +486,8 @@ class IdentifierNode(Node):
 
     async def _inertia_stage(self) -> str:
         p = self.get_parameter
+        if p('strategy').value == 'model':
+            return await self._model_stage('inertia')
         search = PaperInertiaSearch(kp=p('kp').value, start=p('inertia_start').value,
                                     step=p('inertia_step').value)
         records = []
@@ -375,6 +511,10 @@ class IdentifierNode(Node):
                                 'experiments done); call ~/abort to stop it')
             return response
         self.stage, self._abort, self.experiments_done = name, False, 0
+        if name != 'identify_inertia':
+            # A new gravity stage starts from the prior; the inertia stage alone builds on
+            # the gravity stage of the last run.
+            self._strategy = None
         self._stage_count, self._last_state_wall = self._count, time.monotonic()
         summary = []
         try:
@@ -384,12 +524,21 @@ class IdentifierNode(Node):
                 request = SetParameters.Request(parameters=[Parameter(
                     'initial_positions', value=self.displacement.tolist()).to_parameter_msg()])
                 await self._call(self.sim_parameters_client, request, 'the simulator')
+                self._sim_start = self.displacement.tolist()
             for stage in stages:
                 summary.append(await stage())
-            self._write_identified(summary)
-            await self._set_controller(mode='hold', q0=self.center,
-                                       gravity_factors=self.gravity_factors,
-                                       inertia_factors=self.inertia_factors)
+            path = self._write_identified(summary, stages)
+            if self._strategy is not None and name != 'sweep':
+                # The controller now runs on the identified link parameters.
+                await self._set_controller(mode='hold', q0=self.center,
+                                           estimates_file=str(path),
+                                           gravity_factors=np.ones(self.arm.dof),
+                                           inertia_factors=np.ones(self.arm.dof),
+                                           free_joints=[])
+            else:
+                await self._set_controller(mode='hold', q0=self.center,
+                                           gravity_factors=self.gravity_factors,
+                                           inertia_factors=self.inertia_factors)
             response.success = True
             response.message = f'{"; ".join(summary)}; results in {self._run_dir}'
         except (StageError, NatoscError) as err:
@@ -421,12 +570,41 @@ class IdentifierNode(Node):
             return self._last_trace[1][-1]
         return self.center
 
-    def _write_identified(self, summary: List[str]) -> None:
-        parameters = identified_parameters(
-            self.arm, Factors(self.gravity_factors, self.inertia_factors))
-        write_identified(self._run_dir / 'identified.yaml', parameters, header=(
-            f'natosc_ros identifier, arm {self.arm.name}, strategy paper\n'
+    def _write_identified(self, summary: List[str], stages) -> Path:
+        path = self._run_dir / 'identified.yaml'
+        strategy = self._strategy
+        if strategy is None or self.stage == 'sweep':
+            parameters = identified_parameters(
+                self.arm, Factors(self.gravity_factors, self.inertia_factors))
+            name = 'paper'
+        else:
+            name = 'model'
+            base = strategy.base
+            values = strategy.base.of(strategy.theta)
+            # The controller gets the full link set nearest to the prior that has these base
+            # parameters; the report says which ones the experiments fixed.
+            theta = nearest_parameters(base, values, strategy.prior,
+                                       link_scales(strategy.controller.model))
+            solved = sorted((n for n in set().union(*strategy.solved.values())
+                             if n in base.names), key=base.names.index)
+            parameters = {
+                'arm': self.arm.name, 'strategy': 'model',
+                'base_parameters': base.as_dict(values),
+                'identified': solved,
+                'from_prior': [n for n in base.names if n not in solved],
+                'viscous_friction': {self.arm.joint_names[k]: float(b)
+                                     for k, b in enumerate(strategy.friction)},
+                'factors': {'gravity': strategy.gravity_factors().tolist(),
+                            'inertia': [1.0] * self.arm.dof},
+                'links': links_of(self.arm, theta),
+                'if_uniform_bars': {
+                    'assumption': 'known link lengths, uniform slender bars (centre of mass '
+                                  'in the middle): the masses follow from MZR',
+                    'links': planar_link_values(self.arm, base.as_dict(values))}}
+        write_identified(path, parameters, header=(
+            f'natosc_ros identifier, arm {self.arm.name}, strategy {name}\n'
             + '\n'.join(summary) + '\nController: -p estimates_file:=<this file>'))
+        return path
 
     def _plots(self, stage: str, records: List[dict]) -> None:
         if not self.get_parameter('plots').value or not records:

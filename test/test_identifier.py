@@ -16,8 +16,8 @@ import yaml
 
 # Short records keep the suite fast: 2,000 updates hold two to four periods down to
 # fm = 1.01, and the interpolated period needs no more.
-QUICK = {'gravity_updates': 2000, 'gravity_start': 1.02, 'inertia_updates': 2000,
-         'inertia_start': 1.10, 'inertia_step': 0.05, 'settle_updates': 200}
+QUICK = {'strategy': 'paper', 'gravity_updates': 2000, 'gravity_start': 1.02,
+         'inertia_updates': 2000, 'inertia_start': 1.10, 'inertia_step': 0.05, 'settle_updates': 200}
 
 
 def true_base_parameters(arm_name):
@@ -26,22 +26,24 @@ def true_base_parameters(arm_name):
     result = {}
     for k, link in enumerate(links):
         beyond = sum(other['mass'] for other in links[k + 1:])
-        length, mass = link['length'], link['mass']
-        result[f'MZR_{k + 1}'] = mass * link['com'][0] + length * beyond
-        result[f'ZZR_{k + 1}'] = mass * length ** 2 / 3.0 + length ** 2 * beyond
+        length, mass, com = link['length'], link['mass'], link['com'][0]
+        result[f'MZR_{k + 1}'] = mass * com + length * beyond
+        # A slender bar about its centre of mass (m L^2 / 12), moved to the joint.
+        result[f'ZZR_{k + 1}'] = mass * (length ** 2 / 12.0 + com ** 2) + length ** 2 * beyond
     return result
 
 
 class Rig:
     """The three nodes in this test's executor, and a client of the identifier."""
 
-    def __init__(self, ros, tmp_path, arm, **identifier):
+    def __init__(self, ros, tmp_path, arm, truth=None, sim=(), quick=QUICK, **identifier):
         self.ros = ros
         overrides = [Parameter('arm', value=arm)]
-        ros.add(SimulatorNode(context=ros.context, parameter_overrides=overrides))
+        ros.add(SimulatorNode(context=ros.context, parameter_overrides=[
+            Parameter('arm', value=truth or arm), *sim]))
         self.controller = ros.add(ControllerNode(context=ros.context, parameter_overrides=[
             *overrides, Parameter('mode', value='hold')]))
-        values = dict(QUICK, results_dir=str(tmp_path), **identifier)
+        values = dict(quick, results_dir=str(tmp_path), **identifier)
         self.identifier = ros.add(IdentifierNode(context=ros.context, parameter_overrides=[
             *overrides, *[Parameter(k, value=v) for k, v in values.items()]]))
         self.client = ros.node('client')
@@ -138,3 +140,28 @@ def test_sweep_logs_one_line_per_factor(ros, tmp_path):
     assert [r['factor'] for r in log] == [1.02, 1.01, 0.99]
     assert [r['fell'] for r in log] == [False, False, True]
     assert log[0]['omega'] > log[1]['omega']
+
+
+# The model strategy's goals (issue 5): clean 1e-4 on gravity, 1e-3 on inertia; with 1e-4 rad
+# of position noise and viscous friction 1e-3 and 5e-3.
+@pytest.mark.parametrize('noisy', [False, True])
+def test_model_strategy_finds_every_base_parameter_of_unequal_links(ros, tmp_path, noisy):
+    """From a prior 10-25 % off, two experiments per joint and stage find the truth."""
+    sim = [Parameter('position_noise', value=1e-4), Parameter('noise_seed', value=3),
+           Parameter('viscous_friction', value=[0.02, 0.01])] if noisy else []
+    rig = Rig(ros, tmp_path, 'arm_2dof_unequal_prior.yaml', truth='arm_2dof_unequal.yaml',
+              sim=sim, quick={'settle_updates': 50}, still_tolerance=1e-3 if noisy else 1e-5)
+    response = rig.call('identify')
+    assert response.success, response.message
+    folder = tmp_path / results_dir(response).split('/')[-1]
+    identified = yaml.safe_load((folder / 'identified.yaml').read_text())
+    truth = true_base_parameters('arm_2dof_unequal.yaml')
+    prior = true_base_parameters('arm_2dof_unequal_prior.yaml')
+    gravity, inertia = (1e-3, 5e-3) if noisy else (1e-4, 1e-3)
+    for name, value in truth.items():
+        assert abs(prior[name] / value - 1.0) > 0.05
+        tolerance = gravity if name.startswith('MZR') else inertia
+        assert identified['base_parameters'][name] == pytest.approx(value, rel=tolerance)
+    log = read_jsonl(folder / 'experiments.jsonl')
+    assert len(log) == 8 and not any(r['fell'] for r in log)
+    assert rig.controller.get_parameter('estimates_file').value.endswith('identified.yaml')

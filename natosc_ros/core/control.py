@@ -110,6 +110,9 @@ def control_torque(model: ArmModel, config: ControlConfig, q: np.ndarray, dq: np
     """
     Compute the joint torques to send: ``tau = A~(q) u + c~(q, dq) + g~(q)``, clamped.
 
+    Held joints H (``free`` not all, mode not ``hold``) get their correction through the
+    held block of the inertia, ``tau_H += A~_HH u_H``, and the free joints none of it.
+
     :param model: The estimated model.
     :param config: The control configuration.
     :param q: Joint positions [rad].
@@ -121,7 +124,16 @@ def control_torque(model: ArmModel, config: ControlConfig, q: np.ndarray, dq: np
     if config.mode == 'off':
         return np.zeros_like(q)
     u = commanded_acceleration(config, q, dq, hold_target)
-    return np.clip(model.inverse_dynamics(q, dq, u), -limits, limits)
+    held = ~config.free
+    if config.mode == 'hold' or not held.any():
+        return np.clip(model.inverse_dynamics(q, dq, u), -limits, limits)
+    # The held joints' corrections act on the held joints only: through the full A~ they
+    # would also push the free joint, and that coupling, with a model error, gives the free
+    # joint's oscillation negative damping.
+    correction = np.where(held, u, 0.0)
+    tau = model.inverse_dynamics(q, dq, u - correction)
+    tau[held] += model.mass_matrix(q)[np.ix_(held, held)] @ correction[held]
+    return np.clip(tau, -limits, limits)
 
 
 def fallen_joint(config: ControlConfig, q: np.ndarray) -> Optional[int]:

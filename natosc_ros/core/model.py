@@ -268,6 +268,9 @@ class ArmModel:
         :param q: Joint positions [rad].
         :return: Symmetric positive definite matrix [kg.m^2].
         """
+        if not self._scaled:
+            upper = pin.crba(self.model, self.data, q)
+            return np.triu(upper) + np.triu(upper, 1).T
         zeros = np.zeros(self.dof)
         return np.column_stack([self.inverse_dynamics(q, zeros, e) - self.gravity(q)
                                 for e in np.eye(self.dof)])

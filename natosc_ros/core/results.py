@@ -16,6 +16,7 @@ from typing import Iterable, List, Mapping, Optional, Sequence
 
 from matplotlib.figure import Figure
 import numpy as np
+import pinocchio as pin
 import yaml
 
 from .arm import ArmDescription
@@ -137,20 +138,32 @@ def identified_parameters(arm: ArmDescription, factors: Factors) -> dict:
         base[f'MZR_{k + 1}'] = float(first[k][2])
         base[f'MXR_{k + 1}'] = float(first[k][0])
         base[f'ZZR_{k + 1}'] = float(second[k][1, 1])
+    return {'arm': arm.name,
+            'base_parameters': base,
+            'factors': {'gravity': factors.gravity.tolist(),
+                        'inertia': factors.inertia.tolist()},
+            'links': links_of(arm, theta)}
+
+
+def links_of(arm: ArmDescription, theta: np.ndarray) -> dict:
+    """
+    Write link parameters the way ``estimates_file`` reads them.
+
+    :param arm: The arm (for the joint names).
+    :param theta: Link parameters, 10 per joint ([kg], [kg.m], [kg.m^2] about the joint).
+    :return: Per joint: ``mass`` [kg], ``com`` [m], ``inertia`` about the centre of mass
+        (``[ixx, ixy, ixz, iyy, iyz, izz]``) [kg.m^2].
+    """
     links = {}
     for j, name in enumerate(arm.joint_names):
-        inertia = model.model.inertias[j + 1]
+        inertia = pin.Inertia.FromDynamicParameters(np.asarray(theta)[10 * j:10 * (j + 1)])
         tensor = inertia.inertia
         links[name] = {
             'mass': float(inertia.mass),
             'com': [float(v) for v in inertia.lever],
             'inertia': [float(tensor[0, 0]), float(tensor[0, 1]), float(tensor[0, 2]),
                         float(tensor[1, 1]), float(tensor[1, 2]), float(tensor[2, 2])]}
-    return {'arm': arm.name,
-            'base_parameters': base,
-            'factors': {'gravity': factors.gravity.tolist(),
-                        'inertia': factors.inertia.tolist()},
-            'links': links}
+    return links
 
 
 def write_identified(path: str | Path, parameters: Mapping, header: str = '') -> None:

@@ -1,0 +1,606 @@
+r"""
+The model-based strategy: every link's base parameters from two oscillations per joint.
+
+One joint is free at a time, from the tip to the base; the controller's ``hold`` holds the
+others at the centre. Around the upright centre a free joint in ``gravity`` mode oscillates
+with ``omega^2 = K(f) / A_jj``, where the restoring stiffness ``K`` is linear in the gravity
+factor ``f`` of its link: ``K(f) = g (f h~_j - h_j)`` on the planar bars. Two
+over-compensated experiments (``f_a``, ``f_b`` both safely above the truth, so the arm never
+falls) give both unknowns, the link's first moment (where ``omega^2`` would extrapolate to
+zero) and the free joint's inertia (the slope). In ``proportional`` mode
+``omega^2 = (kp A~_jj + K) / A_jj``: two gains cancel a residual gravity error ``K`` and give
+the inertia again, now well conditioned.
+
+The linear relations are only the start. The held joints are springs of finite stiffness, so
+the free joint drags them; the swing is 15 degrees, not infinitesimal; the integrator is
+discrete. So each measured omega is compared with the omega of the same experiment simulated
+with Pinocchio (the controller's law on a candidate of the true arm, started from the measured
+first state, analysed by the same :func:`~natosc_ros.core.oscillation.analyse`), and the
+unknowns are solved so that the two agree. A last least-squares pass over every experiment
+makes the joints consistent with each other.
+
+The unknowns are base parameters (:mod:`~natosc_ros.core.base`): per joint the first moment
+along the link (``MZR_j``) and the moment of inertia about the joint axis (``ZZR_j``). This
+strategy needs a planar arm: a joint with no gravity stiffness at the centre has nothing to
+oscillate.
+"""
+
+from dataclasses import dataclass, field, replace
+import math
+from typing import Dict, List, Optional, Sequence, Tuple
+
+import numpy as np
+import pinocchio as pin
+from scipy.optimize import brentq, least_squares
+
+from .arm import ArmDescription
+from .base import base_parameters, BaseParameters
+from .control import control_torque, ControlConfig
+from .exceptions import NatoscError
+from .model import ArmModel, Factors
+from .oscillation import analyse, Oscillation
+
+STAGES = ('gravity', 'inertia')
+
+
+class StrategyError(NatoscError):
+    """The strategy cannot plan or solve (a refused gain, a fall, no oscillation)."""
+
+
+@dataclass(frozen=True)
+class ModelSettings:
+    """
+    How the model strategy plans its experiments.
+
+    :ivar gravity_omega: Target omega of the two gravity experiments [rad/s].
+    :ivar inertia_omega: Target omega of the two inertia experiments [rad/s].
+    :ivar periods: Periods to record, at the planned omega [-].
+    :ivar prior_uncertainty: Largest relative error of the prior's first moments; the first
+        gravity factor stays above it, so that the arm never falls [-].
+    :ivar torque_share: Share of a joint's effort limit a planned experiment may use [-].
+    :ivar hold_kp: Gain of the held joints [1/s^2].
+    :ivar hold_kv: Damping of the held joints [1/s].
+    :ivar min_updates: Fewest updates recorded per experiment.
+    :ivar max_updates: Most updates recorded per experiment.
+    :ivar still_tolerance: Motion below this is standing still [rad].
+    """
+
+    gravity_omega: Tuple[float, float] = (4.0, 5.7)
+    inertia_omega: Tuple[float, float] = (4.0, 5.7)
+    periods: float = 2.0
+    prior_uncertainty: float = 0.25
+    torque_share: float = 0.6
+    hold_kp: float = 100.0
+    hold_kv: float = 8.0
+    min_updates: int = 100
+    max_updates: int = 3000
+    still_tolerance: float = 1e-5
+
+    def validated(self) -> 'ModelSettings':
+        """
+        Check the settings.
+
+        :return: These settings.
+        :raises NatoscError: Naming the setting and what is wrong.
+        """
+        for name in ('gravity_omega', 'inertia_omega'):
+            a, b = getattr(self, name)
+            if not (0.0 < a < b and math.isfinite(b)):
+                raise NatoscError(f'{name} must be two increasing omegas > 0 rad/s, '
+                                  f'got {[a, b]}')
+        if not (0.0 <= self.prior_uncertainty < 1.0):
+            raise NatoscError('prior_uncertainty must be in [0, 1), got '
+                              f'{self.prior_uncertainty}')
+        if not (0.0 < self.torque_share <= 1.0):
+            raise NatoscError(f'torque_share must be in (0, 1], got {self.torque_share}')
+        if not (self.periods > 0.5 and self.hold_kp > 0.0 and self.hold_kv >= 0.0):
+            raise NatoscError('periods must be > 0.5, hold_kp > 0 and hold_kv >= 0')
+        if not (10 <= self.min_updates <= self.max_updates):
+            raise NatoscError('min_updates must be >= 10 and <= max_updates')
+        return self
+
+
+@dataclass(frozen=True, eq=False)
+class Experiment:
+    """
+    One planned experiment: the controller's settings and where the arm starts.
+
+    :ivar stage: ``gravity`` or ``inertia``.
+    :ivar joint: Index of the free joint.
+    :ivar mode: The controller's mode: ``gravity`` or ``proportional``.
+    :ivar gravity_factors: The controller's gravity factors [-].
+    :ivar inertia_factors: The controller's inertia factors [-].
+    :ivar kp: Gain of the free joint in ``proportional`` [1/s^2].
+    :ivar start: Joint positions at the release [rad].
+    :ivar center: Oscillation centre, the held joints' target [rad].
+    :ivar updates: Updates to record.
+    :ivar hold_kp: Gain of the held joints [1/s^2].
+    :ivar hold_kv: Damping of the held joints [1/s].
+    :ivar label: For the log.
+    """
+
+    stage: str
+    joint: int
+    mode: str
+    gravity_factors: np.ndarray
+    inertia_factors: np.ndarray
+    kp: float
+    start: np.ndarray
+    center: np.ndarray
+    updates: int
+    hold_kp: float
+    hold_kv: float
+    label: str
+
+    def config(self, fall_limit: float = 10.0) -> ControlConfig:
+        """
+        Give the controller configuration of this experiment.
+
+        :param fall_limit: The fall guard's excursion [rad].
+        :return: The configuration (free joint: ``joint``; the others held at ``center``).
+        """
+        free = np.zeros(len(self.start), dtype=bool)
+        free[self.joint] = True
+        return ControlConfig(mode=self.mode, kp=self.kp, kv=0.0, hold_kp=self.hold_kp,
+                             hold_kv=self.hold_kv, q0=self.center, free=free,
+                             fall_limit=fall_limit)
+
+
+@dataclass(frozen=True, eq=False)
+class Observation:
+    """
+    What one experiment measured.
+
+    :ivar experiment: The experiment.
+    :ivar t: Sample times [s].
+    :ivar q: Joint positions, one row per sample [rad].
+    :ivar dq: Joint velocities, one row per sample [rad/s].
+    :ivar oscillation: The free joint's measured oscillation.
+    """
+
+    experiment: Experiment
+    t: np.ndarray
+    q: np.ndarray
+    dq: np.ndarray
+    oscillation: Oscillation
+
+
+@dataclass
+class ModelIdentification:
+    """
+    Plan the model strategy's experiments, and solve the base parameters from them.
+
+    Use: ``propose(stage)`` gives the next experiment or None when the stage is done;
+    ``tell(experiment, t, q, dq, fell)`` hands back what it recorded; ``finish(stage)``
+    runs the joint fit and gives the stage's summary. :attr:`theta` is the current estimate
+    of the true link parameters, :meth:`base_values` its base parameters.
+
+    :ivar arm: The arm description (its parameters are the prior).
+    :ivar displacement: Release position of each joint when it is the free one [rad].
+    :ivar center: Oscillation centre [rad].
+    :ivar settings: The planning settings.
+    """
+
+    arm: ArmDescription
+    displacement: np.ndarray
+    center: np.ndarray
+    settings: ModelSettings = field(default_factory=ModelSettings)
+
+    def __post_init__(self):
+        """Build the controller's replica, the candidate model and the base parameters."""
+        if not self.arm.is_planar:
+            raise StrategyError('the model strategy needs a planar arm (each joint must swing '
+                                'against gravity at the centre); use strategy: paper')
+        self.settings.validated()
+        self.dof = self.arm.dof
+        self.controller = ArmModel(self.arm)
+        self.prior = self.controller.prior.copy()
+        self.theta = self.prior.copy()
+        self.friction = np.zeros(self.dof)
+        self.base: BaseParameters = base_parameters(self.controller.model, planar=True)
+        self.plant = self.controller.model.copy()
+        self.plant_data = self.plant.createData()
+        self.limits = np.array(self.arm.effort_limits, dtype=float)
+        self.observations: List[Observation] = []
+        self.solved: Dict[str, set] = {stage: set() for stage in STAGES}
+        self.unknowns: List[str] = []
+        self.notes: List[str] = []
+
+    # --- the estimate ---------------------------------------------------------------------
+
+    def base_values(self, theta: Optional[np.ndarray] = None) -> Dict[str, float]:
+        """
+        Name the base parameters of an estimate.
+
+        :param theta: Link parameters; default: the current estimate.
+        :return: Base parameter name to value ([kg.m], [kg.m^2]).
+        """
+        return self.base.as_dict(self.base.of(self.theta if theta is None else theta))
+
+    def _with(self, theta: np.ndarray, values: Dict[str, float]) -> np.ndarray:
+        # A base parameter's own kept column enters it with weight 1 and no other one.
+        theta = theta.copy()
+        current = self.base.as_dict(self.base.of(theta))
+        for name, value in values.items():
+            if name.startswith('FV_'):
+                continue
+            theta[self.base.kept[self.base.names.index(name)]] += value - current[name]
+        return theta
+
+    def gravity_factors(self) -> np.ndarray:
+        """
+        Give the controller's gravity factors that realise the current first moments.
+
+        :return: ``MZR_k (estimate) / MZR_k (prior)`` per joint [-].
+        """
+        estimate, prior = self.base_values(), self.base_values(self.prior)
+        return np.array([estimate[f'MZR_{k + 1}'] / prior[f'MZR_{k + 1}']
+                         for k in range(self.dof)])
+
+    # --- planning -------------------------------------------------------------------------
+
+    def propose(self, stage: str) -> Optional[Experiment]:
+        """
+        Plan the next experiment of a stage, from the tip to the base.
+
+        :param stage: ``gravity`` or ``inertia``.
+        :return: The experiment, or None when every joint has its two experiments.
+        :raises StrategyError: If the planned experiment would exceed the effort limits, or
+            the gain cannot beat the residual gravity error.
+        """
+        for joint in reversed(range(self.dof)):
+            done = [o for o in self.observations
+                    if o.experiment.stage == stage and o.experiment.joint == joint]
+            standing = [o for o in done if not o.oscillation.fell]
+            if len(standing) >= 2:
+                continue
+            if len(done) - len(standing) > 1:
+                raise StrategyError(f'{self.arm.joint_names[joint]} fell twice in the '
+                                    f'{stage} stage: the prior is further off than '
+                                    'prior_uncertainty allows')
+            index = len(standing)
+            boost = 1.5 if len(done) > len(standing) else 1.0
+            if stage == 'gravity':
+                return self._plan_gravity(joint, index, boost)
+            return self._plan_inertia(joint, index)
+        return None
+
+    def _start(self, joint: int) -> np.ndarray:
+        start = self.center.copy()
+        start[joint] = self.displacement[joint]
+        return start
+
+    def linear_omega(self, theta: np.ndarray, experiment: Experiment,
+                     friction: Optional[np.ndarray] = None) -> float:
+        """
+        Compute the free joint's small-oscillation omega of the closed loop, linearised.
+
+        The controller's torque and the candidate's gravity are linearised at the centre;
+        the mode is the one the free joint dominates. Used to plan and to start the fit.
+
+        :param theta: Candidate link parameters (10 per joint).
+        :param experiment: The experiment (mode, factors, gains).
+        :param friction: Viscous friction per joint [N.m.s/rad]; default: the estimate.
+        :return: omega [rad/s]; NaN if that mode is not an oscillation.
+        """
+        n, j = self.dof, experiment.joint
+        _set_theta(self.plant, theta)
+        self.controller.update(None, Factors(experiment.gravity_factors,
+                                             experiment.inertia_factors))
+        config = experiment.config()
+        center, zeros, eps = experiment.center, np.zeros(n), 1e-6
+        free = np.full(n, np.inf)
+
+        def torque(q, dq):
+            net = control_torque(self.controller, config, q, dq, center, free)
+            return net - pin.computeGeneralizedGravity(self.plant, self.plant_data, q)
+
+        stiffness = np.column_stack([(torque(center + eps * e, zeros)
+                                      - torque(center - eps * e, zeros)) / (2 * eps)
+                                     for e in np.eye(n)])
+        damping = np.column_stack([(torque(center, eps * e) - torque(center, -eps * e))
+                                   / (2 * eps) for e in np.eye(n)])
+        damping -= np.diag(self.friction if friction is None else friction)
+        inverse = np.linalg.inv(pin.crba(self.plant, self.plant_data, center))
+        system = np.block([[np.zeros((n, n)), np.eye(n)],
+                           [inverse @ stiffness, inverse @ damping]])
+        values, vectors = np.linalg.eig(system)
+        # An undamped mode may come out slightly unstable (a growth of 13 % in two periods
+        # at most), which a record of a few periods does not notice.
+        shares = np.abs(vectors[j]) / np.maximum(np.abs(vectors[:n]).sum(axis=0), 1e-300)
+        mode = int(np.argmax(shares))
+        if abs(values[mode].imag) <= 1e-9 or np.any(values.real > 1e-2 * np.abs(values)):
+            return math.nan
+        return float(abs(values[mode]))
+
+    def _solve_setting(self, make, low: float, high: float, omega: float) -> float:
+        """Find the factor or gain in [low, high] whose planned omega is the target."""
+        def gap(x):
+            w = self.linear_omega(self.theta, make(x))
+            return w - omega if math.isfinite(w) else math.nan
+
+        # Scan upwards: too high a gain can make the loop unstable (NaN) before the end.
+        grid = np.geomspace(low, high, 25)
+        gaps = [gap(x) for x in grid]
+        if gaps[0] >= 0.0:
+            return low
+        for k in range(1, len(grid)):
+            if math.isnan(gaps[k]) and not math.isnan(gaps[k - 1]):
+                return float(grid[k - 1])
+            if gaps[k] >= 0.0:
+                if math.isnan(gaps[k - 1]):
+                    return float(grid[k])
+                return float(brentq(gap, grid[k - 1], grid[k], xtol=1e-6 * grid[k]))
+        return high
+
+    def _plan_gravity(self, joint: int, index: int, boost: float) -> Experiment:
+        base = self.gravity_factors()
+        label = f'gravity {self.arm.joint_names[joint]} {index + 1}'
+
+        def make(factor, updates=1):
+            gravity = base.copy()
+            gravity[joint] = factor
+            return self._experiment('gravity', joint, 'gravity', gravity, 0.0, label,
+                                    updates)
+
+        # Safely over-compensated: above the truth even if the prior is off by the margin.
+        floor = base[joint] * (1.0 + self.settings.prior_uncertainty)
+        factor = self._solve_setting(make, floor, base[joint] * 6.0,
+                                     self.settings.gravity_omega[index])
+        if index == 1:
+            first = self._of('gravity', joint)[0].experiment.gravity_factors[joint]
+            factor = max(factor, first * 1.2)
+        factor = min(factor * boost, base[joint] * 6.0)
+        return self._finalise(make(factor))
+
+    def _plan_inertia(self, joint: int, index: int) -> Experiment:
+        gravity = self.gravity_factors()
+        label = f'inertia {self.arm.joint_names[joint]} {index + 1}'
+
+        def make(kp, updates=1):
+            return self._experiment('inertia', joint, 'proportional', gravity, kp, label,
+                                    updates)
+
+        # How much gravity stiffness is left: small once this joint's gravity is solved.
+        full = self.linear_omega(self.theta, replace(
+            make(0.0), mode='gravity', gravity_factors=np.full(self.dof, 2.0)))
+        share = 0.01 if f'MZR_{joint + 1}' in self.solved['gravity'] else \
+            self.settings.prior_uncertainty
+        self.controller.update(None, Factors(gravity, np.ones(self.dof)))
+        estimated = float(self.controller.mass_matrix(self.center)[joint, joint])
+        # The most kp can be while the release torque stays within the share of the limit.
+        highest = self.settings.torque_share * self.limits[joint] / (
+            estimated * max(abs(self.displacement[joint]), 1e-3))
+        kp = self._solve_setting(make, 1e-3, highest, self.settings.inertia_omega[index])
+        first_kp = self._solve_setting(make, 1e-3, highest, self.settings.inertia_omega[0])
+        # omega^2 of the full gravity stiffness over the inertia, scaled by the share left.
+        if math.isfinite(full) and first_kp <= 3.0 * share * full * full:
+            raise StrategyError(
+                f'kp {first_kp:.3g} 1/s^2 on {self.arm.joint_names[joint]} does not clearly '
+                f'beat a residual gravity stiffness of up to {share * full * full:.3g} '
+                '1/s^2 (omega^2): identify gravity first, or raise inertia_omega')
+        return self._finalise(make(kp))
+
+    def _finalise(self, experiment: Experiment) -> Experiment:
+        omega = self.linear_omega(self.theta, experiment)
+        if not math.isfinite(omega):
+            raise StrategyError(f'{experiment.label}: the planned closed loop does not '
+                                'oscillate (is the arm planar and upright at the centre?)')
+        s = self.settings
+        updates = int(round(s.periods * 2.0 * math.pi / omega / self.arm.time_step))
+        experiment = replace(experiment, updates=int(np.clip(updates, s.min_updates,
+                                                             s.max_updates)))
+        self._check_torque(experiment)
+        return experiment
+
+    def _experiment(self, stage, joint, mode, gravity, kp, label, updates) -> Experiment:
+        s = self.settings
+        return Experiment(stage=stage, joint=joint, mode=mode, gravity_factors=gravity,
+                          inertia_factors=np.ones(self.dof), kp=float(kp),
+                          start=self._start(joint), center=self.center.copy(),
+                          updates=updates, hold_kp=s.hold_kp, hold_kv=s.hold_kv, label=label)
+
+    def _check_torque(self, experiment: Experiment) -> None:
+        self.controller.update(None, Factors(experiment.gravity_factors,
+                                             experiment.inertia_factors))
+        zeros = np.zeros(self.dof)
+        tau = control_torque(self.controller, experiment.config(), experiment.start, zeros,
+                             experiment.center, np.full(self.dof, np.inf))
+        limit = self.settings.torque_share * self.limits
+        if np.any(np.abs(tau) > limit):
+            worst = int(np.argmax(np.abs(tau) / limit))
+            raise StrategyError(
+                f'{experiment.label}: the release needs {abs(tau[worst]):.2f} N.m on '
+                f'{self.arm.joint_names[worst]}, above {limit[worst]:.2f} N.m '
+                f'({self.settings.torque_share:.0%} of its limit): lower gravity_omega / '
+                'inertia_omega or the displacement')
+
+    # --- measuring and solving ------------------------------------------------------------
+
+    def tell(self, experiment: Experiment, t: np.ndarray, q: np.ndarray, dq: np.ndarray,
+             fell: bool = False) -> Observation:
+        """
+        Hand back what an experiment recorded; solve its joint when its pair is complete.
+
+        :param experiment: The experiment that ran.
+        :param t: Sample times [s].
+        :param q: Joint positions, one row per sample [rad].
+        :param dq: Joint velocities, one row per sample [rad/s].
+        :param fell: The fall guard stopped it.
+        :return: The observation, with the free joint's measured oscillation.
+        """
+        t, q, dq = (np.asarray(a, dtype=float) for a in (t, q, dq))
+        j = experiment.joint
+        oscillation = analyse(t, q[:, j], experiment.center[j], 10.0,
+                              self.settings.still_tolerance, fell=fell)
+        observation = Observation(experiment, t, q, dq, oscillation)
+        self.observations.append(observation)
+        if not fell and not oscillation.enough:
+            raise StrategyError(f'{experiment.label}: {oscillation.reason}')
+        pair = self._of(experiment.stage, j)
+        if len(pair) == 2:
+            self._solve_joint(experiment.stage, j, pair)
+        return observation
+
+    def _of(self, stage: str, joint: int) -> List[Observation]:
+        return [o for o in self.observations if o.experiment.stage == stage
+                and o.experiment.joint == joint and not o.oscillation.fell]
+
+    def _solve_joint(self, stage: str, joint: int, pair: Sequence[Observation]) -> None:
+        names = [f'MZR_{joint + 1}', f'ZZR_{joint + 1}']
+        for name in names:
+            if name not in self.unknowns:
+                self.unknowns.append(name)
+        observations = [o for o in self.observations
+                        if o.experiment.joint == joint and not o.oscillation.fell]
+        if stage == 'inertia' and names[0] in self.solved['gravity']:
+            names = names[1:]
+        damping = np.mean([o.oscillation.damping for o in observations])
+        if math.isfinite(damping) and damping > 2e-3:
+            # A damped swing: the joint's viscous friction is one more unknown, fitted to the
+            # measured damping ratio (zeta = b / (2 A omega) for a lone joint).
+            omega = np.mean([o.oscillation.omega for o in observations])
+            _set_theta(self.plant, self.theta)
+            inertia = pin.crba(self.plant, self.plant_data, self.center)[joint, joint]
+            self.friction[joint] = max(self.friction[joint], 2.0 * damping * omega * inertia)
+            names.append(f'FV_{joint + 1}')
+            if names[-1] not in self.unknowns:
+                self.unknowns.append(names[-1])
+        # The linearised loop gives the start; the simulated experiments give the answer.
+        self.theta = self._fit(names, observations, linear=True)
+        self.theta = self._fit(names, observations)
+        self.solved[stage].update(names)
+
+    def finish(self, stage: str) -> str:
+        """
+        Fit every unknown so far to every experiment so far, and summarise the stage.
+
+        :param stage: The stage that ended.
+        :return: One line: the stage's base parameters.
+        """
+        standing = [o for o in self.observations if not o.oscillation.fell]
+        if len(self.unknowns) > 2:
+            self.theta = self._fit(self.unknowns, standing)
+        values = self.base_values()
+        shown = [n for n in self.base.names if n in self.solved[stage]]
+        count = sum(1 for o in self.observations if o.experiment.stage == stage)
+        return (f'{stage}: ' + ', '.join(f'{n} {values[n]:.6g}' for n in shown)
+                + f' ({count} experiments)')
+
+    def _values(self) -> Dict[str, float]:
+        values = self.base_values()
+        values.update({f'FV_{k + 1}': float(b) for k, b in enumerate(self.friction)})
+        return values
+
+    def _friction_with(self, values: Dict[str, float]) -> np.ndarray:
+        friction = self.friction.copy()
+        for name, value in values.items():
+            if name.startswith('FV_'):
+                friction[int(name[3:]) - 1] = max(value, 0.0)
+        return friction
+
+    def _fit(self, names: Sequence[str], observations: Sequence[Observation],
+             linear: bool = False) -> np.ndarray:
+        """Fit the named unknowns to the observations; set the friction, give theta."""
+        start = self._values()
+        scale = np.array([max(abs(start[n]), 1e-3 if n.startswith('FV_') else 1e-6)
+                          for n in names])
+        damped = any(n.startswith('FV_') for n in names)
+        if linear:
+            # The swing's amplitude and the integrator shift omega by a nearly constant
+            # ratio, measured once on the current estimate.
+            ratios = []
+            for o in observations:
+                simulated = self._predicted(self.theta, self.friction, o)[0]
+                lin = self.linear_omega(self.theta, o.experiment)
+                ratios.append(simulated / lin if simulated < 1e3 and math.isfinite(lin)
+                              else 1.0)
+
+        def residual(x):
+            values = dict(zip(names, x * scale))
+            theta, friction = self._with(self.theta, values), self._friction_with(values)
+            errors = []
+            for k, o in enumerate(observations):
+                if linear:
+                    w = ratios[k] * self.linear_omega(theta, o.experiment, friction)
+                    omega, zeta = (w if math.isfinite(w) else 0.0), o.oscillation.damping
+                else:
+                    omega, zeta = self._predicted(theta, friction, o)
+                errors.append(omega / o.oscillation.omega - 1.0)
+                if damped and not linear:
+                    errors.append(0.1 * (zeta - o.oscillation.damping))
+            return np.array(errors)
+
+        x0 = np.array([start[n] for n in names]) / scale
+        fit = least_squares(residual, x0, method='lm' if len(residual(x0)) >= len(names)
+                            else 'trf', diff_step=1e-6)
+        values = dict(zip(names, fit.x * scale))
+        self.friction = self._friction_with(values)
+        return self._with(self.theta, values)
+
+    def _predicted(self, theta: np.ndarray, friction: np.ndarray,
+                   observation: Observation) -> Tuple[float, float]:
+        t, q = simulate(self.plant, self.plant_data, theta, self.controller,
+                        observation.experiment, observation.q[0], observation.dq[0],
+                        observation.t, self.limits, friction)
+        j = observation.experiment.joint
+        predicted = analyse(t, q[:, j], observation.experiment.center[j], 10.0,
+                            self.settings.still_tolerance)
+        # A candidate that falls or stands still is far off: a large, finite residual.
+        if not (predicted.enough and predicted.omega > 0):
+            return 1e3, 0.0
+        return predicted.omega, predicted.damping if math.isfinite(predicted.damping) else 0.0
+
+
+def _set_theta(model: pin.Model, theta: np.ndarray) -> None:
+    for j in range(1, model.njoints):
+        model.inertias[j] = pin.Inertia.FromDynamicParameters(theta[10 * (j - 1):10 * j])
+
+
+def simulate(plant: pin.Model, data: pin.Data, theta: np.ndarray, controller: ArmModel,
+             experiment: Experiment, q0: np.ndarray, dq0: np.ndarray, times: np.ndarray,
+             limits: np.ndarray, friction: Optional[np.ndarray] = None
+             ) -> Tuple[np.ndarray, np.ndarray]:
+    """
+    Simulate an experiment on a candidate arm: the controller's law, semi-implicit Euler.
+
+    :param plant: Pinocchio model of the candidate (its inertias are overwritten).
+    :param data: Its data.
+    :param theta: The candidate's link parameters (10 per joint).
+    :param controller: The controller's model (its factors are set to the experiment's).
+    :param experiment: The experiment.
+    :param q0: Positions of the first recorded sample [rad].
+    :param dq0: Velocities of the first recorded sample [rad/s].
+    :param times: The recorded sample times [s]; the simulation samples them.
+    :param limits: Effort limits [N.m].
+    :param friction: Viscous friction per joint [N.m.s/rad]; default: none.
+    :return: (times [s], positions [rad], one row per sample).
+    """
+    _set_theta(plant, theta)
+    controller.update(None, Factors(experiment.gravity_factors, experiment.inertia_factors))
+    config = experiment.config()
+    dt = float(np.median(np.diff(times)))
+    steps = int(round((times[-1] - times[0]) / dt))
+    q, dq = np.array(q0, dtype=float), np.array(dq0, dtype=float)
+    viscous = np.zeros(len(q)) if friction is None else np.asarray(friction, dtype=float)
+    out = np.empty((steps + 1, len(q)))
+    out[0] = q
+    for k in range(steps):
+        tau = control_torque(controller, config, q, dq, experiment.center, limits)
+        dq = dq + dt * pin.aba(plant, data, q, dq, tau - viscous * dq)
+        q = q + dt * dq
+        out[k + 1] = q
+    return times[0] + dt * np.arange(steps + 1), out
+
+
+def describe_settings(settings: ModelSettings) -> str:
+    """
+    Summarise the settings for a log line.
+
+    :param settings: The settings.
+    :return: One line.
+    """
+    s = settings
+    return (f'gravity omega {list(s.gravity_omega)} rad/s, inertia omega '
+            f'{list(s.inertia_omega)} rad/s, {s.periods} periods, hold {s.hold_kp}/'
+            f'{s.hold_kv}')
