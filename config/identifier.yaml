@@ -1,16 +1,14 @@
-# Identifier parameters of `make identify`: the paper's procedure (section III-C), started
-# 5 % over instead of 10 % and with 10,000 inertia updates instead of 20,000, so that the main
-# job takes minutes. The node's own defaults are the paper's (1.10, 5,000 and 20,000).
+# Identifier parameters of `make identify`: the model strategy (the node's default), two
+# experiments per joint and stage, from the tip to the base. The values are the node's
+# defaults, written out to show what can be tuned.
 identifier:
   ros__parameters:
-    strategy: paper
-    gravity_start: 1.05          # [-]
-    gravity_coarse_step: 0.01    # [-]
-    gravity_fine_step: 0.001     # [-]
-    gravity_updates: 5000
-    inertia_start: 1.05          # [-]
-    inertia_step: 0.01           # [-]
-    inertia_updates: 10000
-    kp: 1.25                     # [1/s^2]
-    settle_updates: 300
-    fall_limit: 1.0              # [rad]
+    strategy: model
+    model_gravity_omega: [4.0, 5.7]   # target omega of the two gravity experiments [rad/s]
+    model_inertia_omega: [4.0, 5.7]   # target omega of the two inertia experiments [rad/s]
+    model_periods: 2.0                # periods recorded per experiment
+    model_prior_uncertainty: 0.25     # the first gravity factor stays 25 % over the prior
+    model_hold_kp: 100.0              # gain of the held joints [1/s^2]
+    model_hold_kv: 8.0                # damping of the held joints [1/s]
+    settle_updates: 50                # the placement hold before /sim/reset
+    fall_limit: 1.0                   # [rad]

@@ -23,7 +23,16 @@ BIN = os.path.dirname(sys.executable)
 class Rig:
     """sim_node, controller and identifier processes, and a client node in this one."""
 
-    def __init__(self, arm: str, identifier_args: List[str], log_level: str = 'info'):
+    def __init__(self, arm: str, identifier_args: List[str], log_level: str = 'info',
+                 truth: str = ''):
+        """
+        Start the processes.
+
+        :param arm: Arm file of the controller and the identifier (the prior).
+        :param identifier_args: Extra ROS arguments of the identifier.
+        :param log_level: The identifier's log level.
+        :param truth: Arm file sim_node simulates; default: ``arm``.
+        """
         os.environ['PATH'] = f'{BIN}{os.pathsep}{os.environ["PATH"]}'
         os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
         self.processes = []
@@ -31,13 +40,13 @@ class Rig:
         self.node = Node('natosc_script')
         self.executor = SingleThreadedExecutor()
         self.executor.add_node(self.node)
-        common = ['-p', f'arm:={arm}']
-        for name, extra in (('sim_node', ['--log-level', 'warn']),
-                            ('controller', ['-p', 'mode:=hold', '--log-level', 'warn']),
-                            ('identifier', identifier_args + ['--log-level', log_level])):
+        prior = ['-p', f'arm:={arm}']
+        for name, extra in (('sim_node', ['-p', f'arm:={truth or arm}', '--log-level', 'warn']),
+                            ('controller', prior + ['-p', 'mode:=hold', '--log-level', 'warn']),
+                            ('identifier', prior + identifier_args
+                             + ['--log-level', log_level])):
             self.processes.append(subprocess.Popen(
-                [os.path.join(BIN, name), '--ros-args', *common, *extra],
-                start_new_session=True))
+                [os.path.join(BIN, name), '--ros-args', *extra], start_new_session=True))
 
     def call(self, service: str, timeout: float = 7200.0) -> Trigger.Response:
         """Call a Trigger service and wait for its answer, spinning this process's node."""

@@ -3,8 +3,8 @@
 The main job: identify the default arm end to end and print the result.
 
 Starts sim_node (the simulated arm: the only process that knows the true parameters),
-controller and identifier as separate processes, calls ``/identifier/identify`` (the paper's
-gravity then inertia stage) and prints the identified base parameters beside the true ones
+controller and identifier as separate processes, calls ``/identifier/identify`` (gravity then
+inertia stage, the model strategy by default) and prints the identified base parameters beside the true ones
 (read here from the arm file, as only a simulation allows), and where the results are.
 """
 
@@ -26,14 +26,21 @@ ROOT = Path(__file__).resolve().parents[1]
 def main() -> int:
     """Run the identification; return the exit code."""
     parser = argparse.ArgumentParser(description=__doc__.split('\n\n')[1])
-    parser.add_argument('--arm', default='arm_2dof.yaml', help='arm file or config name')
+    parser.add_argument('--arm', default='arm_2dof_unequal_prior.yaml',
+                        help='arm file of the controller and identifier (the prior)')
+    parser.add_argument('--truth', default='',
+                        help='arm file sim_node simulates; default: the --arm file, or '
+                             'arm_2dof_unequal.yaml for the default prior')
     parser.add_argument('--params', default=str(ROOT / 'config' / 'identifier.yaml'),
                         help='identifier parameter file')
     parser.add_argument('--results', default=str(ROOT / 'results'), help='results folder')
     args = parser.parse_args()
-    arm = load_arm(find_config(args.arm))
+    truth_file = args.truth or ('arm_2dof_unequal.yaml'
+                                if args.arm == 'arm_2dof_unequal_prior.yaml' else args.arm)
+    arm = load_arm(find_config(truth_file))
     start = time.monotonic()
-    rig = Rig(args.arm, ['--params-file', args.params, '-p', f'results_dir:={args.results}'])
+    rig = Rig(args.arm, ['--params-file', args.params, '-p', f'results_dir:={args.results}'],
+              truth=truth_file)
     try:
         response = rig.call('/identifier/identify')
     finally:
@@ -57,7 +64,8 @@ def main() -> int:
             print(f'{name:<10} {value:12.6f} {true:12.6f} {value - true:+10.2e}')
         else:
             print(f'{name:<10} {value:12.6f} {true:12.6f} {(value - true) / true:+10.4%}')
-    print(f'\nunits: MZR, MXR [kg.m], ZZR [kg.m^2]; factors {identified["factors"]}')
+    print(f'\nunits: MZR, MXR [kg.m], ZZR [kg.m^2]; true values from {truth_file} '
+          f'(sim_node); prior {args.arm}')
     print(f'results: {folder} (experiments.jsonl, identified.yaml, *.png)')
     print(f'use them: controller --ros-args -p arm:={args.arm} '
           f'-p estimates_file:={folder / "identified.yaml"}')

@@ -17,7 +17,8 @@ import yaml
 # Short records keep the suite fast: 2,000 updates hold two to four periods down to
 # fm = 1.01, and the interpolated period needs no more.
 QUICK = {'strategy': 'paper', 'gravity_updates': 2000, 'gravity_start': 1.02,
-         'inertia_updates': 2000, 'inertia_start': 1.10, 'inertia_step': 0.05, 'settle_updates': 200}
+         'inertia_updates': 2000, 'inertia_start': 1.10, 'inertia_step': 0.05,
+         'settle_updates': 200}
 
 
 def true_base_parameters(arm_name):
