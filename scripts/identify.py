@@ -4,8 +4,9 @@ The main job: identify the default arm end to end and print the result.
 
 Starts sim_node (the simulated arm: the only process that knows the true parameters),
 controller and identifier as separate processes, calls ``/identifier/identify`` (gravity then
-inertia stage, the model strategy by default) and prints the identified base parameters beside the true ones
-(read here from the arm file, as only a simulation allows), and where the results are.
+inertia stage, the model strategy by default) and prints the identified base parameters
+beside the true ones (read here from the arm file sim_node simulates, as only a simulation
+allows), and where the results are.
 """
 
 import argparse
