@@ -6,7 +6,7 @@ SOURCES := $(shell find natosc_ros sim_node config scripts -type f -not -name '*
            setup.py setup.cfg package.xml
 STAMP := $(VENV)/.natosc_installed
 
-.PHONY: install test test-fast lint faults identify reproduce demo bench clean
+.PHONY: install test test-fast lint faults identify reproduce demo bench bench-identify clean
 
 install: $(STAMP)
 
@@ -46,6 +46,9 @@ demo: install
 
 bench: install
 	$(PY) bench/bench_sim.py
+
+bench-identify: install
+	$(PY) bench/bench_identify.py
 
 clean:
 	rm -rf $(VENV) build natosc_ros.egg-info results .pytest_cache

@@ -85,7 +85,9 @@ class BaseParameters:
         :param ddq: Joint accelerations [rad/s^2].
         :return: ``Y_b``, n x nb.
         """
-        return pin.computeJointTorqueRegressor(model, data, q, dq, ddq)[:, self.kept]
+        # A one-joint model gives a flat row.
+        regressor = np.atleast_2d(pin.computeJointTorqueRegressor(model, data, q, dq, ddq))
+        return regressor[:, self.kept]
 
 
 def base_parameters(model: pin.Model, planar: bool = False, samples: int = 40,

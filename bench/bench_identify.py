@@ -1,0 +1,95 @@
+#!/usr/bin/env python3
+"""
+Benchmark the identification methods: accuracy, experiments, simulated and wall seconds.
+
+Every row identifies one arm under one condition with one method, in-process on the same
+pybullet arm the ROS rig uses in lockstep (:mod:`direct`), and compares the identified base
+parameters with the truth of the simulated arm file. ``model`` is the identifier's default
+strategy; ``least squares`` tracks a Fourier excitation for the same simulated seconds and
+solves on Pinocchio's base regressor (:mod:`baseline_runner`). Writes a Markdown table to
+``results/bench_identify.md`` and prints it.
+"""
+
+import argparse
+from pathlib import Path
+import sys
+import time
+
+HERE = Path(__file__).resolve().parent
+sys.path.insert(0, str(HERE))
+
+from baseline_runner import run_least_squares  # noqa: E402 (beside this script)
+from direct import identify_model  # noqa: E402
+from natosc_ros.core import find_config, load_arm  # noqa: E402
+from natosc_ros.core.model import planar_base_parameters  # noqa: E402
+from sim_node.world import WorldOptions  # noqa: E402
+
+ARMS = [('arm_1dof.yaml', 'arm_1dof.yaml'), ('arm_2dof.yaml', 'arm_2dof.yaml'),
+        ('arm_2dof_unequal.yaml', 'arm_2dof_unequal_prior.yaml'),
+        ('arm_3dof.yaml', 'arm_3dof.yaml'),
+        ('arm_3dof_unequal.yaml', 'arm_3dof_unequal_prior.yaml')]
+CONDITIONS = {'clean': {}, 'noise': {'position_noise': 1e-4},
+              'friction': {'viscous_friction': 0.02},
+              'both': {'position_noise': 1e-4, 'viscous_friction': 0.02}}
+
+
+def worst(identified: dict, truth: dict, prefix: str) -> float:
+    """Give the worst relative error of the base parameters named ``prefix_k``."""
+    return max(abs(identified[n] / truth[n] - 1.0) for n in truth
+               if n.startswith(prefix) and abs(truth[n]) > 1e-12)
+
+
+def main() -> int:
+    """Run the table; return the exit code."""
+    parser = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
+    parser.add_argument('--out', default=str(HERE.parent / 'results' / 'bench_identify.md'))
+    parser.add_argument('--arms', nargs='*', default=[a for a, _ in ARMS])
+    args = parser.parse_args()
+    rows = []
+    header = ('| arm | condition | method | gravity err | inertia err | experiments | '
+              'simulated s | wall s | note |\n|---|---|---|---|---|---|---|---|---|')
+    print(header)
+    for truth_name, prior_name in ARMS:
+        if truth_name not in args.arms:
+            continue
+        truth, prior = load_arm(find_config(truth_name)), load_arm(find_config(prior_name))
+        exact = planar_base_parameters(truth)
+        for condition, values in CONDITIONS.items():
+            options = WorldOptions(
+                position_noise=values.get('position_noise', 0.0), seed=1,
+                viscous_friction=[values['viscous_friction']] * truth.dof
+                if 'viscous_friction' in values else ())
+            seconds = 20.0
+            try:
+                result = identify_model(truth, prior, options)
+                seconds = result['simulated_seconds']
+                row = (f'| {truth.name} | {condition} | model | '
+                       f'{worst(result["base"], exact, "MZR"):.1e} | '
+                       f'{worst(result["base"], exact, "ZZR"):.1e} | '
+                       f'{result["experiments"]} | {seconds:.1f} | '
+                       f'{result["wall_seconds"]:.1f} | |')
+            except Exception as err:  # noqa: B902 (a failed row is a result too)
+                row = (f'| {truth.name} | {condition} | model | - | - | - | - | - | '
+                       f'failed: {str(err)[:90]} |')
+            print(row, flush=True)
+            rows.append(row)
+            start = time.monotonic()
+            ls = run_least_squares(truth, prior, options, seconds)
+            row = (f'| {truth.name} | {condition} | least squares | '
+                   f'{worst(ls["base"], exact, "MZR"):.1e} | '
+                   f'{worst(ls["base"], exact, "ZZR"):.1e} | 1 | '
+                   f'{ls["simulated_seconds"]:.1f} | {time.monotonic() - start:.1f} | |')
+            print(row, flush=True)
+            rows.append(row)
+    out = Path(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text('# Identification benchmark\n\nWorst relative error of the gravity (MZR) '
+                   'and inertia (ZZR) base parameters against the simulated arm file. '
+                   'Noise: 1e-4 rad on positions; friction: viscous 0.02 N.m.s/rad per '
+                   'joint.\n\n' + header + '\n' + '\n'.join(rows) + '\n')
+    print(f'\nwritten to {out}')
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())
