@@ -16,7 +16,7 @@ On the planar bars (links along z, joints about y) this gives exactly, per link 
 """
 
 from dataclasses import dataclass
-from typing import Dict, Mapping, Optional, Sequence, Tuple
+from typing import Dict, Mapping, Optional, Tuple
 
 import numpy as np
 import pinocchio as pin
@@ -255,17 +255,3 @@ def planar_link_values(arm: ArmDescription, values: Mapping[str, float]) -> Dict
         result[link.joint] = {'mass': masses[k], 'zzr_if_bar': bar,
                               'zzr_identified': values.get(f'ZZR_{k + 1}')}
     return dict(reversed(list(result.items())))
-
-
-def named(base: BaseParameters, theta_b: Sequence[float], prefixes: Sequence[str]
-          ) -> Dict[str, float]:
-    """
-    Select base parameters by name prefix.
-
-    :param base: The base parameter set.
-    :param theta_b: Values in the order of ``base.names``.
-    :param prefixes: Prefixes to keep, e.g. ``('MZR', 'MXR')``.
-    :return: Name to value of the selected ones.
-    """
-    return {name: float(v) for name, v in zip(base.names, theta_b)
-            if name.split('_')[0] in prefixes}

@@ -591,16 +591,3 @@ def simulate(plant: pin.Model, data: pin.Data, theta: np.ndarray, controller: Ar
         q = q + dt * dq
         out[k + 1] = q
     return times[0] + dt * np.arange(steps + 1), out
-
-
-def describe_settings(settings: ModelSettings) -> str:
-    """
-    Summarise the settings for a log line.
-
-    :param settings: The settings.
-    :return: One line.
-    """
-    s = settings
-    return (f'gravity omega {list(s.gravity_omega)} rad/s, inertia omega '
-            f'{list(s.inertia_omega)} rad/s, {s.periods} periods, hold {s.hold_kp}/'
-            f'{s.hold_kv}')
