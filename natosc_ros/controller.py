@@ -60,6 +60,7 @@ class ControllerNode(Node):
         self.hold_target = self.config.q0.copy()
         self._reader = JointStateReader(self.arm.joint_names)
         self._last_state_wall = None
+        self._answered = None
         self._stale = False
         self.add_on_set_parameters_callback(self._on_set_parameters)
 
@@ -148,6 +149,9 @@ class ControllerNode(Node):
             # Only the fall guard holds elsewhere, where it caught the arm.
             self.hold_target = config.q0.copy()
         self.config = config
+        # Every state after the last one answered gets the new configuration: the stamp lets
+        # a recorder tell the experiment's samples from the hold's, however far behind it is.
+        self._event('configured', self._answered, mode=config.mode, changed=sorted(changed))
         return SetParametersResult(successful=True)
 
     def _on_joint_state(self, msg: JointState) -> None:
@@ -165,6 +169,7 @@ class ControllerNode(Node):
             self._trip(joint, stamp, q)
         tau = control_torque(self.model, self.config, q, dq, self.hold_target, self.limits)
         self.command_publisher.publish(effort_command_message(tau, msg.header.stamp))
+        self._answered = stamp
 
     def _trip(self, joint: int, stamp: float, q: np.ndarray) -> None:
         name = self.arm.joint_names[joint]

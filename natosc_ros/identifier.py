@@ -8,10 +8,12 @@ number of updates, and measures the oscillation. Services start a stage; a stage
 blocks the executor: every wait is an ``await`` in a coroutine callback.
 """
 
+import json
 import math
 from pathlib import Path
 import threading
 import time
+import traceback
 from typing import List, Optional
 
 from natosc_ros.core.oscillation import analyse
@@ -20,6 +22,7 @@ from rcl_interfaces.srv import SetParameters, SetParametersAtomically
 from rclpy.callback_groups import ReentrantCallbackGroup
 from rclpy.node import Node
 from rclpy.parameter import Parameter
+from rclpy.qos import DurabilityPolicy, QoSProfile
 from rclpy.task import Future
 from sensor_msgs.msg import JointState
 from std_msgs.msg import String
@@ -32,11 +35,13 @@ from .core.model import Factors
 from .core.model_strategy import (Experiment, ModelIdentification, ModelSettings,
                                   StrategyError)
 from .core.results import (append_jsonl, identified_parameters, links_of, new_run_directory,
-                           plot_sweep, plot_trace, to_json, write_identified)
+                           plot_sweep, plot_trace, to_json, write_identified, write_trace)
 from .core.strategy import PaperGravitySearch, PaperInertiaSearch, Trial
 from .node_tools import describe, run_node
 
 STAGES = ('gravity', 'inertia')
+#: How long a release may go unconfirmed by the controller's ``configured`` event [s].
+RELEASE_TIMEOUT = 2.0
 STRATEGIES = ('model', 'paper')
 
 #: How long a stage waits for a service of the controller or the simulator to appear [s].
@@ -93,6 +98,9 @@ class IdentifierNode(Node):
         self._last_trace = None
         self._strategy: Optional[ModelIdentification] = None
         self._sim_start: Optional[list] = None
+        self._configured: List[tuple] = []
+        self._release: Optional[tuple] = None
+        self._release_after: Optional[float] = None
         if self.get_parameter('strategy').value not in STRATEGIES:
             raise NatoscError(f'strategy must be one of {STRATEGIES}, got '
                               f'{self.get_parameter("strategy").value!r}')
@@ -109,8 +117,12 @@ class IdentifierNode(Node):
         self.reset_client = (self.create_client(Trigger, f'/{sim}/reset', callback_group=group)
                              if sim else None)
         self.experiment_publisher = self.create_publisher(String, '~/experiments', 100)
+        self.event_subscription = self.create_subscription(
+            String, f'/{controller}/events', self._on_controller_event,
+            QoSProfile(depth=20, durability=DurabilityPolicy.TRANSIENT_LOCAL),
+            callback_group=group)
         self.state_subscription = self.create_subscription(
-            JointState, '/joint_states', self._on_joint_state, 100, callback_group=group)
+            JointState, '/joint_states', self._on_joint_state, 1000, callback_group=group)
         self.stage_services = [
             self.create_service(Trigger, '~/identify_gravity', self._on_identify_gravity,
                                 callback_group=group),
@@ -200,9 +212,15 @@ class IdentifierNode(Node):
         self._count += 1
         self._last_state_wall = time.monotonic()
         if self._recording is not None:
-            if not self._recording or stamp > self._recording[-1][0]:
-                # By stamp: a re-sent state is not a new sample.
+            after = self._released_after()
+            if after is not None and stamp > after and (
+                    not self._recording or stamp > self._recording[-1][0]):
+                # By stamp: a re-sent state is not a new sample, and a state the controller
+                # answered before the release belongs to the hold.
                 self._recording.append((stamp, q, dq))
+            if not self._recording:
+                self._resolve_waiters(None, due_only=True)
+                return
             limit = self.get_parameter('fall_limit').value
             span = self._recording[-1][0] - self._recording[0][0]
             if np.any(np.abs(q - self.center)[self._watched] > limit):
@@ -213,6 +231,33 @@ class IdentifierNode(Node):
                 self._resolve_waiters(None)
                 return
         self._resolve_waiters(None, due_only=True)
+
+    def _on_controller_event(self, msg: String) -> None:
+        try:
+            event = json.loads(msg.data)
+        except ValueError:
+            return
+        if isinstance(event, dict) and event.get('event') == 'configured':
+            self._configured.append((event.get('stamp'), event.get('mode')))
+
+    def _released_after(self) -> Optional[float]:
+        """Give the stamp after which the states are the experiment's; None: not known yet."""
+        if self._release is None:
+            return -math.inf
+        if self._release_after is None:
+            mark, mode, sent = self._release
+            for stamp, event_mode in self._configured[mark:]:
+                if event_mode == mode:
+                    self._release_after = -math.inf if stamp is None else float(stamp)
+                    break
+            else:
+                if time.monotonic() - sent > RELEASE_TIMEOUT:
+                    # A controller without the event: the first samples may be the hold's.
+                    self.get_logger().warning(
+                        'the controller did not say when the release took effect; '
+                        'recording from now', throttle_duration_sec=10.0)
+                    self._release_after = -math.inf
+        return self._release_after
 
     def _resolve_waiters(self, error, due_only: bool = False) -> None:
         keep = []
@@ -292,6 +337,14 @@ class IdentifierNode(Node):
             raise StageError(f'the controller refused {sorted(values)}: '
                              f'{response.result.reason}')
 
+    async def _release_to(self, mode: str, **values) -> None:
+        # The controller's next `configured` event of this mode says from which stamp on the
+        # states are the experiment's.
+        self._configured.clear()
+        self._release = (0, mode, time.monotonic())
+        self._release_after = None
+        await self._set_controller(mode=mode, **values)
+
     async def _place(self, gravity, inertia, kp, start: Optional[np.ndarray] = None,
                      **extra) -> None:
         # Hold the arm at the release with this experiment's model; the hold's steady
@@ -324,8 +377,8 @@ class IdentifierNode(Node):
             gravity, inertia, mode = self.gravity_factors, np.full(n, factor), 'proportional'
         wall = time.monotonic()
         await self._place(gravity, inertia, kp, estimates_file='')
-        await self._set_controller(mode=mode, q0=self.center)
-        t, q, _ = await self._record(updates, label, np.ones(n, dtype=bool))
+        await self._release_to(mode=mode, q0=self.center)
+        t, q, dq = await self._record(updates, label, np.ones(n, dtype=bool))
         tolerance = self.get_parameter('still_tolerance').value
         joints = [analyse(t, q[:, j], self.center[j], self.get_parameter('fall_limit').value,
                           tolerance, fell=self._fell) for j in range(n)]
@@ -343,6 +396,7 @@ class IdentifierNode(Node):
             'wall_seconds': time.monotonic() - wall,
             'joints': {name: o.to_dict() for name, o in zip(self.arm.joint_names, joints)}}
         self.experiments_done += 1
+        self._save_trace(t, q, dq)
         append_jsonl(self._run_dir / 'experiments.jsonl', record)
         self.experiment_publisher.publish(String(data=to_json(record)))
         omega = 'fell' if self._fell else (
@@ -352,6 +406,12 @@ class IdentifierNode(Node):
         self.get_logger().info(f'{stage} experiment {self.experiments_done} ({label}): '
                                f'factor {factor:.4f}: {omega}')
         return record
+
+    def _save_trace(self, t: np.ndarray, q: np.ndarray, dq: np.ndarray) -> None:
+        folder = self._run_dir / 'traces'
+        folder.mkdir(exist_ok=True)
+        write_trace(folder / f'experiment_{self.experiments_done:03d}.csv', t, q, dq,
+                    self.arm.joint_names)
 
     async def _record(self, updates: int, label: str, watched: np.ndarray):
         """Record the joint states of a released experiment: (t [s], q [rad], dq [rad/s])."""
@@ -364,6 +424,7 @@ class IdentifierNode(Node):
             await self._wait_states(math.inf)
         finally:
             trace, self._recording = self._recording, None
+            self._release = self._release_after = None
         if len(trace) < 10:
             raise StageError(f'only {len(trace)} joint states recorded')
         t = np.array([sample[0] for sample in trace])
@@ -379,8 +440,8 @@ class IdentifierNode(Node):
         await self._place(experiment.gravity_factors, experiment.inertia_factors,
                           experiment.kp, start=experiment.start, estimates_file='',
                           hold_kp=experiment.hold_kp, hold_kv=experiment.hold_kv)
-        await self._set_controller(mode=experiment.mode, q0=experiment.center,
-                                   free_joints=free)
+        await self._release_to(mode=experiment.mode, q0=experiment.center,
+                               free_joints=free)
         watched = np.zeros(self.arm.dof, dtype=bool)
         watched[experiment.joint] = True
         t, q, dq = await self._record(experiment.updates, experiment.label, watched)
@@ -408,6 +469,7 @@ class IdentifierNode(Node):
             'wall_seconds': time.monotonic() - wall,
             'estimate': self._strategy.base_values()}
         self.experiments_done += 1
+        self._save_trace(t, q, dq)
         append_jsonl(self._run_dir / 'experiments.jsonl', record)
         self.experiment_publisher.publish(String(data=to_json(record)))
         self.get_logger().info(
@@ -541,8 +603,12 @@ class IdentifierNode(Node):
                                            inertia_factors=self.inertia_factors)
             response.success = True
             response.message = f'{"; ".join(summary)}; results in {self._run_dir}'
-        except (StageError, NatoscError) as err:
+        except Exception as err:  # noqa: B902 (a failed run must not take the node down)
             kept = f'{self.experiments_done} experiments kept in {self._run_dir}'
+            if not isinstance(err, (StageError, NatoscError)):
+                # A bug or a numerical failure: say where, keep serving.
+                self.get_logger().error(f'{name}: unexpected error\n{traceback.format_exc()}')
+                err = StageError(f'{type(err).__name__}: {err}')
             if isinstance(err, Aborted):
                 self.get_logger().warning(f'{name} aborted: {kept}')
                 response.message = f'aborted after {self.experiments_done} experiments; {kept}'

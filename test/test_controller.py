@@ -4,7 +4,7 @@ import json
 import math
 
 from natosc_ros.controller import ControllerNode
-from natosc_ros.conversions import from_time
+from natosc_ros.conversions import command_stamp, from_time
 import numpy as np
 from physics import bar_inertia_about_joint, measured_period
 import pytest
@@ -108,6 +108,27 @@ def test_mode_change_takes_effect_on_the_next_command(ros):
     loop.sim._on_watchdog_timer()  # nudge: the loop stalls when nothing is commanded
     loop.run(1)
     assert loop.commands[count:] and all(v == 0.0 for v in loop.commands[-1])
+
+
+def test_a_change_reports_the_last_state_answered_before_it(ros):
+    """The configured event's stamp splits the commands: the old mode up to it, then the new."""
+    loop = Loop(ros, 'arm_2dof.yaml', mode='gravity')
+    answers = []
+    loop.recorder.create_subscription(
+        Float64MultiArray, '/effort_controller/commands',
+        lambda msg: answers.append((command_stamp(msg), list(msg.data))), 1000)
+    loop.run(20)
+    assert loop.controller.set_parameters([Parameter('mode', value='off')])[0].successful
+    loop.sim._on_watchdog_timer()  # nudge: the loop stalls when nothing is commanded
+    loop.run(1)
+    events = [e for e in loop.events if e['event'] == 'configured']
+    assert events and events[-1]['mode'] == 'off' and events[-1]['changed'] == ['mode']
+    split = events[-1]['stamp']
+    stamped = [(sec + 1e-9 * nanosec, tau) for (sec, nanosec), tau in answers]
+    assert any(abs(t - split) < 1e-9 for t, _ in stamped)
+    assert all(any(abs(v) > 0.1 for v in tau) for t, tau in stamped if t <= split + 1e-9)
+    after = [tau for t, tau in stamped if t > split + 1e-9]
+    assert after and all(v == 0.0 for tau in after for v in tau)
 
 
 @pytest.mark.parametrize('name, value, problem', [

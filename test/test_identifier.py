@@ -4,9 +4,13 @@ import json
 
 from natosc_ros.controller import ControllerNode
 from natosc_ros.core import find_config, load_arm
-from natosc_ros.core.model import planar_base_parameters
+from natosc_ros.core.control import control_torque, ControlConfig
+from natosc_ros.core.model import ArmModel, Factors, planar_base_parameters
 from natosc_ros.core.results import read_jsonl
 from natosc_ros.identifier import IdentifierNode
+from natosc_ros.rig import Rig as ProcessRig
+import numpy as np
+import pinocchio as pin
 import pytest
 from rclpy.parameter import Parameter
 from sim_node.node import SimulatorNode
@@ -166,3 +170,49 @@ def test_model_strategy_finds_every_base_parameter_of_unequal_links(ros, tmp_pat
     log = read_jsonl(folder / 'experiments.jsonl')
     assert len(log) == 8 and not any(r['fell'] for r in log)
     assert rig.controller.get_parameter('estimates_file').value.endswith('identified.yaml')
+
+
+def test_every_trace_is_the_true_arm_under_the_experiment_law(tmp_path):
+    """Each saved trace, from its first sample on, is the truth's closed loop to 1e-9 rad."""
+    # Separate processes, as `make identify` runs them: there the identifier reads the
+    # states later than the loop makes them, and must still cut each record at the release.
+    rig = ProcessRig('arm_2dof_unequal_prior.yaml', [
+        '-p', 'settle_updates:=50', '-p', f'results_dir:={tmp_path}'],
+        log_level='warn', truth='arm_2dof_unequal.yaml')
+    try:
+        response = rig.call('/identifier/identify_gravity', timeout=300.0)
+    finally:
+        rig.close()
+    assert response.success, response.message
+    folder = tmp_path / results_dir(response).split('/')[-1]
+    truth = ArmModel(load_arm(find_config('arm_2dof_unequal.yaml')))
+    controller = ArmModel(load_arm(find_config('arm_2dof_unequal_prior.yaml')))
+    log = read_jsonl(folder / 'experiments.jsonl')
+    assert len(log) == 4
+    for k, record in enumerate(log):
+        data = np.loadtxt(folder / 'traces' / f'experiment_{k + 1:03d}.csv', delimiter=',',
+                          skiprows=1)
+        t, q, dq = data[:, 0], data[:, 1:3], data[:, 3:5]
+        simulated = closed_loop(truth, controller, record, q[0], dq[0], len(t))
+        steps = np.round((t - t[0]) / 0.01).astype(int)
+        np.testing.assert_allclose(q, simulated[steps], rtol=0.0, atol=1e-9)
+
+
+def closed_loop(truth, controller, record, q, dq, samples, dt=0.01):
+    """Integrate the truth (Pinocchio, semi-implicit Euler as pybullet) under the law."""
+    controller.update(None, Factors(np.array(record['gravity_factors']),
+                                    np.array(record['inertia_factors'])))
+    free = np.array([name == record['free_joint'] for name in controller.arm.joint_names])
+    center = np.zeros(len(q))
+    config = ControlConfig(mode=record['mode'], kp=record['kp'] or 0.0, kv=0.0,
+                           hold_kp=record['hold_kp'], hold_kv=record['hold_kv'], q0=center,
+                           free=free, fall_limit=1.0)
+    data = truth.model.createData()
+    limits = np.array(controller.arm.effort_limits)
+    out = [q]
+    for _ in range(samples - 1):
+        tau = control_torque(controller, config, q, dq, center, limits)
+        dq = dq + dt * pin.aba(truth.model, data, q, dq, tau)
+        q = q + dt * dq
+        out.append(q)
+    return np.array(out)

@@ -5,8 +5,8 @@ import os
 
 from natosc_ros.core import find_config, load_arm
 from natosc_ros.core.model import ArmModel, Factors, load_estimates
-from natosc_ros.core.results import (append_jsonl, identified_parameters, read_jsonl,
-                                     write_atomic, write_identified)
+from natosc_ros.core.results import (append_jsonl, identified_parameters, read_jsonl, write_atomic,
+                                     write_identified, write_trace)
 import numpy as np
 import pytest
 import yaml
@@ -61,3 +61,15 @@ def test_controller_loads_the_identified_file_and_gets_the_same_gravity(tmp_path
     q = np.array([0.3, -0.4, 0.2])
     np.testing.assert_allclose(loaded.gravity(q), ArmModel(arm, factors=factors).gravity(q),
                                rtol=1e-12)
+
+
+def test_a_trace_reads_back_to_the_last_digit(tmp_path):
+    """A trace CSV has one header and every sample exactly, positions then velocities."""
+    t = np.array([0.0, 0.01, 0.02])
+    q = np.array([[0.1, -0.2], [0.10000000000000003, -0.2], [np.pi, 1e-300]])
+    dq = -q
+    write_trace(tmp_path / 'trace.csv', t, q, dq, ['a', 'b'])
+    text = (tmp_path / 'trace.csv').read_text().splitlines()
+    assert text[0] == 't,q_a,q_b,dq_a,dq_b'
+    np.testing.assert_array_equal(np.loadtxt(text[1:], delimiter=','),
+                                  np.column_stack([t, q, dq]))

@@ -527,11 +527,15 @@ class ModelIdentification:
                 else:
                     omega, zeta = self._predicted(theta, friction, o)
                 errors.append(omega / o.oscillation.omega - 1.0)
-                if damped and not linear:
+                if damped and not linear and math.isfinite(o.oscillation.damping):
                     errors.append(0.1 * (zeta - o.oscillation.damping))
             return np.array(errors)
 
         x0 = np.array([start[n] for n in names]) / scale
+        if not np.all(np.isfinite(residual(x0))):
+            raise StrategyError(
+                'the fit of ' + ', '.join(names) + ' has no finite start: measured omegas '
+                + ', '.join(f'{o.oscillation.omega:.4g}' for o in observations) + ' rad/s')
         fit = least_squares(residual, x0, method='lm' if len(residual(x0)) >= len(names)
                             else 'trf', diff_step=1e-6)
         values = dict(zip(names, fit.x * scale))
@@ -544,7 +548,10 @@ class ModelIdentification:
                         observation.experiment, observation.q[0], observation.dq[0],
                         observation.t, self.limits, friction)
         j = observation.experiment.joint
-        predicted = analyse(t, q[:, j], observation.experiment.center[j], 10.0,
+        # At the recorded samples only: a sample the recorder missed is missing from both.
+        dt = t[1] - t[0] if len(t) > 1 else 1.0
+        index = np.clip(np.round((observation.t - t[0]) / dt).astype(int), 0, len(t) - 1)
+        predicted = analyse(t[index], q[index, j], observation.experiment.center[j], 10.0,
                             self.settings.still_tolerance)
         # A candidate that falls or stands still is far off: a large, finite residual.
         if not (predicted.enough and predicted.omega > 0):

@@ -118,6 +118,23 @@ def write_atomic(path: str | Path, text: str) -> None:
         raise
 
 
+def write_trace(path: str | Path, t: np.ndarray, q: np.ndarray, dq: np.ndarray,
+                names: Sequence[str]) -> None:
+    """
+    Write one experiment's recorded joint states as CSV, atomically.
+
+    :param path: The file.
+    :param t: Sample times [s].
+    :param q: Joint positions, one row per sample [rad].
+    :param dq: Joint velocities, one row per sample [rad/s].
+    :param names: Joint names, for the header.
+    """
+    header = ','.join(['t'] + [f'q_{n}' for n in names] + [f'dq_{n}' for n in names])
+    rows = np.column_stack([t, q, dq])
+    lines = [','.join(f'{v:.17g}' for v in row) for row in rows]
+    write_atomic(path, '\n'.join([header, *lines]) + '\n')
+
+
 def identified_parameters(arm: ArmDescription, factors: Factors) -> dict:
     """
     Turn identified factors into the parameter file the controller loads.
