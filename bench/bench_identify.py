@@ -6,7 +6,9 @@ Every row identifies one arm under one condition with one method, in-process on 
 pybullet arm the ROS rig uses in lockstep (:mod:`direct`), and compares the identified base
 parameters with the truth of the simulated arm file. ``model`` is the identifier's default
 strategy; ``least squares`` tracks a Fourier excitation for the same simulated seconds and
-solves on Pinocchio's base regressor (:mod:`baseline_runner`). Writes a Markdown table to
+solves on Pinocchio's base regressor (:mod:`baseline_runner`); ``paper`` is the identifier's
+``strategy: paper`` with ``config/identifier_paper.yaml``, two common factors scaling the
+prior (:func:`direct.identify_paper`). Writes a Markdown table to
 ``results/bench_identify.md`` and prints it.
 """
 
@@ -19,8 +21,8 @@ HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE))
 
 from baseline_runner import run_least_squares  # noqa: E402 (beside this script)
-from direct import identify_model  # noqa: E402
-from natosc_ros.core import find_config, load_arm  # noqa: E402
+from direct import identify_model, identify_paper  # noqa: E402
+from natosc_ros.core import ArmDescription, find_config, load_arm  # noqa: E402
 from natosc_ros.core.model import planar_base_parameters  # noqa: E402
 from sim_node.world import WorldOptions  # noqa: E402
 
@@ -37,6 +39,39 @@ def worst(identified: dict, truth: dict, prefix: str) -> float:
     """Give the worst relative error of the base parameters named ``prefix_k``."""
     return max(abs(identified[n] / truth[n] - 1.0) for n in truth
                if n.startswith(prefix) and abs(truth[n]) > 1e-12)
+
+
+def paper_row(truth: ArmDescription, prior: ArmDescription, condition: str, exact: dict,
+              options: WorldOptions) -> str:
+    """
+    Run the paper strategy on one arm and condition and format its row.
+
+    :param truth: The simulated arm.
+    :param prior: What the controller believes.
+    :param condition: The condition's name.
+    :param exact: The truth's base parameters ([kg.m], [kg.m^2]).
+    :param options: Noise and friction of the simulated arm.
+    :return: One Markdown table row; a stage that found no factor, or an error, is the note.
+    """
+    try:
+        result = identify_paper(truth, prior, options)
+    except Exception as err:  # noqa: B902 (a failed row is a result too)
+        return (f'| {truth.name} | {condition} | paper | - | - | - | - | - | '
+                f'failed: {str(err)[:90]} |')
+    counts = (f'{result["experiments"]} | {result["simulated_seconds"]:.1f} | '
+              f'{result["wall_seconds"]:.1f}')
+    gravity, inertia = result['factors']
+    fell = 'no fall' if result['fell_at'] is None else f'fell at {result["fell_at"]:.4f}'
+    found = '' if gravity is None else f'fm {gravity:.4f} ({fell})'
+    if result['failure']:
+        # The gravity factor stays in the note: a failed inertia stage had found one.
+        prefix = f'{found}; ' if found else ''
+        return (f'| {truth.name} | {condition} | paper | - | - | {counts} | '
+                f'{prefix}failed: {result["failure"][:90]} |')
+    note = f'{found}, fi {inertia:.4f}'
+    return (f'| {truth.name} | {condition} | paper | '
+            f'{worst(result["base"], exact, "MZR"):.1e} | '
+            f'{worst(result["base"], exact, "ZZR"):.1e} | {counts} | {note} |')
 
 
 def main() -> int:
@@ -81,12 +116,17 @@ def main() -> int:
                    f'{ls["simulated_seconds"]:.1f} | {time.monotonic() - start:.1f} | |')
             print(row, flush=True)
             rows.append(row)
+            row = paper_row(truth, prior, condition, exact, options)
+            print(row, flush=True)
+            rows.append(row)
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text('# Identification benchmark\n\nWorst relative error of the gravity (MZR) '
                    'and inertia (ZZR) base parameters against the simulated arm file. '
                    'Noise: 1e-4 rad on positions; friction: viscous 0.02 N.m.s/rad per '
-                   'joint.\n\n' + header + '\n' + '\n'.join(rows) + '\n')
+                   'joint. Paper: fm and fi are the common gravity and inertia factors found, '
+                   '"fell at" the highest gravity factor that fell.\n\n'
+                   + header + '\n' + '\n'.join(rows) + '\n')
     print(f'\nwritten to {out}')
     return 0
 

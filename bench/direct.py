@@ -3,19 +3,28 @@ Run identification experiments in-process: pybullet arm, controller law, no ROS.
 
 The same physics as the ROS rig in lockstep (each command answers the latest state and is
 applied for one step), without the transport, so that a benchmark can run many arms,
-conditions and methods in minutes. The strategies are the identifier's own core classes.
+conditions and methods in minutes. The strategies are the identifier's own core classes:
+the model strategy (:func:`identify_model`) and the paper's common-factor searches
+(:func:`identify_paper`).
 """
 
+from dataclasses import dataclass, fields, MISSING, replace
 import math
+from pathlib import Path
 import time
-from typing import Optional
+from typing import Optional, Tuple
 
-from natosc_ros.core import ArmDescription
+from natosc_ros.core import (ArmDescription, default_initial_positions, find_config,
+                             NatoscError)
 from natosc_ros.core.control import control_torque
 from natosc_ros.core.model import ArmModel, Factors
 from natosc_ros.core.model_strategy import Experiment, ModelIdentification, ModelSettings
+from natosc_ros.core.oscillation import analyse
+from natosc_ros.core.results import identified_parameters
+from natosc_ros.core.strategy import PaperGravitySearch, PaperInertiaSearch, Trial
 import numpy as np
 from sim_node.world import ArmWorld, WorldOptions
+import yaml
 
 
 class DirectRig:
@@ -36,17 +45,25 @@ class DirectRig:
         self.simulated = 0.0
         self.experiments = 0
 
-    def run(self, experiment: Experiment, fall_limit: float = 1.0):
+    def run(self, experiment: Experiment, fall_limit: float = 1.0,
+            free: Optional[np.ndarray] = None):
         """
         Place the arm at the release, run the experiment, record every state.
 
         :param experiment: What to run.
-        :param fall_limit: Excursion of the free joint that ends it as a fall [rad].
+        :param fall_limit: Excursion of a free joint from the centre that ends it as a fall
+            [rad].
+        :param free: Which joints are free, and watched for a fall (a mask); default: the
+            experiment's one joint, the others held (the model strategy).
         :return: (t [s], q [rad], dq [rad/s], fell).
         """
         self.model.update(None, Factors(experiment.gravity_factors,
                                         experiment.inertia_factors))
         config = experiment.config(fall_limit)
+        if free is not None:
+            config = replace(config, free=np.asarray(free, dtype=bool))
+        # The identifier watches exactly the free joints: a held one cannot fall.
+        watched = config.free
         state = self.world.reset(experiment.start)
         t, q, dq = [state.time], [state.position], [state.velocity]
         fell = False
@@ -57,8 +74,7 @@ class DirectRig:
             t.append(state.time)
             q.append(state.position)
             dq.append(state.velocity)
-            if abs(state.position[experiment.joint] - experiment.center[experiment.joint]) \
-                    > fall_limit:
+            if np.any(np.abs(state.position - experiment.center)[watched] > fall_limit):
                 fell = True
                 break
         self.simulated += t[-1] - t[0]
@@ -98,3 +114,217 @@ def identify_model(truth: ArmDescription, prior: ArmDescription,
     return {'base': strategy.base_values(), 'experiments': rig.experiments,
             'simulated_seconds': rig.simulated, 'wall_seconds': time.monotonic() - wall,
             'summary': summary, 'strategy': strategy}
+
+
+#: The identifier's parameter file of the paper strategy (config/).
+PAPER_FILE = 'identifier_paper.yaml'
+
+
+class PaperStageError(NatoscError):
+    """A stage of the paper strategy found no factor (every trial fell, no bracket)."""
+
+
+@dataclass(frozen=True)
+class PaperSettings:
+    """
+    The paper strategy's parameters, named as the identifier node declares them.
+
+    :ivar gravity_start: First gravity factor [-].
+    :ivar gravity_coarse_step: Coarse gravity step [-].
+    :ivar gravity_fine_step: Fine gravity step [-].
+    :ivar gravity_updates: Updates recorded per gravity experiment.
+    :ivar inertia_start: First inertia factor [-].
+    :ivar inertia_step: Inertia step [-].
+    :ivar inertia_updates: Updates recorded per inertia experiment.
+    :ivar kp: Gain of the inertia stage [1/s^2].
+    :ivar fall_limit: Excursion of any joint from the centre that is a fall [rad].
+    :ivar still_tolerance: Motion below this is standing still [rad].
+    """
+
+    gravity_start: float
+    gravity_coarse_step: float
+    gravity_fine_step: float
+    gravity_updates: int
+    inertia_start: float
+    inertia_step: float
+    inertia_updates: int
+    kp: float
+    fall_limit: float
+    # The paper file leaves it to the node's default; the model rows use the same one.
+    still_tolerance: float = ModelSettings.still_tolerance
+
+
+def paper_settings(path: Optional[str | Path] = None) -> PaperSettings:
+    """
+    Read the paper strategy's parameters from an identifier parameter file.
+
+    :param path: A ROS 2 parameter file with ``identifier: ros__parameters:``; default:
+        :data:`PAPER_FILE`.
+    :return: The settings (a parameter the file does not set keeps the field's default).
+    :raises NatoscError: If the file cannot be read, or a parameter is missing, not a
+        number or not > 0.
+    """
+    path = Path(find_config(PAPER_FILE) if path is None else path)
+    try:
+        parameters = yaml.safe_load(path.read_text())['identifier']['ros__parameters']
+    except (OSError, yaml.YAMLError, KeyError, TypeError) as err:
+        raise NatoscError(f'{path}: no identifier parameters ({err})') from None
+    values = {}
+    for item in fields(PaperSettings):
+        if item.name not in parameters:
+            if item.default is MISSING:
+                raise NatoscError(f'{path}: {item.name} is not set')
+            continue
+        try:
+            value = item.type(parameters[item.name])
+        except (TypeError, ValueError):
+            value = math.nan
+        if not (math.isfinite(value) and value > 0):
+            raise NatoscError(f'{path}: {item.name} must be a number > 0, '
+                              f'got {parameters[item.name]!r}')
+        values[item.name] = value
+    return PaperSettings(**values)
+
+
+def paper_base_parameters(prior: ArmDescription, gravity: float,
+                          inertia: float) -> dict:
+    """
+    Convert the paper strategy's common factors into base parameters.
+
+    The conversion is the identifier's ``identified.yaml`` (:func:`identified_parameters`):
+    each link's lumped first moment of the prior is scaled by the gravity factor ``fm`` and
+    its lumped second moment by the inertia factor ``fi``, so on the planar bars
+    ``MZR_k = fm MZR_k(prior)`` [kg.m] and ``ZZR_k = fi ZZR_k(prior)`` [kg.m^2] (``MXR_k``
+    likewise, zero on them).
+
+    It assumes that the truth is the prior with all first moments off by one ratio and all
+    second moments by another. Where the prior is off by different ratios per link, no
+    common factor fits: each link's error is then the distance of its own ratio from the
+    common one. It also gives the controller's coupling terms to gravity alone: the
+    controller scales the whole inertial force, ``A~ = fi A(fm)``, so its ``L_k MZR_i``
+    terms in ``A~`` carry ``fi fm``, where the identified file carries ``fm``.
+
+    :param prior: The arm the controller believed in (the factors scale its values).
+    :param gravity: Identified common gravity factor [-].
+    :param inertia: Identified common inertia factor [-].
+    :return: Base parameter name (``MZR_k``, ``MXR_k``, ``ZZR_k``) to value.
+    """
+    n = prior.dof
+    parameters = identified_parameters(prior, Factors(np.full(n, gravity),
+                                                      np.full(n, inertia)))
+    return dict(parameters['base_parameters'])
+
+
+def _paper_trial(rig: DirectRig, settings: PaperSettings, stage: str, factor: float,
+                 factors: Factors, start: np.ndarray, center: np.ndarray) -> Trial:
+    """Run one experiment with every joint free; measure joint 1 as the identifier does."""
+    n = len(start)
+    proportional = stage == 'inertia'
+    # No joint is held, so the hold gains are never used.
+    experiment = Experiment(
+        stage=stage, joint=0, mode='proportional' if proportional else 'gravity',
+        gravity_factors=factors.gravity, inertia_factors=factors.inertia, kp=settings.kp,
+        start=start, center=center,
+        updates=settings.inertia_updates if proportional else settings.gravity_updates,
+        hold_kp=0.0, hold_kv=0.0, label=f'{stage} {factor:.4f}')
+    t, q, _, fell = rig.run(experiment, settings.fall_limit, np.ones(n, dtype=bool))
+    first = analyse(t, q[:, 0], center[0], settings.fall_limit, settings.still_tolerance,
+                    fell=fell)
+    return Trial(factor, fell, first.omega)
+
+
+def paper_gravity_stage(rig: DirectRig, settings: PaperSettings, start: np.ndarray,
+                        center: np.ndarray) -> Tuple[float, Optional[float]]:
+    """
+    Run the paper's gravity stage: ``gravity`` mode, one factor on every link, all free.
+
+    :param rig: The direct rig.
+    :param settings: The paper strategy's parameters.
+    :param start: Release positions [rad].
+    :param center: Oscillation centre [rad].
+    :return: (the lowest factor that stood [-], the highest that fell [-] or None).
+    :raises PaperStageError: If the arm fell at every factor.
+    """
+    n = len(start)
+    search = PaperGravitySearch(start=settings.gravity_start,
+                                coarse=settings.gravity_coarse_step,
+                                fine=settings.gravity_fine_step)
+    while (factor := search.propose()) is not None:
+        factors = Factors(np.full(n, factor), np.ones(n))
+        search.tell(_paper_trial(rig, settings, 'gravity', factor, factors, start, center))
+    best, fell_at = search.result()
+    if best is None:
+        raise PaperStageError(f'gravity: the arm fell at every factor down from '
+                              f'{search.start}')
+    return best, fell_at
+
+
+def paper_inertia_stage(rig: DirectRig, settings: PaperSettings, gravity: float,
+                        start: np.ndarray, center: np.ndarray) -> float:
+    """
+    Run the paper's inertia stage: ``proportional`` mode, one inertia factor, all free.
+
+    :param rig: The direct rig.
+    :param settings: The paper strategy's parameters (``kp`` [1/s^2]).
+    :param gravity: The common gravity factor of the gravity stage [-].
+    :param start: Release positions [rad].
+    :param center: Oscillation centre [rad].
+    :return: The factor at which ``omega^2 = kp`` [-].
+    :raises PaperStageError: If no pair of trials brackets it.
+    """
+    n = len(start)
+    search = PaperInertiaSearch(kp=settings.kp, start=settings.inertia_start,
+                                step=settings.inertia_step)
+    while (factor := search.propose()) is not None:
+        factors = Factors(np.full(n, gravity), np.full(n, factor))
+        search.tell(_paper_trial(rig, settings, 'inertia', factor, factors, start, center))
+    best = search.result()
+    if best is None:
+        raise PaperStageError('inertia: ' + (search.reason or 'omega^2 = kp was not '
+                                             'bracketed'))
+    return best
+
+
+def identify_paper(truth: ArmDescription, prior: ArmDescription,
+                   options: WorldOptions = WorldOptions(),
+                   settings: Optional[PaperSettings] = None) -> dict:
+    """
+    Run the paper strategy's two stages on a direct rig, as the identifier node does.
+
+    Every release is the identifier's default displacement (+-15 deg alternating) at rest,
+    around a centre of zeros; the measure is joint 1's oscillation, and any joint beyond
+    ``fall_limit`` is a fall. The gravity stage runs with inertia factors 1, the inertia
+    stage with the gravity stage's factor (:func:`paper_base_parameters` converts them).
+
+    :param truth: The simulated arm.
+    :param prior: What the controller believes.
+    :param options: Noise and friction.
+    :param settings: The strategy's parameters; default: those of :data:`PAPER_FILE`.
+    :return: base (name -> value; None if a stage failed), factors (gravity, inertia [-];
+        None where not found), fell_at (highest gravity factor that fell [-], or None),
+        failure (why a stage found no factor, or ''), experiments, simulated_seconds,
+        wall_seconds, summary.
+    """
+    wall = time.monotonic()
+    settings = settings or paper_settings()
+    rig = DirectRig(truth, prior, options)
+    start, center = default_initial_positions(prior.dof), np.zeros(prior.dof)
+    gravity = inertia = fell_at = None
+    failure, summary = '', []
+    try:
+        gravity, fell_at = paper_gravity_stage(rig, settings, start, center)
+        summary.append(f'gravity factor {gravity:.4f} ({rig.experiments} experiments)')
+        done = rig.experiments
+        inertia = paper_inertia_stage(rig, settings, gravity, start, center)
+        summary.append(f'inertia factor {inertia:.4f} ({rig.experiments - done} '
+                       'experiments)')
+    except PaperStageError as err:
+        # Finding no factor is a result of the method, not a fault of the bench.
+        failure = str(err)
+    finally:
+        rig.close()
+    base = None if failure else paper_base_parameters(prior, gravity, inertia)
+    return {'base': base, 'factors': (gravity, inertia), 'fell_at': fell_at,
+            'failure': failure, 'experiments': rig.experiments,
+            'simulated_seconds': rig.simulated, 'wall_seconds': time.monotonic() - wall,
+            'summary': summary}

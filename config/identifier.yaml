@@ -6,7 +6,7 @@ identifier:
     strategy: model
     model_gravity_omega: [4.0, 5.7]   # target omega of the two gravity experiments [rad/s]
     model_inertia_omega: [4.0, 5.7]   # target omega of the two inertia experiments [rad/s]
-    model_periods: 2.0                # periods recorded per experiment
+    model_periods: 1.5                # periods recorded per experiment
     model_prior_uncertainty: 0.25     # the first gravity factor stays 25 % over the prior
     model_hold_kp: 100.0              # gain of the held joints [1/s^2]
     model_hold_kv: 8.0                # damping of the held joints [1/s]

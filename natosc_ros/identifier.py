@@ -146,7 +146,7 @@ class IdentifierNode(Node):
             'model: target omega of the two gravity experiments [rad/s]'))
         d('model_inertia_omega', [4.0, 5.7], describe(
             'model: target omega of the two inertia experiments [rad/s]'))
-        d('model_periods', 2.0, describe('model: periods recorded per experiment', False,
+        d('model_periods', 1.5, describe('model: periods recorded per experiment', False,
                                          0.6, 100.0))
         d('model_prior_uncertainty', 0.25, describe(
             "model: largest relative error of the prior's first moments (the first gravity "

@@ -67,7 +67,7 @@ class ModelSettings:
 
     gravity_omega: Tuple[float, float] = (4.0, 5.7)
     inertia_omega: Tuple[float, float] = (4.0, 5.7)
-    periods: float = 2.0
+    periods: float = 1.5
     prior_uncertainty: float = 0.25
     torque_share: float = 0.6
     hold_kp: float = 100.0
@@ -284,6 +284,21 @@ class ModelIdentification:
         :return: omega [rad/s]; NaN if that mode is not an oscillation.
         """
         n, j = self.dof, experiment.joint
+        stiffness, damping = self._linearised(theta, experiment, friction)
+        system = np.block([[np.zeros((n, n)), np.eye(n)], [stiffness, damping]])
+        values, vectors = np.linalg.eig(system)
+        # An undamped mode may come out slightly unstable (a growth of 13 % in two periods
+        # at most), which a record of a few periods does not notice.
+        shares = np.abs(vectors[j]) / np.maximum(np.abs(vectors[:n]).sum(axis=0), 1e-300)
+        mode = int(np.argmax(shares))
+        if abs(values[mode].imag) <= 1e-9 or np.any(values.real > 1e-2 * np.abs(values)):
+            return math.nan
+        return float(abs(values[mode]))
+
+    def _linearised(self, theta: np.ndarray, experiment: Experiment,
+                    friction: Optional[np.ndarray] = None) -> Tuple[np.ndarray, np.ndarray]:
+        """Give ``(A^-1 K, A^-1 D)`` of the closed loop at the centre [1/s^2], [1/s]."""
+        n = self.dof
         _set_theta(self.plant, theta)
         self.controller.update(None, Factors(experiment.gravity_factors,
                                              experiment.inertia_factors))
@@ -302,16 +317,27 @@ class ModelIdentification:
                                    / (2 * eps) for e in np.eye(n)])
         damping -= np.diag(self.friction if friction is None else friction)
         inverse = np.linalg.inv(pin.crba(self.plant, self.plant_data, center))
-        system = np.block([[np.zeros((n, n)), np.eye(n)],
-                           [inverse @ stiffness, inverse @ damping]])
-        values, vectors = np.linalg.eig(system)
-        # An undamped mode may come out slightly unstable (a growth of 13 % in two periods
-        # at most), which a record of a few periods does not notice.
-        shares = np.abs(vectors[j]) / np.maximum(np.abs(vectors[:n]).sum(axis=0), 1e-300)
-        mode = int(np.argmax(shares))
-        if abs(values[mode].imag) <= 1e-9 or np.any(values.real > 1e-2 * np.abs(values)):
-            return math.nan
-        return float(abs(values[mode]))
+        return inverse @ stiffness, inverse @ damping
+
+    def step_growth(self, experiment: Experiment) -> float:
+        """
+        Give the spectral radius of the sampled closed loop, one control step per update.
+
+        The arm integrates semi-implicitly (``v+ = v + dt a``, ``q+ = q + dt v+``) with the
+        torque of the step's start: a held joint whose effective damping ``lambda`` is past
+        ``lambda dt < -2`` then rings at the sampling frequency, however stable the
+        continuous loop is. A light held link beyond the free joint gets there: the free
+        joint takes part of its inertia, so the same gains act on less.
+
+        :param experiment: The experiment.
+        :return: Largest ``|z|`` of the one-step map [-]; above 1 the record diverges.
+        """
+        n, dt = self.dof, self.arm.time_step
+        stiffness, damping = self._linearised(self.theta, experiment)
+        eye = np.eye(n)
+        step = np.block([[eye + dt * dt * stiffness, dt * (eye + dt * damping)],
+                         [dt * stiffness, eye + dt * damping]])
+        return float(np.max(np.abs(np.linalg.eigvals(step))))
 
     def _solve_setting(self, make, low: float, high: float, omega: float) -> float:
         """Find the factor or gain in [low, high] whose planned omega is the target."""
@@ -345,13 +371,31 @@ class ModelIdentification:
 
         # Safely over-compensated: above the truth even if the prior is off by the margin.
         floor = base[joint] * (1.0 + self.settings.prior_uncertainty)
-        factor = self._solve_setting(make, floor, base[joint] * 6.0,
-                                     self.settings.gravity_omega[index])
-        if index == 1:
+        cap = self._torque_cap(make, floor, base[joint] * 6.0)
+        targets = [self._solve_setting(make, floor, cap, omega)
+                   for omega in self.settings.gravity_omega]
+        if index == 0:
+            # A heavy proximal link reaches the effort share below the second target: the
+            # first one goes halfway, so that the two stay apart.
+            factor = min(targets[0], 0.5 * (floor + cap)) if targets[1] >= cap else targets[0]
+        else:
             first = self._of('gravity', joint)[0].experiment.gravity_factors[joint]
-            factor = max(factor, first * 1.2)
-        factor = min(factor * boost, base[joint] * 6.0)
-        return self._finalise(make(factor))
+            factor = max(targets[1], first * 1.2)
+            if factor > cap:
+                if cap < first * 1.1:
+                    self._check_torque(make(first * 1.1))
+                factor = cap
+        return self._finalise(make(min(factor * boost, cap)))
+
+    def _torque_cap(self, make, low: float, high: float) -> float:
+        """Give the highest setting in [low, high] whose release stays within the share."""
+        if self._torque_ratio(make(high)) <= 0.99:
+            return high
+        if self._torque_ratio(make(low)) > 0.99:
+            self._check_torque(make(low))
+            return low
+        return float(brentq(lambda x: self._torque_ratio(make(x)) - 0.99, low, high,
+                            xtol=1e-6 * high))
 
     def _plan_inertia(self, joint: int, index: int) -> Experiment:
         gravity = self.gravity_factors()
@@ -369,10 +413,18 @@ class ModelIdentification:
         self.controller.update(None, Factors(gravity, np.ones(self.dof)))
         estimated = float(self.controller.mass_matrix(self.center)[joint, joint])
         # The most kp can be while the release torque stays within the share of the limit.
-        highest = self.settings.torque_share * self.limits[joint] / (
-            estimated * max(abs(self.displacement[joint]), 1e-3))
-        kp = self._solve_setting(make, 1e-3, highest, self.settings.inertia_omega[index])
-        first_kp = self._solve_setting(make, 1e-3, highest, self.settings.inertia_omega[0])
+        highest = self._torque_cap(make, 1e-3, self.settings.torque_share * self.limits[joint]
+                                   / (estimated * max(abs(self.displacement[joint]), 1e-3)))
+        targets = [self._solve_setting(make, 1e-3, highest, omega)
+                   for omega in self.settings.inertia_omega]
+        # As for gravity: below the effort share, two gains that stay apart.
+        first_kp = min(targets[0], 0.5 * highest) if targets[1] >= highest else targets[0]
+        kp = first_kp
+        if index == 1:
+            kp = self._of('inertia', joint)[0].experiment.kp
+            if highest < kp * 1.2:
+                self._check_torque(make(kp * 1.2))
+            kp = max(targets[1], kp * 1.2)
         # omega^2 of the full gravity stiffness over the inertia, scaled by the share left.
         if math.isfinite(full) and first_kp <= 3.0 * share * full * full:
             raise StrategyError(
@@ -382,6 +434,10 @@ class ModelIdentification:
         return self._finalise(make(kp))
 
     def _finalise(self, experiment: Experiment) -> Experiment:
+        # Less damping on the held joints until the sampled loop is stable (see step_growth);
+        # the free joint's own mode is undamped, |z| = 1.
+        while self.step_growth(experiment) > 1.0 + 1e-3 and experiment.hold_kv > 0.5:
+            experiment = replace(experiment, hold_kv=experiment.hold_kv * 0.7)
         omega = self.linear_omega(self.theta, experiment)
         if not math.isfinite(omega):
             raise StrategyError(f'{experiment.label}: the planned closed loop does not '
@@ -400,12 +456,20 @@ class ModelIdentification:
                           start=self._start(joint), center=self.center.copy(),
                           updates=updates, hold_kp=s.hold_kp, hold_kv=s.hold_kv, label=label)
 
-    def _check_torque(self, experiment: Experiment) -> None:
+    def _release_torque(self, experiment: Experiment) -> np.ndarray:
         self.controller.update(None, Factors(experiment.gravity_factors,
                                              experiment.inertia_factors))
         zeros = np.zeros(self.dof)
-        tau = control_torque(self.controller, experiment.config(), experiment.start, zeros,
-                             experiment.center, np.full(self.dof, np.inf))
+        return control_torque(self.controller, experiment.config(), experiment.start, zeros,
+                              experiment.center, np.full(self.dof, np.inf))
+
+    def _torque_ratio(self, experiment: Experiment) -> float:
+        """Give the release torque's largest share of the allowed effort [-]."""
+        limit = self.settings.torque_share * self.limits
+        return float(np.max(np.abs(self._release_torque(experiment)) / limit))
+
+    def _check_torque(self, experiment: Experiment) -> None:
+        tau = self._release_torque(experiment)
         limit = self.settings.torque_share * self.limits
         if np.any(np.abs(tau) > limit):
             worst = int(np.argmax(np.abs(tau) / limit))
