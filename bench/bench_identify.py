@@ -5,11 +5,13 @@ Benchmark the identification methods: accuracy, experiments, simulated and wall 
 Every row identifies one arm under one condition with one method, in-process on the same
 pybullet arm the ROS rig uses in lockstep (:mod:`direct`), and compares the identified base
 parameters with the truth of the simulated arm file. ``model`` is the identifier's default
-strategy; ``least squares`` tracks a Fourier excitation for the same simulated seconds and
-solves on Pinocchio's base regressor (:mod:`baseline_runner`); ``paper`` is the identifier's
-``strategy: paper`` with ``config/identifier_paper.yaml``, two common factors scaling the
-prior (:func:`direct.identify_paper`). Writes a Markdown table to
-``results/bench_identify.md`` and prints it.
+strategy (every joint free, whole records fitted), ``model one_free`` its other layout (one
+joint free at a time, omegas fitted); ``least squares`` tracks a Fourier excitation for the
+default layout's simulated seconds and solves on Pinocchio's base regressor
+(:mod:`baseline_runner`); ``paper`` is the identifier's ``strategy: paper`` with
+``config/identifier_paper.yaml``, two common factors scaling the prior
+(:func:`direct.identify_paper`). Writes a Markdown table to ``results/bench_identify.md``
+and prints it.
 """
 
 import argparse
@@ -24,6 +26,7 @@ from baseline_runner import run_least_squares  # noqa: E402 (beside this script)
 from direct import identify_model, identify_paper  # noqa: E402
 from natosc_ros.core import ArmDescription, find_config, load_arm  # noqa: E402
 from natosc_ros.core.model import planar_base_parameters  # noqa: E402
+from natosc_ros.core.model_strategy import LAYOUTS, ModelSettings  # noqa: E402
 from sim_node.world import WorldOptions  # noqa: E402
 
 ARMS = [('arm_1dof.yaml', 'arm_1dof.yaml'), ('arm_2dof.yaml', 'arm_2dof.yaml'),
@@ -74,6 +77,23 @@ def paper_row(truth: ArmDescription, prior: ArmDescription, condition: str, exac
             f'{worst(result["base"], exact, "ZZR"):.1e} | {counts} | {note} |')
 
 
+def model_row(truth, prior, condition: str, exact: dict, options: WorldOptions,
+              layout: str):
+    """Run the model strategy in one layout; give its table row and simulated seconds."""
+    method = 'model' if layout == LAYOUTS[0] else f'model {layout}'
+    try:
+        result = identify_model(truth, prior, options, ModelSettings(layout=layout))
+    except Exception as err:  # noqa: B902 (a failed row is a result too)
+        return (f'| {truth.name} | {condition} | {method} | - | - | - | - | - | '
+                f'failed: {str(err)[:90]} |'), None
+    seconds = result['simulated_seconds']
+    return (f'| {truth.name} | {condition} | {method} | '
+            f'{worst(result["base"], exact, "MZR"):.1e} | '
+            f'{worst(result["base"], exact, "ZZR"):.1e} | '
+            f'{result["experiments"]} | {seconds:.1f} | '
+            f'{result["wall_seconds"]:.1f} | |'), seconds
+
+
 def main() -> int:
     """Run the table; return the exit code."""
     parser = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
@@ -95,19 +115,12 @@ def main() -> int:
                 viscous_friction=[values['viscous_friction']] * truth.dof
                 if 'viscous_friction' in values else ())
             seconds = 20.0
-            try:
-                result = identify_model(truth, prior, options)
-                seconds = result['simulated_seconds']
-                row = (f'| {truth.name} | {condition} | model | '
-                       f'{worst(result["base"], exact, "MZR"):.1e} | '
-                       f'{worst(result["base"], exact, "ZZR"):.1e} | '
-                       f'{result["experiments"]} | {seconds:.1f} | '
-                       f'{result["wall_seconds"]:.1f} | |')
-            except Exception as err:  # noqa: B902 (a failed row is a result too)
-                row = (f'| {truth.name} | {condition} | model | - | - | - | - | - | '
-                       f'failed: {str(err)[:90]} |')
-            print(row, flush=True)
-            rows.append(row)
+            for layout in LAYOUTS:
+                row, used = model_row(truth, prior, condition, exact, options, layout)
+                # Least squares gets the default layout's seconds.
+                seconds = used if layout == LAYOUTS[0] and used else seconds
+                print(row, flush=True)
+                rows.append(row)
             start = time.monotonic()
             ls = run_least_squares(truth, prior, options, seconds)
             row = (f'| {truth.name} | {condition} | least squares | '

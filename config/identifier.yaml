@@ -1,9 +1,10 @@
 # Identifier parameters of `make identify`: the model strategy (the node's default), two
-# experiments per joint and stage, from the tip to the base. The values are the node's
+# experiments per stage with every joint free. The values are the node's
 # defaults, written out to show what can be tuned.
 identifier:
   ros__parameters:
     strategy: model
+    model_layout: all_free            # every joint free, 2 experiments per stage (or one_free)
     model_gravity_omega: [4.0, 5.7]   # target omega of the two gravity experiments [rad/s]
     model_inertia_omega: [4.0, 5.7]   # target omega of the two inertia experiments [rad/s]
     model_periods: 1.5                # periods recorded per experiment

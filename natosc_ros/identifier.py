@@ -146,6 +146,10 @@ class IdentifierNode(Node):
             'model: target omega of the two gravity experiments [rad/s]'))
         d('model_inertia_omega', [4.0, 5.7], describe(
             'model: target omega of the two inertia experiments [rad/s]'))
+        d('model_layout', 'all_free', describe(
+            'model: all_free (every joint free in each experiment, whole records fitted; 2 '
+            'experiments per stage) or one_free (one joint free at a time, the others held, '
+            'omegas fitted; 2 per joint and stage)'))
         d('model_periods', 1.5, describe('model: periods recorded per experiment', False,
                                          0.6, 100.0))
         d('model_prior_uncertainty', 0.25, describe(
@@ -436,14 +440,14 @@ class IdentifierNode(Node):
     async def _model_experiment(self, experiment: Experiment) -> dict:
         """Run one experiment the model strategy planned; log it; hand it back."""
         wall = time.monotonic()
-        free = [self.arm.joint_names[experiment.joint]]
+        mask = experiment.free_mask()
+        free = [name for name, on in zip(self.arm.joint_names, mask) if on]
         await self._place(experiment.gravity_factors, experiment.inertia_factors,
                           experiment.kp, start=experiment.start, estimates_file='',
                           hold_kp=experiment.hold_kp, hold_kv=experiment.hold_kv)
         await self._release_to(mode=experiment.mode, q0=experiment.center,
                                free_joints=free)
-        watched = np.zeros(self.arm.dof, dtype=bool)
-        watched[experiment.joint] = True
+        watched = mask
         t, q, dq = await self._record(experiment.updates, experiment.label, watched)
         # Solving a joint simulates its experiments for a second or more: in a thread, so
         # that the executor goes on serving the other callbacks.
@@ -453,7 +457,7 @@ class IdentifierNode(Node):
         record = {
             'experiment': self.experiments_done + 1, 'stage': experiment.stage,
             'strategy': 'model', 'label': experiment.label, 'mode': experiment.mode,
-            'free_joint': free[0], 'factor': float(experiment.gravity_factors[
+            'free_joints': free, 'factor': float(experiment.gravity_factors[
                 experiment.joint]) if experiment.stage == 'gravity' else None,
             'gravity_factors': experiment.gravity_factors,
             'inertia_factors': experiment.inertia_factors,
@@ -501,7 +505,7 @@ class IdentifierNode(Node):
         return ModelSettings(
             gravity_omega=tuple(self._array('model_gravity_omega')),
             inertia_omega=tuple(self._array('model_inertia_omega')),
-            periods=p('model_periods').value,
+            periods=p('model_periods').value, layout=p('model_layout').value,
             prior_uncertainty=p('model_prior_uncertainty').value,
             hold_kp=p('model_hold_kp').value, hold_kv=p('model_hold_kv').value,
             still_tolerance=p('still_tolerance').value)

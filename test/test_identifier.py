@@ -148,14 +148,18 @@ def test_sweep_logs_one_line_per_factor(ros, tmp_path):
 
 
 # The model strategy's goals (issue 5): clean 1e-4 on gravity, 1e-3 on inertia; with 1e-4 rad
-# of position noise and viscous friction 1e-3 and 5e-3.
-@pytest.mark.parametrize('noisy', [False, True])
-def test_model_strategy_finds_every_base_parameter_of_unequal_links(ros, tmp_path, noisy):
-    """From a prior 10-25 % off, two experiments per joint and stage find the truth."""
+# of position noise and viscous friction 1e-3 and 5e-3. all_free runs 2 experiments per stage,
+# one_free 2 per joint and stage.
+@pytest.mark.parametrize('layout, noisy, experiments', [
+    ('all_free', False, 4), ('all_free', True, 4), ('one_free', False, 8)])
+def test_model_strategy_finds_every_base_parameter_of_unequal_links(ros, tmp_path, layout,
+                                                                    noisy, experiments):
+    """From a prior 10-25 % off, the experiments of either layout find the truth."""
     sim = [Parameter('position_noise', value=1e-4), Parameter('noise_seed', value=3),
            Parameter('viscous_friction', value=[0.02, 0.01])] if noisy else []
     rig = Rig(ros, tmp_path, 'arm_2dof_unequal_prior.yaml', truth='arm_2dof_unequal.yaml',
-              sim=sim, quick={'settle_updates': 50}, still_tolerance=1e-3 if noisy else 1e-5)
+              sim=sim, quick={'settle_updates': 50}, still_tolerance=1e-3 if noisy else 1e-5,
+              model_layout=layout)
     response = rig.call('identify')
     assert response.success, response.message
     folder = tmp_path / results_dir(response).split('/')[-1]
@@ -168,7 +172,7 @@ def test_model_strategy_finds_every_base_parameter_of_unequal_links(ros, tmp_pat
         tolerance = gravity if name.startswith('MZR') else inertia
         assert identified['base_parameters'][name] == pytest.approx(value, rel=tolerance)
     log = read_jsonl(folder / 'experiments.jsonl')
-    assert len(log) == 8 and not any(r['fell'] for r in log)
+    assert len(log) == experiments and not any(r['fell'] for r in log)
     assert rig.controller.get_parameter('estimates_file').value.endswith('identified.yaml')
 
 
@@ -177,7 +181,8 @@ def test_every_trace_is_the_true_arm_under_the_experiment_law(tmp_path):
     # Separate processes, as `make identify` runs them: there the identifier reads the
     # states later than the loop makes them, and must still cut each record at the release.
     rig = ProcessRig('arm_2dof_unequal_prior.yaml', [
-        '-p', 'settle_updates:=50', '-p', f'results_dir:={tmp_path}'],
+        '-p', 'settle_updates:=50', '-p', f'results_dir:={tmp_path}',
+        '-p', 'model_layout:=one_free'],
         log_level='warn', truth='arm_2dof_unequal.yaml')
     try:
         response = rig.call('/identifier/identify_gravity', timeout=300.0)
@@ -202,7 +207,7 @@ def closed_loop(truth, controller, record, q, dq, samples, dt=0.01):
     """Integrate the truth (Pinocchio, semi-implicit Euler as pybullet) under the law."""
     controller.update(None, Factors(np.array(record['gravity_factors']),
                                     np.array(record['inertia_factors'])))
-    free = np.array([name == record['free_joint'] for name in controller.arm.joint_names])
+    free = np.array([name in record['free_joints'] for name in controller.arm.joint_names])
     center = np.zeros(len(q))
     config = ControlConfig(mode=record['mode'], kp=record['kp'] or 0.0, kv=0.0,
                            hold_kp=record['hold_kp'], hold_kv=record['hold_kv'], q0=center,

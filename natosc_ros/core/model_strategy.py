@@ -1,28 +1,29 @@
 r"""
-The model-based strategy: every link's base parameters from two oscillations per joint.
+The model-based strategy: every link's base parameters from a few natural oscillations.
 
-One joint is free at a time, from the tip to the base; the controller's ``hold`` holds the
-others at the centre. Around the upright centre a free joint in ``gravity`` mode oscillates
-with ``omega^2 = K(f) / A_jj``, where the restoring stiffness ``K`` is linear in the gravity
-factor ``f`` of its link: ``K(f) = g (f h~_j - h_j)`` on the planar bars. Two
-over-compensated experiments (``f_a``, ``f_b`` both safely above the truth, so the arm never
-falls) give both unknowns, the link's first moment (where ``omega^2`` would extrapolate to
-zero) and the free joint's inertia (the slope). In ``proportional`` mode
-``omega^2 = (kp A~_jj + K) / A_jj``: two gains cancel a residual gravity error ``K`` and give
-the inertia again, now well conditioned.
+Two layouts. ``all_free`` (the default): every joint free in each experiment, two
+experiments per stage. In ``gravity`` mode with every link over-compensated (factors safely
+above the truth, so the upright is a stable centre of all the arm's modes and the arm never
+falls) the whole arm oscillates; in ``proportional`` mode it oscillates about the centre with
+the gain. ``one_free``: one joint free at a time, from the tip to the base, the others held by
+the controller's ``hold`` at the centre, two experiments per joint and stage. Around the upright
+centre a free joint in ``gravity`` mode oscillates with ``omega^2 = K(f) / A_jj``, where the
+restoring stiffness ``K`` is linear in the gravity factor ``f`` of its link: two
+over-compensated experiments give the link's first moment (where ``omega^2`` would extrapolate
+to zero) and the free joint's inertia (the slope); in ``proportional`` mode
+``omega^2 = (kp A~_jj + K) / A_jj`` gives the inertia again, well conditioned.
 
-The linear relations are only the start. The held joints are springs of finite stiffness, so
-the free joint drags them; the swing is 15 degrees, not infinitesimal; the integrator is
-discrete. So each measured omega is compared with the omega of the same experiment simulated
-with Pinocchio (the controller's law on a candidate of the true arm, started from the measured
-first state, analysed by the same :func:`~natosc_ros.core.oscillation.analyse`), and the
-unknowns are solved so that the two agree. A last least-squares pass over every experiment
-makes the joints consistent with each other.
+Those linear relations are only the start and the plan. The solve compares each experiment
+with the same experiment simulated with Pinocchio (the controller's law on a candidate of the
+true arm, semi-implicit Euler as pybullet): ``all_free`` fits the records of every joint, piece
+by piece, each piece from its own first measured state; ``one_free`` fits the free joint's
+omega (analysed by the same :func:`~natosc_ros.core.oscillation.analyse`). The simulation
+carries the swing's finite amplitude, the held joints' compliance and the discrete integrator.
 
 The unknowns are base parameters (:mod:`~natosc_ros.core.base`): per joint the first moment
-along the link (``MZR_j``) and the moment of inertia about the joint axis (``ZZR_j``). This
-strategy needs a planar arm: a joint with no gravity stiffness at the centre has nothing to
-oscillate.
+along the link (``MZR_j``), the moment of inertia about the joint axis (``ZZR_j``) and a viscous
+friction (``FV_j``). This strategy needs a planar arm: a joint with no gravity stiffness at the
+centre has nothing to oscillate.
 """
 
 from dataclasses import dataclass, field, replace
@@ -41,6 +42,9 @@ from .model import ArmModel, Factors
 from .oscillation import analyse, Oscillation
 
 STAGES = ('gravity', 'inertia')
+#: all_free: every joint free in each experiment, the whole records fitted; one_free: one
+#: joint free at a time, tip to base, the others held, the omegas fitted.
+LAYOUTS = ('all_free', 'one_free')
 
 
 class StrategyError(NatoscError):
@@ -63,6 +67,12 @@ class ModelSettings:
     :ivar min_updates: Fewest updates recorded per experiment.
     :ivar max_updates: Most updates recorded per experiment.
     :ivar still_tolerance: Motion below this is standing still [rad].
+    :ivar layout: One of :data:`LAYOUTS`.
+    :ivar release_share: ``all_free``: share of the displacement the arm is released at; the
+        light distal links swing several times as far as they start [-].
+    :ivar segment: ``all_free``: length of the pieces a record is fitted in, each simulated
+        from its own first measured state, so that the noise the controller fed back does
+        not pile up along a record [s].
     """
 
     gravity_omega: Tuple[float, float] = (4.0, 5.7)
@@ -75,6 +85,9 @@ class ModelSettings:
     min_updates: int = 100
     max_updates: int = 3000
     still_tolerance: float = 1e-5
+    layout: str = 'all_free'
+    release_share: float = 1.0 / 3.0
+    segment: float = 0.5
 
     def validated(self) -> 'ModelSettings':
         """
@@ -97,6 +110,11 @@ class ModelSettings:
             raise NatoscError('periods must be > 0.5, hold_kp > 0 and hold_kv >= 0')
         if not (10 <= self.min_updates <= self.max_updates):
             raise NatoscError('min_updates must be >= 10 and <= max_updates')
+        if self.layout not in LAYOUTS:
+            raise NatoscError(f'layout must be one of {", ".join(LAYOUTS)}, got '
+                              f'{self.layout!r}')
+        if not (0.0 < self.release_share <= 1.0 and self.segment > 0.0):
+            raise NatoscError('release_share must be in (0, 1] and segment > 0 s')
         return self
 
 
@@ -106,7 +124,7 @@ class Experiment:
     One planned experiment: the controller's settings and where the arm starts.
 
     :ivar stage: ``gravity`` or ``inertia``.
-    :ivar joint: Index of the free joint.
+    :ivar joint: Index of the free joint (``all_free``: the joint the log analyses).
     :ivar mode: The controller's mode: ``gravity`` or ``proportional``.
     :ivar gravity_factors: The controller's gravity factors [-].
     :ivar inertia_factors: The controller's inertia factors [-].
@@ -117,6 +135,7 @@ class Experiment:
     :ivar hold_kp: Gain of the held joints [1/s^2].
     :ivar hold_kv: Damping of the held joints [1/s].
     :ivar label: For the log.
+    :ivar free: Which joints are free (a mask); None: ``joint`` only.
     """
 
     stage: str
@@ -131,18 +150,29 @@ class Experiment:
     hold_kp: float
     hold_kv: float
     label: str
+    free: Optional[np.ndarray] = None
+
+    def free_mask(self) -> np.ndarray:
+        """
+        Give the free joints.
+
+        :return: A mask, True for each free joint.
+        """
+        if self.free is not None:
+            return np.array(self.free, dtype=bool)
+        mask = np.zeros(len(self.start), dtype=bool)
+        mask[self.joint] = True
+        return mask
 
     def config(self, fall_limit: float = 10.0) -> ControlConfig:
         """
         Give the controller configuration of this experiment.
 
         :param fall_limit: The fall guard's excursion [rad].
-        :return: The configuration (free joint: ``joint``; the others held at ``center``).
+        :return: The configuration (the free joints; the others held at ``center``).
         """
-        free = np.zeros(len(self.start), dtype=bool)
-        free[self.joint] = True
         return ControlConfig(mode=self.mode, kp=self.kp, kv=0.0, hold_kp=self.hold_kp,
-                             hold_kv=self.hold_kv, q0=self.center, free=free,
+                             hold_kv=self.hold_kv, q0=self.center, free=self.free_mask(),
                              fall_limit=fall_limit)
 
 
@@ -248,6 +278,8 @@ class ModelIdentification:
         :raises StrategyError: If the planned experiment would exceed the effort limits, or
             the gain cannot beat the residual gravity error.
         """
+        if self.settings.layout == 'all_free':
+            return self._propose_all_free(stage)
         for joint in reversed(range(self.dof)):
             done = [o for o in self.observations
                     if o.experiment.stage == stage and o.experiment.joint == joint]
@@ -264,6 +296,65 @@ class ModelIdentification:
                 return self._plan_gravity(joint, index, boost)
             return self._plan_inertia(joint, index)
         return None
+
+    def _propose_all_free(self, stage: str) -> Optional[Experiment]:
+        done = [o for o in self.observations if o.experiment.stage == stage]
+        standing = [o for o in done if not o.oscillation.fell]
+        if len(standing) >= 2:
+            return None
+        if len(done) - len(standing) > 1:
+            raise StrategyError(f'the arm fell twice in the {stage} stage: the prior is further '
+                                'off than prior_uncertainty allows')
+        index = len(standing)
+        boost = 1.5 if len(done) > len(standing) else 1.0
+        label = f'{stage} all joints {index + 1}'
+        n = self.dof
+        start = self.center + self.settings.release_share * (self.displacement - self.center)
+        base = self.gravity_factors()
+
+        def make(x):
+            gravity, kp, mode = (base * x, 0.0, 'gravity') if stage == 'gravity' else \
+                (base, x, 'proportional')
+            return Experiment(stage=stage, joint=n - 1, mode=mode, gravity_factors=gravity,
+                              inertia_factors=np.ones(n), kp=float(kp), start=start,
+                              center=self.center.copy(), updates=1,
+                              hold_kp=self.settings.hold_kp, hold_kv=self.settings.hold_kv,
+                              label=label, free=np.ones(n, dtype=bool))
+
+        if stage == 'gravity':
+            # Every link over-compensated by more than the prior can be off: the upright is
+            # then a stable centre of all the arm's modes (the arm never falls).
+            low = 1.0 + self.settings.prior_uncertainty
+            wanted = low * (1.0, 1.3)[index] * boost
+        else:
+            low = 1e-3
+            wanted = self.settings.inertia_omega[index] ** 2
+        cap = self._torque_cap(make, low, max(wanted, low))
+        experiment = make(min(wanted, cap))
+        if index == 1 and stage == 'gravity' and cap < low * 1.15:
+            self._check_torque(make(low * 1.15))
+        omegas = self._mode_omegas(experiment)
+        if omegas is None:
+            raise StrategyError(f'{label}: the planned closed loop is not a stable oscillation '
+                                '(is the arm planar and upright at the centre?)')
+        s = self.settings
+        updates = int(round(s.periods * 2.0 * math.pi / omegas.min() / self.arm.time_step))
+        experiment = replace(experiment, updates=int(np.clip(updates, s.min_updates,
+                                                             s.max_updates)))
+        self._check_torque(experiment)
+        return experiment
+
+    def _mode_omegas(self, experiment: Experiment) -> Optional[np.ndarray]:
+        """Give the oscillation frequencies of the linearised loop [rad/s]; None: unstable."""
+        n = self.dof
+        stiffness, damping = self._linearised(self.theta, experiment)
+        values = np.linalg.eigvals(np.block([[np.zeros((n, n)), np.eye(n)],
+                                             [stiffness, damping]]))
+        if np.any(values.real > 1e-2 * np.abs(values)) or \
+                self.step_growth(experiment) > 1.0 + 1e-3:
+            return None
+        oscillating = np.abs(values[np.abs(values.imag) > 1e-9])
+        return oscillating if len(oscillating) else None
 
     def _start(self, joint: int) -> np.ndarray:
         start = self.center.copy()
@@ -499,6 +590,15 @@ class ModelIdentification:
                               self.settings.still_tolerance, fell=fell)
         observation = Observation(experiment, t, q, dq, oscillation)
         self.observations.append(observation)
+        if experiment.free is not None:
+            # All joints free: the whole record is the measurement, not one joint's omega.
+            if not fell and np.ptp(q[:, j]) < self.settings.still_tolerance:
+                raise StrategyError(f'{experiment.label}: the arm did not move')
+            standing = [o for o in self.observations
+                        if o.experiment.stage == experiment.stage and not o.oscillation.fell]
+            if not fell and len(standing) == 2:
+                self._solve_all(experiment.stage)
+            return observation
         if not fell and not oscillation.enough:
             raise StrategyError(f'{experiment.label}: {oscillation.reason}')
         pair = self._of(experiment.stage, j)
@@ -535,6 +635,52 @@ class ModelIdentification:
         self.theta = self._fit(names, observations)
         self.solved[stage].update(names)
 
+    def _solve_all(self, stage: str) -> None:
+        names = [f'{kind}_{k + 1}' for k in range(self.dof) for kind in ('MZR', 'ZZR')]
+        friction = [f'FV_{k + 1}' for k in range(self.dof)]
+        for name in names + friction:
+            if name not in self.unknowns:
+                self.unknowns.append(name)
+        observations = [o for o in self.observations
+                        if o.experiment.free is not None and not o.oscillation.fell]
+        self.theta = self._fit_records(names + friction, observations)
+        self.solved[stage].update(names)
+
+    def _fit_records(self, names: Sequence[str],
+                     observations: Sequence[Observation]) -> np.ndarray:
+        """Fit the named unknowns to whole records, piece by piece; set friction, give theta."""
+        start = self._values()
+        scale = np.array([max(abs(start[n]), 1e-2 if n.startswith('FV_') else 1e-6)
+                          for n in names])
+        length = max(int(round(self.settings.segment / self.arm.time_step)), 2)
+
+        def residual(x):
+            values = dict(zip(names, x * scale))
+            theta = self._with(self.theta, values)
+            friction = self.friction.copy()
+            for name, value in values.items():
+                if name.startswith('FV_'):
+                    friction[int(name[3:]) - 1] = value
+            errors = []
+            for o in observations:
+                for a in range(0, len(o.t) - 1, length):
+                    b = min(a + length + 1, len(o.t))
+                    _, q = simulate(self.plant, self.plant_data, theta, self.controller,
+                                    o.experiment, o.q[a], o.dq[a], o.t[a:b], self.limits,
+                                    friction)
+                    steps = np.clip(np.round((o.t[a:b] - o.t[a]) / (o.t[1] - o.t[0])),
+                                    0, len(q) - 1).astype(int)
+                    errors.append((q[steps[1:]] - o.q[a + 1:b]).ravel())
+            return np.concatenate(errors)
+
+        x0 = np.array([start[n] for n in names]) / scale
+        fit = least_squares(residual, x0, method='lm', diff_step=1e-6, x_scale='jac')
+        values = dict(zip(names, fit.x * scale))
+        for name, value in values.items():
+            if name.startswith('FV_'):
+                self.friction[int(name[3:]) - 1] = value
+        return self._with(self.theta, values)
+
     def finish(self, stage: str) -> str:
         """
         Fit every unknown so far to every experiment so far, and summarise the stage.
@@ -543,7 +689,10 @@ class ModelIdentification:
         :return: One line: the stage's base parameters.
         """
         standing = [o for o in self.observations if not o.oscillation.fell]
-        if len(self.unknowns) > 2:
+        if self.settings.layout == 'all_free':
+            if len(standing) > 2:
+                self._solve_all(stage)
+        elif len(self.unknowns) > 2:
             self.theta = self._fit(self.unknowns, standing)
         values = self.base_values()
         shown = [n for n in self.base.names if n in self.solved[stage]]
