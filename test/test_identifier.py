@@ -176,6 +176,22 @@ def test_model_strategy_finds_every_base_parameter_of_unequal_links(ros, tmp_pat
     assert rig.controller.get_parameter('estimates_file').value.endswith('identified.yaml')
 
 
+def test_model_strategy_finds_every_base_parameter_of_a_3dof_arm(ros, tmp_path):
+    """Three unequal links from a prior 10-25 % off: 4 experiments, within the clean goals."""
+    rig = Rig(ros, tmp_path, 'arm_3dof_unequal_prior.yaml', truth='arm_3dof_unequal.yaml',
+              quick={'settle_updates': 50})
+    response = rig.call('identify')
+    assert response.success, response.message
+    folder = tmp_path / results_dir(response).split('/')[-1]
+    identified = yaml.safe_load((folder / 'identified.yaml').read_text())
+    for name, value in true_base_parameters('arm_3dof_unequal.yaml').items():
+        tolerance = 1e-4 if name.startswith('MZR') else 1e-3
+        assert identified['base_parameters'][name] == pytest.approx(value, rel=tolerance)
+    log = read_jsonl(folder / 'experiments.jsonl')
+    assert len(log) == 4 and not any(r['fell'] for r in log)
+    assert sum(r['simulated_seconds'] for r in log) <= 30.0
+
+
 def test_every_trace_is_the_true_arm_under_the_experiment_law(tmp_path):
     """Each saved trace, from its first sample on, is the truth's closed loop to 1e-9 rad."""
     # Separate processes, as `make identify` runs them: there the identifier reads the
