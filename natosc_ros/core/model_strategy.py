@@ -675,6 +675,11 @@ class ModelIdentification:
 
         x0 = np.array([start[n] for n in names]) / scale
         fit = least_squares(residual, x0, method='lm', diff_step=1e-6, x_scale='jac')
+        rms = float(np.sqrt(np.mean(fit.fun ** 2)))
+        if rms > 1e-2:
+            raise StrategyError(f'the records are not reproduced: {rms:.3g} rad rms after the '
+                                'fit (a fall caught late, or a prior further off than '
+                                'prior_uncertainty)')
         values = dict(zip(names, fit.x * scale))
         for name, value in values.items():
             if name.startswith('FV_'):
@@ -751,6 +756,12 @@ class ModelIdentification:
                 + ', '.join(f'{o.oscillation.omega:.4g}' for o in observations) + ' rad/s')
         fit = least_squares(residual, x0, method='lm' if len(residual(x0)) >= len(names)
                             else 'trf', diff_step=1e-6)
+        # A candidate that reproduces the measured omegas does so to 1e-4 or better; one
+        # that misses by a percent is a wrong minimum, not an estimate.
+        if not linear and np.max(np.abs(fit.fun)) > 1e-2:
+            raise StrategyError(
+                'the fit of ' + ', '.join(names) + ' does not reproduce the measured omegas '
+                f'(worst {np.max(np.abs(fit.fun)):.1%} off): see experiments.jsonl')
         values = dict(zip(names, fit.x * scale))
         self.friction = self._friction_with(values)
         return self._with(self.theta, values)
