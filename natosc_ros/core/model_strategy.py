@@ -222,6 +222,10 @@ class ModelIdentification:
             raise StrategyError('the model strategy needs a planar arm (each joint must swing '
                                 'against gravity at the centre); use strategy: paper')
         self.settings.validated()
+        if self.arm.dof == 1 and self.settings.layout == 'all_free':
+            # One joint: the layouts run the same experiments, and the omega fit of the full
+            # displacement averages the noise better than pieces from noisy starts.
+            self.settings = replace(self.settings, layout='one_free')
         self.dof = self.arm.dof
         self.controller = ArmModel(self.arm)
         self.prior = self.controller.prior.copy()
