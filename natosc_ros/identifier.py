@@ -243,6 +243,9 @@ class IdentifierNode(Node):
             return
         if isinstance(event, dict) and event.get('event') == 'configured':
             self._configured.append((event.get('stamp'), event.get('mode')))
+            # Only the events since the last release matter; a user's changes between
+            # experiments must not pile up.
+            del self._configured[:-100]
 
     def _released_after(self) -> Optional[float]:
         """Give the stamp after which the states are the experiment's; None: not known yet."""

@@ -698,10 +698,8 @@ class ModelIdentification:
         :return: One line: the stage's base parameters.
         """
         standing = [o for o in self.observations if not o.oscillation.fell]
-        if self.settings.layout == 'all_free':
-            if len(standing) > 2:
-                self._solve_all(stage)
-        elif len(self.unknowns) > 2:
+        # all_free: tell() fitted every record so far when the stage's pair was complete.
+        if self.settings.layout == 'one_free' and len(self.unknowns) > 2:
             self.theta = self._fit(self.unknowns, standing)
         values = self.base_values()
         shown = [n for n in self.base.names if n in self.solved[stage]]
