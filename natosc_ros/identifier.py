@@ -252,8 +252,8 @@ class IdentifierNode(Node):
         if self._release is None:
             return -math.inf
         if self._release_after is None:
-            mark, mode, sent = self._release
-            for stamp, event_mode in self._configured[mark:]:
+            mode, sent = self._release
+            for stamp, event_mode in self._configured:
                 if event_mode == mode:
                     self._release_after = -math.inf if stamp is None else float(stamp)
                     break
@@ -348,7 +348,7 @@ class IdentifierNode(Node):
         # The controller's next `configured` event of this mode says from which stamp on the
         # states are the experiment's.
         self._configured.clear()
-        self._release = (0, mode, time.monotonic())
+        self._release = (mode, time.monotonic())
         self._release_after = None
         await self._set_controller(mode=mode, **values)
 

@@ -661,10 +661,7 @@ class ModelIdentification:
         def residual(x):
             values = dict(zip(names, x * scale))
             theta = self._with(self.theta, values)
-            friction = self.friction.copy()
-            for name, value in values.items():
-                if name.startswith('FV_'):
-                    friction[int(name[3:]) - 1] = value
+            friction = self._friction_with(values, lowest=-math.inf)
             errors = []
             for o in observations:
                 for a in range(0, len(o.t) - 1, length):
@@ -685,9 +682,7 @@ class ModelIdentification:
                                 'fit (a fall caught late, or a prior further off than '
                                 'prior_uncertainty)')
         values = dict(zip(names, fit.x * scale))
-        for name, value in values.items():
-            if name.startswith('FV_'):
-                self.friction[int(name[3:]) - 1] = value
+        self.friction = self._friction_with(values, lowest=-math.inf)
         return self._with(self.theta, values)
 
     def finish(self, stage: str) -> str:
@@ -712,11 +707,12 @@ class ModelIdentification:
         values.update({f'FV_{k + 1}': float(b) for k, b in enumerate(self.friction)})
         return values
 
-    def _friction_with(self, values: Dict[str, float]) -> np.ndarray:
+    def _friction_with(self, values: Dict[str, float], lowest: float = 0.0) -> np.ndarray:
+        # The omega fit keeps friction physical; the record fit leaves it signed, smooth at 0.
         friction = self.friction.copy()
         for name, value in values.items():
             if name.startswith('FV_'):
-                friction[int(name[3:]) - 1] = max(value, 0.0)
+                friction[int(name[3:]) - 1] = max(value, lowest)
         return friction
 
     def _fit(self, names: Sequence[str], observations: Sequence[Observation],
