@@ -11,7 +11,7 @@ setup(
     data_files=[
         ('share/ament_index/resource_index/packages', ['resource/' + package_name]),
         ('share/' + package_name, ['package.xml']),
-        ('share/' + package_name + '/config', glob('config/*.yaml')),
+        ('share/' + package_name + '/config', glob('config/*.yaml') + glob('config/*.urdf')),
         # ros2 run looks only in lib/<package>/: a colcon build puts the console scripts
         # there through setup.cfg, a plain pip install only these wrappers.
         ('lib/' + package_name, glob('scripts/lib/*')),
@@ -23,7 +23,6 @@ setup(
     description='Identify mass, centre of mass and inertia of a torque-controlled arm from '
                 'its natural oscillations; with a pybullet simulated arm.',
     license='Apache-2.0',
-    tests_require=['pytest'],
     entry_points={
         'console_scripts': [
             'sim_node = sim_node.node:main',

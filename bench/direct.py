@@ -17,6 +17,8 @@ from typing import Optional, Tuple
 from natosc_ros.core import (ArmDescription, default_initial_positions, find_config,
                              NatoscError)
 from natosc_ros.core.control import control_torque
+from natosc_ros.core.identification.experiments import PoseExperiment, Record
+from natosc_ros.core.identification.strategy import PoseSettings, PoseStrategy
 from natosc_ros.core.model import ArmModel, Factors
 from natosc_ros.core.model_strategy import Experiment, ModelIdentification, ModelSettings
 from natosc_ros.core.oscillation import analyse
@@ -81,6 +83,32 @@ class DirectRig:
         self.experiments += 1
         return np.array(t), np.array(q), np.array(dq), fell
 
+    def run_pose(self, experiment: PoseExperiment) -> Record:
+        """
+        Release the arm at rest at the experiment's start and record its free swing.
+
+        :param experiment: A pose experiment (``proportional`` about its pose).
+        :return: The record; ``fell`` if a joint left ``fall_limit`` of the pose.
+        """
+        self.model.update(None, Factors.ones(self.model.dof))
+        config = experiment.config()
+        state = self.world.reset(experiment.start)
+        t, q, dq = [state.time], [state.position], [state.velocity]
+        fell = False
+        for _ in range(int(round(experiment.duration / self.world.time_step))):
+            tau = control_torque(self.model, config, state.position, state.velocity,
+                                 experiment.q0, self.limits)
+            state = self.world.step(tau)
+            t.append(state.time)
+            q.append(state.position)
+            dq.append(state.velocity)
+            if np.any(np.abs(state.position - experiment.q0) > experiment.fall_limit):
+                fell = True
+                break
+        self.simulated += t[-1] - t[0]
+        self.experiments += 1
+        return Record(experiment, np.array(t) - t[0], q, dq, fell=fell)
+
     def close(self) -> None:
         """Disconnect pybullet."""
         self.world.close()
@@ -114,6 +142,38 @@ def identify_model(truth: ArmDescription, prior: ArmDescription,
     return {'base': strategy.base_values(), 'experiments': rig.experiments,
             'simulated_seconds': rig.simulated, 'wall_seconds': time.monotonic() - wall,
             'summary': summary, 'strategy': strategy}
+
+
+def identify_poses(truth: ArmDescription, prior: ArmDescription,
+                   options: WorldOptions = WorldOptions(),
+                   settings: Optional[PoseSettings] = None) -> dict:
+    """
+    Run the pose strategy on a direct rig: plan, release and record each pose, fit.
+
+    :param truth: The simulated arm.
+    :param prior: What the controller believes.
+    :param options: Noise and friction.
+    :param settings: The strategy's settings; default ones.
+    :return: identification, experiments, simulated_seconds, wall_seconds (of which
+        plan_seconds and fit_seconds), strategy.
+    """
+    wall = time.monotonic()
+    rig = DirectRig(truth, prior, options)
+    strategy = PoseStrategy(prior, settings or PoseSettings())
+    try:
+        strategy.planned()
+        planned = time.monotonic()
+        while (experiment := strategy.propose()) is not None:
+            strategy.tell(rig.run_pose(experiment))
+    finally:
+        rig.close()
+    fitting = time.monotonic()
+    identification = strategy.result()
+    end = time.monotonic()
+    return {'identification': identification, 'experiments': rig.experiments,
+            'simulated_seconds': rig.simulated, 'wall_seconds': end - wall,
+            'plan_seconds': planned - wall, 'fit_seconds': end - fitting,
+            'strategy': strategy}
 
 
 #: The identifier's parameter file of the paper strategy (config/).

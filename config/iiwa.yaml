@@ -1,0 +1,10 @@
+# The KUKA LBR iiwa (7 DOF, 14 R820 kinematics), the truth sim_node simulates: iiwa.urdf,
+# pybullet_data's model with its masses 10-20 % heavier, its centres of mass moved by 10-20 %
+# and its principal moments 10-20 % off either way (scripts/make_arms.py). The controller and
+# the identifier start from iiwa_prior.yaml.
+name: iiwa
+urdf: iiwa.urdf      # relative to this file
+time_step: 0.001     # [s]
+gravity: 9.81        # [m/s^2]
+# The URDF gives 300 N.m on every joint; these are the LBR iiwa 14 R820's rated maxima.
+effort_limits: [320.0, 320.0, 176.0, 176.0, 110.0, 40.0, 40.0]  # [N.m]

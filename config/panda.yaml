@@ -1,0 +1,8 @@
+# The Franka Emika Panda (7 DOF), the truth sim_node simulates: panda.urdf, the inertials of
+# Gaz et al. (RA-L 2019) with the fingers fixed and no geometry (scripts/make_arms.py writes
+# it). The controller and the identifier start from panda_prior.yaml. The effort limits are
+# the URDF's: 87 N.m on joints 1-4, 12 N.m on joints 5-7.
+name: panda
+urdf: panda.urdf     # relative to this file
+time_step: 0.001     # [s]
+gravity: 9.81        # [m/s^2]

@@ -1,0 +1,6 @@
+# The prior of panda.yaml: panda_prior.urdf, the same arm with every link mass 15 % high,
+# every centre of mass 1-2 cm off and every inertia about it 15 % high (scripts/make_arms.py).
+name: panda
+urdf: panda_prior.urdf  # relative to this file
+time_step: 0.001     # [s]
+gravity: 9.81        # [m/s^2]

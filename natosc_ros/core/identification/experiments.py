@@ -1,0 +1,125 @@
+r"""
+The experiments of the pose strategy, and what one of them records.
+
+A pose experiment is the paper's natural oscillation generalised to any pose ``q0``: the
+controller runs its model-based ``proportional`` law about ``q0`` (paper eq. 17, with the
+estimated ``A~``, ``c~``, ``g~``), the arm is released at rest at ``start`` and swings freely,
+
+.. math::
+
+    A(q) \ddot q + c(q, \dot q) + g(q) = A~(q) (-k_p (q - q_0)) + c~(q, \dot q) + g~(q).
+
+Its centre sits where ``g(q_c) - g~(q_c) = -k_p A~(q_c) (q_c - q_0)`` (the gravity error at
+the pose) and its frequencies and mode shapes are those of ``A(q0)^-1 (k_p A~(q0) + dg/dq -
+dg~/dq)`` (the mass matrix against the model's); the record carries both.
+"""
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..control import ControlConfig
+from ..exceptions import NatoscError
+
+
+@dataclass(frozen=True, eq=False)
+class PoseExperiment:
+    """
+    One natural oscillation about a pose.
+
+    :ivar label: For the log.
+    :ivar q0: The pose the law pulls towards [rad].
+    :ivar start: Where the arm is released, at rest [rad].
+    :ivar kp: The law's gain [1/s^2].
+    :ivar duration: Length of the record [s].
+    :ivar fall_limit: Excursion from ``q0`` that is a fall [rad].
+    """
+
+    label: str
+    q0: np.ndarray
+    start: np.ndarray
+    kp: float
+    duration: float
+    fall_limit: float = 1.0
+
+    def __post_init__(self):
+        """Check the numbers and freeze the arrays."""
+        for name in ('q0', 'start'):
+            array = np.array(getattr(self, name), dtype=float)
+            if array.ndim != 1 or not np.all(np.isfinite(array)):
+                raise NatoscError(f'{self.label}: {name} must be finite joint positions [rad]')
+            array.setflags(write=False)
+            object.__setattr__(self, name, array)
+        if self.q0.shape != self.start.shape:
+            raise NatoscError(f'{self.label}: q0 and start differ in length')
+        if not (np.isfinite(self.kp) and self.kp > 0.0):
+            raise NatoscError(f'{self.label}: kp must be > 0 1/s^2, got {self.kp}')
+        if not (np.isfinite(self.duration) and self.duration > 0.0):
+            raise NatoscError(f'{self.label}: duration must be > 0 s, got {self.duration}')
+
+    @property
+    def mode(self) -> str:
+        """
+        Name the controller's mode.
+
+        :return: ``proportional``.
+        """
+        return 'proportional'
+
+    def config(self) -> ControlConfig:
+        """
+        Give the controller configuration of this experiment.
+
+        :return: ``proportional`` about ``q0`` with every joint free and no damping.
+        """
+        n = len(self.q0)
+        return ControlConfig(mode='proportional', kp=float(self.kp), kv=0.0, hold_kp=0.0,
+                             hold_kv=0.0, q0=np.array(self.q0), free=np.ones(n, dtype=bool),
+                             fall_limit=float(self.fall_limit))
+
+    def to_dict(self) -> dict:
+        """
+        Describe the experiment for the log.
+
+        :return: Label, mode, ``q0`` and ``start`` [rad], ``kp`` [1/s^2], ``duration`` [s].
+        """
+        return {'label': self.label, 'mode': self.mode, 'q0': self.q0.tolist(),
+                'start': self.start.tolist(), 'kp': float(self.kp),
+                'duration': float(self.duration), 'fall_limit': float(self.fall_limit)}
+
+
+@dataclass(frozen=True, eq=False)
+class Record:
+    """
+    What one experiment recorded.
+
+    :ivar experiment: The experiment.
+    :ivar t: Sample times [s].
+    :ivar q: Measured joint positions, one row per sample [rad].
+    :ivar dq: Measured joint velocities, one row per sample [rad/s].
+    :ivar fell: The fall guard ended it.
+    """
+
+    experiment: PoseExperiment
+    t: np.ndarray
+    q: np.ndarray
+    dq: np.ndarray
+    fell: bool = False
+
+    def __post_init__(self):
+        """Check the shapes and freeze the arrays."""
+        t = np.array(self.t, dtype=float)
+        q = np.atleast_2d(np.array(self.q, dtype=float))
+        dq = np.atleast_2d(np.array(self.dq, dtype=float))
+        n = len(self.experiment.q0)
+        if t.ndim != 1 or q.shape != (len(t), n) or dq.shape != (len(t), n):
+            raise NatoscError(f'{self.experiment.label}: a record needs t (k,), q and dq '
+                              f'(k, {n}); got {t.shape}, {q.shape}, {dq.shape}')
+        if len(t) < 3 or np.any(np.diff(t) <= 0.0):
+            raise NatoscError(f'{self.experiment.label}: a record needs 3 or more samples in '
+                              'increasing time')
+        if not (np.all(np.isfinite(q)) and np.all(np.isfinite(dq))):
+            raise NatoscError(f'{self.experiment.label}: the record has non-finite states')
+        for name, array in (('t', t), ('q', q), ('dq', dq)):
+            array.setflags(write=False)
+            object.__setattr__(self, name, array)

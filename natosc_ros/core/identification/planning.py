@@ -1,0 +1,391 @@
+r"""
+Planning the poses, releases and gains of the pose experiments, before any of them runs.
+
+Candidates are drawn inside the joint limits (less a margin); each is checked on the prior
+for what would stop it on the arm: the release torque within a share of the effort limits,
+a gain that beats the gravity stiffness the prior may have wrong, and a predicted swing that
+stays inside the joint limits and the fall limit without saturating. Each admissible
+candidate is then replayed on the prior with sensitivities (:mod:`.replay`), which gives the
+information ``J^T J`` its record will carry about the base parameters; the plan takes, one
+at a time, the candidate that raises ``log det`` of the total information most (D-optimal
+design) and reports the rank and condition number of what it chose. A plan that leaves a
+base parameter acting in gravity undetermined is refused before anything moves.
+"""
+
+from dataclasses import dataclass, field
+import math
+from typing import List, Optional, Sequence, Tuple
+
+import numpy as np
+import pinocchio as pin
+
+from .experiments import PoseExperiment, Record
+from .fit import information
+from .replay import ClosedLoop
+from ..control import control_torque
+from ..exceptions import NatoscError
+
+
+class PlanningError(NatoscError):
+    """No admissible plan: the reason names the joint and the limit."""
+
+
+@dataclass(frozen=True)
+class PlanSettings:
+    """
+    How the pose experiments are planned.
+
+    :ivar experiments: Experiments in the plan.
+    :ivar duration: Length of each record [s].
+    :ivar omega: Target natural frequency of the law, ``kp = omega^2`` [rad/s].
+    :ivar amplitude: Release displacement of each joint from its pose [rad].
+    :ivar margin: Share of each joint's range kept free at both ends [-].
+    :ivar torque_share: Share of each effort limit the release may need [-].
+    :ivar prior_uncertainty: Relative error the prior's gravity may have; the gain must
+        beat that much gravity stiffness twice over [-].
+    :ivar candidates: Candidate experiments drawn.
+    :ivar expected_noise: Position noise assumed when predicting what the plan determines
+        [rad].
+    :ivar seed: Seed of the candidates.
+    :ivar fall_limit: Excursion from the pose that is a fall [rad].
+    :ivar offset_share: Share of the fall limit the centre may move for a gravity off by
+        ``prior_uncertainty``; the gain is raised until it does not [-].
+    :ivar segment: Length of a replayed piece, as the fit uses [s].
+    :ivar robustness: Arms within the prior's uncertainty each candidate is replayed on; a
+        candidate on which one of them falls is not admissible.
+    """
+
+    experiments: int = 8
+    duration: float = 3.0
+    omega: float = 2.0 * math.pi
+    amplitude: float = 0.05
+    margin: float = 0.15
+    torque_share: float = 0.6
+    prior_uncertainty: float = 0.3
+    candidates: int = 24
+    expected_noise: float = 1e-4
+    seed: int = 0
+    fall_limit: float = 1.0
+    offset_share: float = 0.2
+    segment: float = 1.0
+    robustness: int = 3
+
+    def validated(self) -> 'PlanSettings':
+        """
+        Check the settings.
+
+        :return: These settings.
+        :raises NatoscError: Naming the setting and what is wrong.
+        """
+        checks = (('experiments', self.experiments >= 1),
+                  ('duration', 0.1 <= self.duration <= 600.0),
+                  ('omega', 0.0 < self.omega < 1e3),
+                  ('amplitude', 0.0 < self.amplitude < 1.0),
+                  ('margin', 0.0 <= self.margin < 0.5),
+                  ('torque_share', 0.0 < self.torque_share <= 1.0),
+                  ('prior_uncertainty', 0.0 <= self.prior_uncertainty < 1.0),
+                  ('candidates', self.candidates >= self.experiments),
+                  ('expected_noise', self.expected_noise > 0.0),
+                  ('fall_limit', self.fall_limit > self.amplitude),
+                  ('offset_share', 0.0 < self.offset_share < 1.0),
+                  ('segment', self.segment > 0.0),
+                  ('robustness', self.robustness >= 0))
+        for name, ok in checks:
+            if not ok:
+                raise NatoscError(f'plan setting {name} is out of range: '
+                                  f'{getattr(self, name)!r}')
+        return self
+
+
+@dataclass(frozen=True, eq=False)
+class Plan:
+    """
+    The chosen experiments and what they are predicted to determine.
+
+    :ivar experiments: In the order to run them.
+    :ivar reserve: Admissible candidates not chosen, best first (replacements for a fall).
+    :ivar rank: Rank of the plan's information about the unknowns.
+    :ivar condition: Condition number of the plan's information, prior-scaled [-].
+    :ivar predicted_std: Predicted standard deviation of each unknown at
+        ``expected_noise``.
+    :ivar rejected: Why candidates were not admissible (reason, count).
+    """
+
+    experiments: Tuple[PoseExperiment, ...]
+    reserve: Tuple[PoseExperiment, ...]
+    rank: int
+    condition: float
+    predicted_std: np.ndarray
+    rejected: Tuple[Tuple[str, int], ...] = field(default=())
+
+
+def usable_range(model: pin.Model, margin: float) -> Tuple[np.ndarray, np.ndarray]:
+    """
+    Give the joint range poses are drawn from: the limits less a margin, within +-pi.
+
+    :param model: The Pinocchio model (its position limits).
+    :param margin: Share of each range kept free at both ends [-].
+    :return: (lower, upper) [rad].
+    """
+    lower = np.maximum(np.where(np.isfinite(model.lowerPositionLimit),
+                                model.lowerPositionLimit, -math.pi), -math.pi)
+    upper = np.minimum(np.where(np.isfinite(model.upperPositionLimit),
+                                model.upperPositionLimit, math.pi), math.pi)
+    span = upper - lower
+    return lower + margin * span, upper - margin * span
+
+
+def gravity_stiffness(loop: ClosedLoop, q: np.ndarray) -> np.ndarray:
+    """
+    Give the controller model's gravity stiffness ``dg~/dq``.
+
+    :param loop: The closed loop (its controller model).
+    :param q: Joint positions [rad].
+    :return: ``dg~/dq`` [N.m/rad].
+    """
+    model, data = loop.controller.model, loop.controller.data
+    return pin.computeGeneralizedGravityDerivatives(model, data, q).copy()
+
+
+def stiffness_spread(loop: ClosedLoop, q: np.ndarray, uncertainty: float) -> float:
+    """
+    Give how far the truth's gravity stiffness may be from the model's, per unit inertia.
+
+    The truth's ``dg/dq`` may differ from the model's by ``uncertainty`` of it; the law's
+    stiffness ``kp A~`` must beat twice that, or the pose is not a stable centre.
+
+    :param loop: The closed loop (its controller model).
+    :param q: The pose [rad].
+    :param uncertainty: Relative error of the prior's gravity [-].
+    :return: ``uncertainty max|eig(A~^-1 dg~/dq)|`` [1/s^2].
+    """
+    mass = loop.controller.mass_matrix(q)
+    stiffness = gravity_stiffness(loop, q)
+    rates = np.linalg.eigvals(np.linalg.solve(mass, stiffness))
+    return float(uncertainty * np.abs(rates).max())
+
+
+def offset_gain(loop: ClosedLoop, q: np.ndarray, uncertainty: float,
+                offset: float) -> float:
+    """
+    Give the gain that keeps the centre within ``offset`` of the pose for a wrong gravity.
+
+    The centre sits where ``kp A~ (q_c - q0) = g~ - g``; a gravity off by ``uncertainty`` of
+    ``g~`` moves it by about ``uncertainty |A~^-1 g~| / kp``.
+
+    :param loop: The closed loop (its controller model).
+    :param q: The pose [rad].
+    :param uncertainty: Relative error of the prior's gravity [-].
+    :param offset: Largest centre offset to allow [rad].
+    :return: The smallest such gain [1/s^2].
+    """
+    shift = np.linalg.solve(loop.controller.mass_matrix(q), loop.controller.gravity(q))
+    return float(uncertainty * np.abs(shift).max() / offset)
+
+
+def release_displacement(loop: ClosedLoop, q0: np.ndarray, amplitude: float,
+                         signs: np.ndarray) -> np.ndarray:
+    """
+    Give a release displacement that puts about the same energy into every joint.
+
+    The law's stiffness is ``kp A~``, so a swing keeps ``e^T A~ e`` (near the pose) and a
+    light joint can take up the energy the heavy ones were released with: a joint of
+    inertia ``A~_jj`` is displaced by ``amplitude sqrt(min_k A~_kk / A~_jj)``, which bounds
+    every joint's swing near ``sqrt(n) amplitude``.
+
+    :param loop: The closed loop (its controller model).
+    :param q0: The pose [rad].
+    :param amplitude: Displacement of the lightest joint [rad].
+    :param signs: +-1 per joint.
+    :return: The displacement [rad].
+    """
+    inertia = np.diag(loop.controller.mass_matrix(q0))
+    return amplitude * np.sqrt(inertia.min() / inertia) * np.asarray(signs, dtype=float)
+
+
+def admissible(loop: ClosedLoop, experiment: PoseExperiment, settings: PlanSettings,
+               names: Sequence[str], dt: float) -> Tuple[Optional[str], Optional[Record]]:
+    """
+    Check a candidate on the prior; predict its record.
+
+    :param loop: The closed loop; its candidate must be the prior.
+    :param experiment: The candidate.
+    :param settings: The plan settings.
+    :param names: Joint names, for the reasons.
+    :param dt: Time step [s].
+    :return: (None, the predicted record) if admissible, else (the reason, None).
+    """
+    controller, limits = loop.controller, loop.limits
+    spread = stiffness_spread(loop, experiment.q0, settings.prior_uncertainty)
+    if experiment.kp < 2.0 * spread:
+        return (f'kp {experiment.kp:.3g} 1/s^2 does not beat twice the gravity stiffness '
+                f'the prior may have wrong ({spread:.3g} 1/s^2)'), None
+    zeros = np.zeros(len(experiment.q0))
+    tau = control_torque(controller, experiment.config(), experiment.start, zeros,
+                         experiment.q0, np.full(len(zeros), np.inf))
+    share = np.abs(tau) / (settings.torque_share * limits)
+    if share.max() > 1.0:
+        worst = int(np.argmax(share))
+        return (f'the release needs {abs(tau[worst]):.3g} N.m on {names[worst]}, above '
+                f'{settings.torque_share:.0%} of its {limits[worst]:.3g} N.m limit'), None
+    steps = int(round(experiment.duration / dt))
+    trajectory = loop.run(experiment, experiment.start, zeros, steps, dt, zeros)
+    if trajectory.saturated:
+        return 'the predicted swing saturates an effort limit', None
+    excursion = np.abs(trajectory.q - experiment.q0).max(axis=0)
+    # The truth may swing further than the prior: half the fall limit is the most planned.
+    if excursion.max() > 0.5 * settings.fall_limit:
+        worst = int(np.argmax(excursion))
+        return (f'the predicted swing of {names[worst]} reaches {excursion[worst]:.3g} rad, '
+                f'beyond half the fall limit {settings.fall_limit} rad'), None
+    lower = loop.plant.lowerPositionLimit
+    upper = loop.plant.upperPositionLimit
+    reach = 2.0 * (trajectory.q - experiment.q0)
+    outside = (experiment.q0 + reach < lower) | (experiment.q0 + reach > upper)
+    if outside.any():
+        worst = int(np.argmax(outside.any(axis=0)))
+        return (f'twice the predicted swing leaves the joint limits of {names[worst]}'), None
+    t = dt * np.arange(steps + 1)
+    return None, Record(experiment, t, trajectory.q, trajectory.dq)
+
+
+def robust(loop: ClosedLoop, experiment: PoseExperiment, settings: PlanSettings,
+           candidates: Sequence[np.ndarray], x_prior: np.ndarray, dt: float,
+           names: Sequence[str]) -> Optional[str]:
+    """
+    Replay a candidate on arms the prior may be wrong about; say if one of them falls.
+
+    :param loop: The closed loop.
+    :param experiment: The candidate experiment.
+    :param settings: The plan settings.
+    :param candidates: Base parameters then frictions of the arms to try.
+    :param x_prior: The prior's, to restore afterwards.
+    :param dt: Time step [s].
+    :param names: Joint names, for the reason.
+    :return: None if every arm stays within the fall limit, else the reason.
+    """
+    nb = len(loop.base.names)
+    zeros = np.zeros(len(experiment.q0))
+    steps = int(round(experiment.duration / dt))
+    reason = None
+    for x in candidates:
+        loop.set_candidate(x[:nb])
+        with np.errstate(all='ignore'):
+            trajectory = loop.run(experiment, experiment.start, zeros, steps, dt, zeros)
+        excursion = np.abs(trajectory.q - experiment.q0).max(axis=0)
+        if not np.all(np.isfinite(excursion)) or excursion.max() > settings.fall_limit:
+            worst = int(np.argmax(np.nan_to_num(excursion, nan=np.inf)))
+            reason = (f'{names[worst]} falls on an arm within the prior uncertainty')
+            break
+    loop.set_candidate(x_prior[:nb])
+    return reason
+
+
+def plan_experiments(loop: ClosedLoop, x_prior: np.ndarray, prior_std: np.ndarray,
+                     names: Sequence[str], dt: float,
+                     settings: PlanSettings = PlanSettings(),
+                     required: Optional[np.ndarray] = None,
+                     determined_ratio: float = 0.1) -> Plan:
+    """
+    Choose the experiments: admissible candidates, greedily for ``log det`` of the information.
+
+    :param loop: The closed loop (the controller's law on the prior).
+    :param x_prior: Prior base parameters then frictions.
+    :param prior_std: Prior standard deviation of each unknown.
+    :param names: Joint names, for the reasons.
+    :param dt: Time step [s].
+    :param settings: The plan settings.
+    :param required: Unknowns the plan must determine (a mask); default: none required.
+    :param determined_ratio: Determined means a predicted standard deviation below this
+        share of the prior's [-].
+    :return: The plan.
+    :raises PlanningError: If too few candidates are admissible, or a required unknown stays
+        undetermined.
+    """
+    settings.validated()
+    rng = np.random.default_rng(settings.seed)
+    lower, upper = usable_range(loop.plant, settings.margin)
+    room = upper - lower
+    if np.any(room < 2.0 * settings.amplitude):
+        worst = int(np.argmin(room))
+        raise PlanningError(
+            f'the joint limits of {names[worst]} leave {max(room[worst], 0.0):.3g} rad after '
+            f'the {settings.margin:.0%} margins: no room for a +-{settings.amplitude} rad '
+            'swing')
+    nb = len(loop.base.names)
+    loop.set_candidate(x_prior[:nb])
+    kp = settings.omega ** 2
+    sigma2 = settings.expected_noise ** 2
+    prior_information = np.diag(1.0 / np.asarray(prior_std) ** 2)
+    n = len(lower)
+    # Arms the prior may be wrong about, physical ones: each link of the prior scaled
+    # (mass, first moment and inertia together) by up to prior_uncertainty.
+    perturbed = []
+    for _ in range(settings.robustness):
+        factors = 1.0 + settings.prior_uncertainty * rng.uniform(-1.0, 1.0, n)
+        theta = loop.prior * np.repeat(factors, 10)
+        perturbed.append(np.concatenate([loop.base.of(theta), np.zeros(n)]))
+    pool: List[Tuple[PoseExperiment, np.ndarray]] = []
+    rejected = {}
+    for k in range(settings.candidates):
+        q0 = rng.uniform(lower + settings.amplitude, upper - settings.amplitude)
+        start = q0 + release_displacement(loop, q0, settings.amplitude,
+                                          rng.choice([-1.0, 1.0], n))
+        gain = max(kp, 2.0 * stiffness_spread(loop, q0, settings.prior_uncertainty),
+                   offset_gain(loop, q0, settings.prior_uncertainty,
+                               settings.offset_share * settings.fall_limit))
+        experiment = PoseExperiment(f'pose {k + 1}', q0, start, gain, settings.duration,
+                                    settings.fall_limit)
+        reason, predicted = admissible(loop, experiment, settings, names, dt)
+        if reason is None:
+            reason = robust(loop, experiment, settings, perturbed, x_prior, dt, names)
+        if reason is not None:
+            # Reasons differ in their numbers only: count them by their words.
+            key = ' '.join(w for w in reason.split() if not any(c.isdigit() for c in w))
+            rejected[key] = rejected.get(key, 0) + 1
+            continue
+        hessian = information(loop, [predicted], x_prior, settings.segment, dt)[0]
+        # information() set the candidate to x_prior again: the next checks see the prior.
+        pool.append((experiment, hessian / sigma2))
+    reasons = tuple(sorted(rejected.items(), key=lambda item: -item[1]))
+    if len(pool) < settings.experiments:
+        detail = '; '.join(f'{count} x {reason}' for reason, count in reasons)
+        raise PlanningError(f'only {len(pool)} of {settings.candidates} candidate poses are '
+                            f'admissible, {settings.experiments} needed: {detail}')
+    chosen: List[int] = []
+    total = prior_information.copy()
+    for _ in range(settings.experiments):
+        best, best_gain = -1, -math.inf
+        for i, (_, hessian) in enumerate(pool):
+            if i in chosen:
+                continue
+            gain = np.linalg.slogdet(total + hessian)[1]
+            if gain > best_gain:
+                best, best_gain = i, gain
+        chosen.append(best)
+        total = total + pool[best][1]
+    data = total - prior_information
+    scale = np.asarray(prior_std)
+    scaled = data * np.outer(scale, scale)
+    eigenvalues = np.linalg.eigvalsh(scaled)
+    rank = int(np.sum(eigenvalues > 1e-10 * eigenvalues.max()))
+    condition = float(eigenvalues.max() / max(eigenvalues.min(), 1e-300))
+    predicted_std = np.sqrt(np.diag(np.linalg.inv(total)))
+    undetermined = predicted_std >= determined_ratio * scale
+    if required is not None and np.any(undetermined & required):
+        missing = [loop.base.names[i] if i < nb else f'friction {names[i - nb]}'
+                   for i in np.flatnonzero(undetermined & required)]
+        raise PlanningError(f'{settings.experiments} experiments leave '
+                            + ', '.join(missing) + ' undetermined: plan more experiments '
+                            'or longer records')
+    rest = sorted((i for i in range(len(pool)) if i not in chosen),
+                  key=lambda i: -np.linalg.slogdet(total + pool[i][1])[1])
+    predicted_std.setflags(write=False)
+    return Plan(experiments=tuple(_relabel(pool[i][0], k) for k, i in enumerate(chosen)),
+                reserve=tuple(pool[i][0] for i in rest), rank=rank, condition=condition,
+                predicted_std=predicted_std, rejected=reasons)
+
+
+def _relabel(experiment: PoseExperiment, k: int) -> PoseExperiment:
+    return PoseExperiment(f'pose {k + 1}', experiment.q0, experiment.start, experiment.kp,
+                          experiment.duration, experiment.fall_limit)

@@ -1,0 +1,194 @@
+"""
+The pose strategy: plan, run and fit natural oscillations about several poses, for any arm.
+
+One protocol drives it, the same for the identifier node and the benchmark::
+
+    strategy = PoseStrategy(arm)
+    while (experiment := strategy.propose()) is not None:
+        strategy.tell(run(experiment))      # a Record: what the arm did
+    identification = strategy.result()
+
+``propose`` plans every experiment on the first call (:mod:`.planning`; an arm that cannot be
+planned is refused there, before anything moves) and hands them out one by one; a fall is
+replaced by the next admissible candidate. ``result`` fits every base parameter and the
+viscous frictions to all records (:mod:`.fit`), says which the records determined, and maps
+the estimate to the physically consistent link set nearest to the prior
+(:mod:`.consistency`).
+"""
+
+from dataclasses import dataclass, field
+from typing import Callable, List, Optional, Tuple
+
+import numpy as np
+
+from .consistency import ConsistencyReport, physically_consistent
+from .experiments import PoseExperiment, Record
+from .fit import fit_records, FitResult, FitSettings, parameter_scales
+from .planning import Plan, plan_experiments, PlanSettings
+from .replay import ClosedLoop
+from ..arm import ArmDescription
+from ..base import base_parameters, BaseParameters, link_scales
+from ..exceptions import NatoscError
+from ..model import ArmModel
+
+
+@dataclass(frozen=True)
+class PoseSettings:
+    """
+    The pose strategy's settings.
+
+    :ivar plan: How experiments are planned.
+    :ivar fit: How records are fitted.
+    :ivar max_falls: Falls tolerated before the run is given up.
+    """
+
+    plan: PlanSettings = field(default_factory=PlanSettings)
+    fit: FitSettings = field(default_factory=FitSettings)
+    max_falls: int = 2
+
+
+@dataclass(frozen=True, eq=False)
+class Identification:
+    """
+    What the pose strategy found.
+
+    :ivar base: The base parameter set (names, units, projection).
+    :ivar prior: The prior's base parameters.
+    :ivar fit: The fit (estimate, standard deviations, determined mask, residual).
+    :ivar consistency: The physically consistent link set and how it was found.
+    :ivar plan: The plan that ran (rank, condition number).
+    :ivar records: The records fitted.
+    """
+
+    base: BaseParameters
+    prior: np.ndarray
+    fit: FitResult
+    consistency: ConsistencyReport
+    plan: Plan
+    records: Tuple[Record, ...]
+
+    @property
+    def theta(self) -> np.ndarray:
+        """
+        Give the identified link parameters the controller should use.
+
+        :return: 10 per joint ([kg], [kg.m], [kg.m^2]), physically consistent.
+        """
+        return self.consistency.theta
+
+    @property
+    def simulated_seconds(self) -> float:
+        """
+        Add up the recorded time.
+
+        :return: Seconds of records [s].
+        """
+        return float(sum(r.t[-1] - r.t[0] for r in self.records))
+
+
+class PoseStrategy:
+    """Natural oscillations about planned poses, fitted for every base parameter."""
+
+    name = 'poses'
+
+    def __init__(self, arm: ArmDescription, settings: PoseSettings = PoseSettings()):
+        """
+        Build the controller's replica and the unknowns from the prior.
+
+        :param arm: The arm description; its inertials are the prior.
+        :param settings: The strategy's settings.
+        """
+        settings.plan.validated()
+        self.arm = arm
+        self.settings = settings
+        self.controller = ArmModel(arm)
+        self.prior_theta = self.controller.prior.copy()
+        self.base = base_parameters(self.controller.model, planar=arm.is_planar)
+        self.scales = link_scales(self.controller.model)
+        self.loop = ClosedLoop(self.controller, self.base, arm.effort_limits,
+                               self.prior_theta, self.scales)
+        n = arm.dof
+        self.x_prior = np.concatenate([self.base.of(self.prior_theta), np.zeros(n)])
+        self.prior_std = np.concatenate([
+            settings.plan.prior_uncertainty * parameter_scales(self.loop, self.scales),
+            np.full(n, settings.fit.friction_scale)])
+        # Every base parameter that acts in gravity must be determined: gravity errors are
+        # what a gain never compensates (paper section V).
+        self.required = np.concatenate([self.base.gravity, np.zeros(n, dtype=bool)])
+        self.plan: Optional[Plan] = None
+        self.records: List[Record] = []
+        self.falls = 0
+        self._queue: List[PoseExperiment] = []
+        self._reserve: List[PoseExperiment] = []
+
+    def planned(self) -> Plan:
+        """
+        Plan the experiments (once).
+
+        :return: The plan.
+        :raises PlanningError: If the arm cannot be planned for, with the reason.
+        """
+        if self.plan is None:
+            self.plan = plan_experiments(
+                self.loop, self.x_prior, self.prior_std, self.arm.joint_names,
+                self.arm.time_step, self.settings.plan, required=self.required,
+                determined_ratio=self.settings.fit.determined_ratio)
+            self._queue = list(self.plan.experiments)
+            self._reserve = list(self.plan.reserve)
+        return self.plan
+
+    def propose(self) -> Optional[PoseExperiment]:
+        """
+        Give the next experiment to run.
+
+        :return: The experiment, or None when every planned one has a record.
+        :raises PlanningError: On the first call, if the arm cannot be planned for.
+        """
+        self.planned()
+        return self._queue[0] if self._queue else None
+
+    def tell(self, record: Record) -> None:
+        """
+        Hand back what the proposed experiment recorded.
+
+        :param record: The record (``fell`` if the fall guard ended it).
+        :raises NatoscError: If the arm fell more than ``max_falls`` times.
+        """
+        if not self._queue or record.experiment is not self._queue[0]:
+            raise NatoscError(f'{record.experiment.label}: not the proposed experiment')
+        self._queue.pop(0)
+        if not record.fell:
+            self.records.append(record)
+            return
+        self.falls += 1
+        if self.falls > self.settings.max_falls:
+            raise NatoscError(f'the arm fell {self.falls} times: the prior is further off '
+                              f'than prior_uncertainty {self.settings.plan.prior_uncertainty}'
+                              ' allows')
+        if not self._reserve:
+            raise NatoscError(f'{record.experiment.label} fell and no admissible candidate '
+                              'is left to replace it')
+        replacement = self._reserve.pop(0)
+        self._queue.append(PoseExperiment(
+            f'{record.experiment.label} (replaced)', replacement.q0, replacement.start,
+            replacement.kp, replacement.duration, replacement.fall_limit))
+
+    def result(self, progress: Optional[Callable[[int, float], None]] = None
+               ) -> Identification:
+        """
+        Fit every record, and map the estimate to a physically consistent link set.
+
+        :param progress: Called with (iteration, rms [rad]) during the fit.
+        :return: The identification.
+        :raises FitError: If the records are not reproduced.
+        """
+        plan = self.planned()
+        fit = fit_records(self.loop, self.records, self.x_prior, self.prior_std,
+                          self.arm.time_step, self.settings.fit, progress=progress)
+        nb = len(self.base.names)
+        consistency = physically_consistent(self.base, fit.theta_b, self.prior_theta,
+                                            determined=fit.determined[:nb],
+                                            scales=self.scales)
+        return Identification(base=self.base, prior=self.x_prior[:nb].copy(), fit=fit,
+                              consistency=consistency, plan=plan,
+                              records=tuple(self.records))

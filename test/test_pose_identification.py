@@ -1,0 +1,200 @@
+"""The pose strategy's core on a real pybullet arm: replay, planning, fit, consistency."""
+
+from natosc_ros.core import arm_from_dict, find_config, load_arm
+from natosc_ros.core.control import control_torque
+from natosc_ros.core.identification.consistency import is_physically_consistent
+from natosc_ros.core.identification.experiments import PoseExperiment, Record
+from natosc_ros.core.identification.metrics import pose_errors
+from natosc_ros.core.identification.planning import PlanningError, PlanSettings
+from natosc_ros.core.identification.strategy import PoseSettings, PoseStrategy
+from natosc_ros.core.model import ArmModel, build_model, Factors, link_parameters
+import numpy as np
+import pytest
+from sim_node.world import ArmWorld, WorldOptions
+import yaml
+
+
+def run_on(world: ArmWorld, model: ArmModel, experiment: PoseExperiment) -> Record:
+    """Release the simulated arm at rest and record the law's free swing, in lockstep."""
+    model.update(None, Factors.ones(model.dof))
+    config = experiment.config()
+    limits = np.array(world.effort_limits)
+    state = world.reset(experiment.start)
+    t, q, dq = [state.time], [state.position], [state.velocity]
+    fell = False
+    for _ in range(int(round(experiment.duration / world.time_step))):
+        tau = control_torque(model, config, state.position, state.velocity, experiment.q0,
+                             limits)
+        state = world.step(tau)
+        t.append(state.time)
+        q.append(state.position)
+        dq.append(state.velocity)
+        if np.any(np.abs(state.position - experiment.q0) > experiment.fall_limit):
+            fell = True
+            break
+    return Record(experiment, np.array(t) - t[0], q, dq, fell=fell)
+
+
+def identify(truth_name: str, prior_name: str, options: WorldOptions = WorldOptions(),
+             settings: PoseSettings = PoseSettings()):
+    """Run the pose strategy's protocol on pybullet; return the strategy and its result."""
+    truth, prior = load_arm(find_config(truth_name)), load_arm(find_config(prior_name))
+    strategy = PoseStrategy(prior, settings)
+    model = ArmModel(prior)
+    with ArmWorld(truth, options=options) as world:
+        while (experiment := strategy.propose()) is not None:
+            strategy.tell(run_on(world, model, experiment))
+    return strategy, strategy.result()
+
+
+def planar_truth(arm_name: str) -> dict:
+    """Compute the planar base parameters from the arm file's bar values, by hand."""
+    links = yaml.safe_load(find_config(arm_name).read_text())['links']
+    result = {}
+    for k, link in enumerate(links):
+        beyond = sum(other['mass'] for other in links[k + 1:])
+        length, mass = link['length'], link['mass']
+        along, across = link['com']
+        result[f'MZR_{k + 1}'] = mass * along + length * beyond
+        result[f'MXR_{k + 1}'] = mass * across
+        # A slender bar about its centre of mass (m L^2 / 12), moved to the joint.
+        result[f'ZZR_{k + 1}'] = (mass * (length ** 2 / 12.0 + along ** 2 + across ** 2)
+                                  + length ** 2 * beyond)
+    return result
+
+
+def test_replay_of_the_truth_reproduces_pybullet():
+    """The closed loop replayed on the truth's base parameters is pybullet's record."""
+    truth = load_arm(find_config('arm_2dof_offaxis.yaml'))
+    prior = load_arm(find_config('arm_2dof_offaxis_prior.yaml'))
+    strategy = PoseStrategy(prior)
+    experiment = PoseExperiment('test', [0.4, -0.9], [0.45, -0.95], 40.0, 3.0)
+    with ArmWorld(truth) as world:
+        record = run_on(world, ArmModel(prior), experiment)
+    loop = strategy.loop
+    loop.set_candidate(strategy.base.of(link_parameters(build_model(truth))))
+    replayed = loop.run(experiment, record.q[0], record.dq[0], len(record.t) - 1,
+                        truth.time_step, np.zeros(2))
+    assert np.abs(record.q).max() > 0.3
+    np.testing.assert_allclose(replayed.q, record.q, atol=1e-9)
+
+
+def test_sensitivities_equal_finite_differences():
+    """The replay's propagated sensitivities equal finite differences of its positions."""
+    prior = load_arm(find_config('arm_3dof_offaxis_prior.yaml'))
+    strategy = PoseStrategy(prior)
+    loop = strategy.loop
+    experiment = PoseExperiment('test', [0.3, -0.6, 0.8], [0.35, -0.65, 0.85], 40.0, 1.0)
+    x = strategy.x_prior.copy()
+    x[len(strategy.base.names):] = 0.05
+    nb = len(strategy.base.names)
+    loop.set_candidate(x[:nb])
+    start = np.array(experiment.start)
+    exact = loop.run(experiment, start, np.zeros(3), 100, 0.01, x[nb:], sensitivity=True)
+    for i in range(len(x)):
+        h = 1e-6 * max(abs(x[i]), 1e-2)
+        shifted = x.copy()
+        shifted[i] += h
+        loop.set_candidate(shifted[:nb])
+        moved = loop.run(experiment, start, np.zeros(3), 100, 0.01, shifted[nb:])
+        np.testing.assert_allclose((moved.q - exact.q) / h, exact.sensitivity[:, :, i],
+                                   atol=1e-4 * np.abs(exact.sensitivity[:, :, i]).max() + 1e-9)
+
+
+def test_planar_offaxis_arm_is_identified_within_the_clean_goals():
+    """Every MZR and MXR within 1e-4 and every ZZR within 1e-3 of the arm file's values."""
+    strategy, result = identify('arm_2dof_offaxis.yaml', 'arm_2dof_offaxis_prior.yaml',
+                                settings=PoseSettings(plan=PlanSettings(experiments=4)))
+    values = strategy.base.as_dict(result.fit.theta_b)
+    truth = planar_truth('arm_2dof_offaxis.yaml')
+    assert set(values) == set(truth)
+    largest = max(abs(v) for k, v in truth.items() if k.startswith('MZR'))
+    for name, value in truth.items():
+        scale = max(abs(value), largest) if name.startswith('MXR') else abs(value)
+        bound = 1e-3 if name.startswith('ZZR') else 1e-4
+        assert abs(values[name] - value) <= bound * scale, name
+    assert result.fit.determined.all()
+    assert result.simulated_seconds <= 4 * 3.0 + 1e-9
+
+
+def test_identified_links_are_physically_consistent_and_match_the_base_parameters():
+    """The link set handed to the controller is physical and has the fitted base values."""
+    strategy, result = identify('arm_2dof_offaxis.yaml', 'arm_2dof_offaxis_prior.yaml',
+                                settings=PoseSettings(plan=PlanSettings(experiments=4)))
+    assert is_physically_consistent(result.theta)
+    np.testing.assert_allclose(strategy.base.of(result.theta), result.fit.theta_b,
+                               rtol=1e-6, atol=1e-9)
+
+
+def test_noisy_planar_offaxis_arm_within_the_noisy_goals():
+    """With 1e-4 rad position noise and viscous friction: MZR, MXR 1e-3 and ZZR 5e-3."""
+    options = WorldOptions(position_noise=1e-4, viscous_friction=(0.02, 0.02), seed=1)
+    strategy, result = identify('arm_2dof_offaxis.yaml', 'arm_2dof_offaxis_prior.yaml',
+                                options, PoseSettings(plan=PlanSettings(experiments=4)))
+    values = strategy.base.as_dict(result.fit.theta_b)
+    truth = planar_truth('arm_2dof_offaxis.yaml')
+    largest = max(abs(v) for k, v in truth.items() if k.startswith('MZR'))
+    for name, value in truth.items():
+        scale = max(abs(value), largest) if name.startswith('MXR') else abs(value)
+        bound = 5e-3 if name.startswith('ZZR') else 1e-3
+        assert abs(values[name] - value) <= bound * scale, name
+    np.testing.assert_allclose(result.fit.friction, 0.02, rtol=0.1)
+
+
+def test_panda_pose_errors_within_the_clean_goals():
+    """On the Panda, gravity torques within 1e-3 and mass matrices within 1e-2 (RMS)."""
+    strategy, result = identify('panda.yaml', 'panda_prior.yaml')
+    model = build_model(load_arm(find_config('panda.yaml')))
+    truth = link_parameters(model)
+    errors = pose_errors(model, truth, result.theta)
+    prior = pose_errors(model, truth, strategy.prior_theta)
+    assert errors.gravity <= 1e-3 and errors.mass_matrix <= 1e-2
+    assert prior.gravity > 0.05 and prior.mass_matrix > 0.05
+    assert result.fit.determined[:len(strategy.base.names)][strategy.base.gravity].all()
+    assert result.simulated_seconds <= 60.0
+
+
+def narrow_arm(lower: float, upper: float, effort: float) -> str:
+    """Write a 2-joint spatial URDF with the given joint range [rad] and effort [N.m]."""
+    inertial = ('<inertial><origin xyz="0.02 0.01 0.15"/><mass value="1.5"/>'
+                '<inertia ixx="0.012" ixy="0" ixz="0" iyy="0.011" iyz="0" izz="0.002"/>'
+                '</inertial>')
+    joints = []
+    for k, (parent, axis, z) in enumerate((('base', '0 0 1', 0.1), ('l1', '0 1 0', 0.3))):
+        joints.append(
+            f'<joint name="j{k + 1}" type="revolute"><parent link="{parent}"/>'
+            f'<child link="l{k + 1}"/><origin xyz="0 0 {z}"/><axis xyz="{axis}"/>'
+            f'<limit lower="{lower}" upper="{upper}" effort="{effort}" velocity="2"/>'
+            '</joint>')
+    links = ''.join(f'<link name="l{k}">{inertial}</link>' for k in (1, 2))
+    return (f'<robot name="narrow"><link name="base"/>{links}{"".join(joints)}</robot>')
+
+
+@pytest.mark.parametrize('lower, upper, effort, words', [
+    (-0.05, 0.05, 50.0, 'joint limits of j1'),
+    (-1.5, 1.5, 0.05, 'release needs'),
+])
+def test_an_arm_that_cannot_be_planned_is_refused_before_any_experiment(
+        tmp_path, lower, upper, effort, words):
+    """Joint limits too narrow, or efforts below the gravity torque: refused, with why."""
+    (tmp_path / 'narrow.urdf').write_text(narrow_arm(lower, upper, effort))
+    arm = arm_from_dict({'urdf': 'narrow.urdf', 'time_step': 0.005}, base_dir=tmp_path)
+    strategy = PoseStrategy(arm, PoseSettings(plan=PlanSettings(experiments=2,
+                                                                candidates=4)))
+    with pytest.raises(PlanningError, match=words):
+        strategy.propose()
+    assert strategy.records == []
+
+
+def test_a_fall_is_replaced_by_the_next_admissible_pose():
+    """A record that fell is not fitted; the next proposal is a reserve candidate."""
+    prior = load_arm(find_config('arm_2dof_offaxis_prior.yaml'))
+    strategy = PoseStrategy(prior, PoseSettings(plan=PlanSettings(experiments=2)))
+    first = strategy.propose()
+    reserve = strategy.plan.reserve[0]
+    t = np.arange(3) * prior.time_step
+    strategy.tell(Record(first, t, np.tile(first.start, (3, 1)), np.zeros((3, 2)), fell=True))
+    assert strategy.records == []
+    strategy.propose()
+    replacement = strategy._queue[-1]
+    np.testing.assert_array_equal(replacement.q0, reserve.q0)
