@@ -8,8 +8,10 @@ number of updates, and measures the oscillation. Services start a stage; a stage
 blocks the executor: every wait is an ``await`` in a coroutine callback.
 """
 
+from concurrent.futures import ProcessPoolExecutor
 import json
 import math
+import multiprocessing
 from pathlib import Path
 import threading
 import time
@@ -31,18 +33,26 @@ from std_srvs.srv import Trigger
 from .conversions import JointStateReader
 from .core import default_initial_positions, find_config, load_arm, NatoscError
 from .core.base import link_scales, nearest_parameters, planar_link_values
+from .core.identification.experiments import PoseExperiment, Record
+from .core.identification.fit import FitSettings
+from .core.identification.planning import PlanSettings
+from .core.identification.report import report_dict, summary_table
+from .core.identification.strategy import (Identification, identify_records, plan_for,
+                                           PoseSettings, PoseStrategy)
+from .core.identification.urdf_export import identified_urdf
 from .core.model import Factors
 from .core.model_strategy import (Experiment, ModelIdentification, ModelSettings,
                                   StrategyError)
 from .core.results import (append_jsonl, identified_parameters, links_of, new_run_directory,
-                           plot_sweep, plot_trace, to_json, write_identified, write_trace)
+                           plot_sweep, plot_trace, to_json, write_atomic, write_identified,
+                           write_trace)
 from .core.strategy import PaperGravitySearch, PaperInertiaSearch, Trial
 from .node_tools import describe, run_node
 
 STAGES = ('gravity', 'inertia')
 #: How long a release may go unconfirmed by the controller's ``configured`` event [s].
 RELEASE_TIMEOUT = 2.0
-STRATEGIES = ('model', 'paper')
+STRATEGIES = ('model', 'paper', 'poses')
 
 #: How long a stage waits for a service of the controller or the simulator to appear [s].
 DISCOVERY_TIMEOUT = 30.0
@@ -73,6 +83,14 @@ class IdentifierNode(Node):
             self.destroy_node()
             raise
 
+    def destroy_node(self) -> None:
+        """Stop the worker process, then destroy the node."""
+        worker = getattr(self, '_worker', None)
+        if worker is not None:
+            worker.shutdown(wait=False, cancel_futures=True)
+            self._worker = None
+        super().destroy_node()
+
     def _setup(self) -> None:
         self._declare()
         p = self.get_parameter
@@ -97,6 +115,9 @@ class IdentifierNode(Node):
         self._fell = False
         self._last_trace = None
         self._strategy: Optional[ModelIdentification] = None
+        self._identification: Optional[Identification] = None
+        self._worker: Optional[ProcessPoolExecutor] = None
+        self._fall_center = self.center
         self._sim_start: Optional[list] = None
         self._configured: List[tuple] = []
         self._release: Optional[tuple] = None
@@ -105,6 +126,7 @@ class IdentifierNode(Node):
             raise NatoscError(f'strategy must be one of {STRATEGIES}, got '
                               f'{self.get_parameter("strategy").value!r}')
         self._model_settings().validated()
+        self._pose_settings().plan.validated()
 
         group = self._group = ReentrantCallbackGroup()
         controller = p('controller').value
@@ -140,8 +162,23 @@ class IdentifierNode(Node):
         d = self.declare_parameter
         d('arm', 'arm_2dof.yaml', describe("Arm description (as the controller's)"))
         d('strategy', 'model', describe(
-            'model: two oscillations per joint and stage, solved per link (default); '
-            'paper: the common-factor search of section III-C'))
+            'model: planar arms, gravity and inertia stages fitted per link (default); '
+            'poses: any serial arm (URDF), oscillations about planned poses, every base '
+            'parameter fitted; paper: the common-factor search of section III-C'))
+        d('poses_experiments', 8, describe('poses: experiments in the plan', False))
+        d('poses_duration', 3.0, describe('poses: length of each record [s]', False, 0.1,
+                                          600.0))
+        d('poses_omega', 2.0 * math.pi, describe(
+            'poses: natural frequency of the law, kp = omega^2 (raised where gravity needs) '
+            '[rad/s]', False, 0.1, 100.0))
+        d('poses_amplitude', 0.05, describe(
+            'poses: release displacement of the lightest joint [rad]', False, 1e-3, 0.5))
+        d('poses_margin', 0.15, describe(
+            "poses: share of each joint's range kept free at both ends [-]", False, 0.0,
+            0.45))
+        d('poses_prior_uncertainty', 0.3, describe(
+            "poses: relative error the prior's parameters may have [-]", False, 0.01, 0.95))
+        d('poses_seed', 0, describe('poses: seed of the candidate poses', False))
         d('model_gravity_omega', [4.0, 5.7], describe(
             'model: target omega of the two gravity experiments [rad/s]'))
         d('model_inertia_omega', [4.0, 5.7], describe(
@@ -227,7 +264,7 @@ class IdentifierNode(Node):
                 return
             limit = self.get_parameter('fall_limit').value
             span = self._recording[-1][0] - self._recording[0][0]
-            if np.any(np.abs(q - self.center)[self._watched] > limit):
+            if np.any(np.abs(q - self._fall_center)[self._watched] > limit):
                 self._fell = True
                 self._resolve_waiters(None)
                 return
@@ -421,12 +458,16 @@ class IdentifierNode(Node):
                     self.arm.joint_names)
 
     async def _record(self, updates: int, label: str, watched: np.ndarray):
+        """Record ``updates`` time steps of a released experiment (see _record_seconds)."""
+        return await self._record_seconds(updates * self.arm.time_step, label, watched)
+
+    async def _record_seconds(self, seconds: float, label: str, watched: np.ndarray):
         """Record the joint states of a released experiment: (t [s], q [rad], dq [rad/s])."""
         # Recording starts when the controller has confirmed the release, so that no state
         # of the hold is taken for part of the oscillation (the answer can take a while), and
-        # lasts `updates` time steps of simulated time, however many messages that is.
+        # lasts `seconds` of the arm's time (its stamps), however many messages that is.
         self._recording, self._fell, self._watched = [], False, watched
-        self._record_span = updates * self.arm.time_step
+        self._record_span = seconds
         try:
             await self._wait_states(math.inf)
         finally:
@@ -487,6 +528,28 @@ class IdentifierNode(Node):
             await self._set_controller(mode='hold', q0=self.center)
         return record
 
+    async def _in_process(self, function, *args):
+        """Run a long computation in the worker process; await it without blocking."""
+        # A thread would share the interpreter lock with this node's callbacks: beside a
+        # 1 kHz state loop a 20 s fit took minutes. A process has a core of its own.
+        if self._worker is None:
+            self._worker = ProcessPoolExecutor(
+                max_workers=1, mp_context=multiprocessing.get_context('spawn'))
+        future = Future()
+        job = self._worker.submit(function, *args)
+
+        def done(job):
+            try:
+                future.set_result((True, job.result()))
+            except Exception as err:  # noqa: B902 (handed to the awaiting coroutine)
+                future.set_result((False, err))
+
+        job.add_done_callback(done)
+        ok, value = await future
+        if not ok:
+            raise value
+        return value
+
     async def _in_thread(self, function, *args):
         """Run a long computation in a thread and await its result without blocking."""
         future = Future()
@@ -512,6 +575,80 @@ class IdentifierNode(Node):
             prior_uncertainty=p('model_prior_uncertainty').value,
             hold_kp=p('model_hold_kp').value, hold_kv=p('model_hold_kv').value,
             still_tolerance=p('still_tolerance').value)
+
+    def _pose_settings(self) -> PoseSettings:
+        p = self.get_parameter
+        plan = PlanSettings(
+            experiments=p('poses_experiments').value, duration=p('poses_duration').value,
+            omega=p('poses_omega').value, amplitude=p('poses_amplitude').value,
+            margin=p('poses_margin').value,
+            prior_uncertainty=p('poses_prior_uncertainty').value, seed=p('poses_seed').value,
+            fall_limit=p('fall_limit').value)
+        return PoseSettings(plan=plan, fit=FitSettings(
+            prior_uncertainty=p('poses_prior_uncertainty').value))
+
+    async def _poses_stage(self) -> str:
+        settings = self._pose_settings()
+        strategy = PoseStrategy(self.arm, settings)
+        try:
+            # Planning replays every candidate on the prior: seconds on a 7-joint arm.
+            plan = await self._in_process(plan_for, self.arm, settings)
+            strategy.adopt(plan)
+        except NatoscError as err:
+            raise StageError(f'no experiment plan: {err}') from None
+        self.get_logger().info(
+            f'poses: {len(plan.experiments)} experiments planned, information rank '
+            f'{plan.rank} of {strategy.loop.unknowns}, condition number {plan.condition:.3g}')
+        while (experiment := strategy.propose()) is not None:
+            record = await self._pose_experiment(experiment)
+            try:
+                strategy.tell(record)
+            except NatoscError as err:
+                raise StageError(str(err)) from None
+        try:
+            identification = await self._in_process(identify_records, self.arm, settings,
+                                                    plan, strategy.records)
+        except NatoscError as err:
+            raise StageError(str(err)) from None
+        self._identification = identification
+        self.get_logger().info('poses: identified\n' + summary_table(identification))
+        fit = identification.fit
+        nb = len(identification.base.names)
+        return (f'poses: {int(fit.determined[:nb].sum())} of {nb} base parameters determined,'
+                f' fit {fit.rms:.2g} rad rms ({len(identification.records)} experiments, '
+                f'{identification.simulated_seconds:.1f} s simulated)')
+
+    async def _pose_experiment(self, experiment: PoseExperiment) -> Record:
+        """Place, release and record one pose experiment; log it; give its record."""
+        wall = time.monotonic()
+        ones = np.ones(self.arm.dof)
+        await self._place(ones, ones, experiment.kp, start=experiment.start,
+                          estimates_file='')
+        self._fall_center = experiment.q0
+        try:
+            await self._release_to(mode=experiment.mode, q0=experiment.q0, kp=experiment.kp,
+                                   free_joints=[])
+            t, q, dq = await self._record_seconds(experiment.duration, experiment.label,
+                                                  np.ones(self.arm.dof, dtype=bool))
+        finally:
+            self._fall_center = self.center
+        fell = self._fell
+        record = Record(experiment, t - t[0], q, dq, fell=fell)
+        self.experiments_done += 1
+        self._save_trace(t, q, dq)
+        entry = {'experiment': self.experiments_done, 'stage': 'poses', 'strategy': 'poses',
+                 **experiment.to_dict(), 'samples': len(t), 'fell': fell,
+                 'simulated_seconds': float(t[-1] - t[0]),
+                 'mean_offset': (np.mean(q, axis=0) - experiment.q0).tolist(),
+                 'wall_seconds': time.monotonic() - wall}
+        append_jsonl(self._run_dir / 'experiments.jsonl', entry)
+        self.experiment_publisher.publish(String(data=to_json(entry)))
+        outcome = 'fell' if fell else f'{float(t[-1] - t[0]):.2f} s recorded'
+        self.get_logger().info(f'poses experiment {self.experiments_done} ({experiment.label}, '
+                               f'kp {experiment.kp:.3g} 1/s^2): {outcome}')
+        if fell:
+            await self._set_controller(mode='hold', q0=q[-1])
+        return record
 
     async def _model_stage(self, stage: str) -> str:
         if self._strategy is None:
@@ -580,6 +717,10 @@ class IdentifierNode(Node):
                                 'experiments done); call ~/abort to stop it')
             return response
         self.stage, self._abort, self.experiments_done = name, False, 0
+        self._identification = None
+        if self.get_parameter('strategy').value == 'poses' and name != 'sweep':
+            # One run identifies every base parameter: gravity and inertia are not stages.
+            stages = [self._poses_stage]
         if name != 'identify_inertia':
             # A new gravity stage starts from the prior; the inertia stage alone builds on
             # the gravity stage of the last run.
@@ -588,8 +729,9 @@ class IdentifierNode(Node):
         summary = []
         try:
             self._run_dir = new_run_directory(self.get_parameter('results_dir').value, name)
-            if self.sim_parameters_client is not None and \
+            if self.sim_parameters_client is not None and stages[0] != self._poses_stage and \
                     self.sim_parameters_client.service_is_ready():
+                # The pose strategy places every release itself (from the joint limits).
                 request = SetParameters.Request(parameters=[Parameter(
                     'initial_positions', value=self.displacement.tolist()).to_parameter_msg()])
                 await self._call(self.sim_parameters_client, request, 'the simulator')
@@ -597,7 +739,8 @@ class IdentifierNode(Node):
             for stage in stages:
                 summary.append(await stage())
             path = self._write_identified(summary, stages)
-            if self._strategy is not None and name != 'sweep':
+            if (self._strategy is not None or self._identification is not None) and \
+                    name != 'sweep':
                 # The controller now runs on the identified link parameters.
                 await self._set_controller(mode='hold', q0=self.center,
                                            estimates_file=str(path),
@@ -646,6 +789,18 @@ class IdentifierNode(Node):
     def _write_identified(self, summary: List[str], stages) -> Path:
         path = self._run_dir / 'identified.yaml'
         strategy = self._strategy
+        if self._identification is not None:
+            identification = self._identification
+            parameters = {'arm': self.arm.name, 'strategy': 'poses',
+                          **report_dict(self.arm, identification),
+                          'links': links_of(self.arm, identification.theta)}
+            write_identified(path, parameters, header=(
+                f'natosc_ros identifier, arm {self.arm.name}, strategy poses\n'
+                + '\n'.join(summary) + '\nController: -p estimates_file:=<this file>; '
+                'identified.urdf beside it has the same inertials'))
+            write_atomic(self._run_dir / 'identified.urdf',
+                         identified_urdf(self.arm, identification.theta))
+            return path
         if strategy is None or self.stage == 'sweep':
             parameters = identified_parameters(
                 self.arm, Factors(self.gravity_factors, self.inertia_factors))

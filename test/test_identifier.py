@@ -5,7 +5,7 @@ import json
 from natosc_ros.controller import ControllerNode
 from natosc_ros.core import find_config, load_arm
 from natosc_ros.core.control import control_torque, ControlConfig
-from natosc_ros.core.model import ArmModel, Factors, planar_base_parameters
+from natosc_ros.core.model import ArmModel, Factors, load_estimates, planar_base_parameters
 from natosc_ros.core.results import read_jsonl
 from natosc_ros.identifier import IdentifierNode
 from natosc_ros.rig import Rig as ProcessRig
@@ -237,3 +237,88 @@ def closed_loop(truth, controller, record, q, dq, samples, dt=0.01):
         q = q + dt * dq
         out.append(q)
     return np.array(out)
+
+
+def test_pose_strategy_identifies_an_offaxis_arm_through_the_service(ros, tmp_path):
+    """Centres of mass off the links, prior on them: every MZR, MXR and ZZR found."""
+    rig = Rig(ros, tmp_path, 'arm_2dof_offaxis_prior.yaml', truth='arm_2dof_offaxis.yaml',
+              quick={'settle_updates': 50}, strategy='poses', poses_experiments=4)
+    response = rig.call('identify')
+    assert response.success, response.message
+    folder = tmp_path / results_dir(response).split('/')[-1]
+    identified = yaml.safe_load((folder / 'identified.yaml').read_text())
+    truth = offaxis_base_parameters('arm_2dof_offaxis.yaml')
+    largest = max(abs(v) for k, v in truth.items() if k.startswith('MZR'))
+    for name, value in truth.items():
+        scale = max(abs(value), largest) if name.startswith('MXR') else abs(value)
+        bound = 1e-3 if name.startswith('ZZR') else 1e-4
+        assert abs(identified['base_parameters'][name] - value) <= bound * scale, name
+        assert identified['report'][name]['determined']
+    assert identified['from_prior'] == []
+    log = read_jsonl(folder / 'experiments.jsonl')
+    assert len(log) == 4 and not any(r['fell'] for r in log)
+    assert rig.controller.get_parameter('estimates_file').value.endswith('identified.yaml')
+
+
+def test_identified_urdf_has_the_links_of_identified_yaml(ros, tmp_path):
+    """identified.urdf loads in Pinocchio and gives the gravity torques of the yaml links."""
+    rig = Rig(ros, tmp_path, 'arm_2dof_offaxis_prior.yaml', truth='arm_2dof_offaxis.yaml',
+              quick={'settle_updates': 50}, strategy='poses', poses_experiments=3,
+              poses_duration=2.0)
+    response = rig.call('identify')
+    assert response.success, response.message
+    folder = tmp_path / results_dir(response).split('/')[-1]
+    arm = load_arm(find_config('arm_2dof_offaxis_prior.yaml'))
+    from_yaml = ArmModel(arm, load_estimates(folder / 'identified.yaml', arm))
+    from_urdf = pin.buildModelFromXML((folder / 'identified.urdf').read_text())
+    from_urdf.gravity.linear = np.array([0.0, 0.0, -arm.gravity])
+    data = from_urdf.createData()
+    for q in np.random.default_rng(0).uniform(-1.5, 1.5, (10, 2)):
+        np.testing.assert_allclose(pin.computeGeneralizedGravity(from_urdf, data, q),
+                                   from_yaml.gravity(q), rtol=1e-9, atol=1e-12)
+
+
+def offaxis_base_parameters(arm_name):
+    """Compute MZR, MXR and ZZR from the arm file's bar values, by hand."""
+    links = yaml.safe_load(find_config(arm_name).read_text())['links']
+    result = {}
+    for k, link in enumerate(links):
+        beyond = sum(other['mass'] for other in links[k + 1:])
+        length, mass = link['length'], link['mass']
+        along, across = link['com']
+        result[f'MZR_{k + 1}'] = mass * along + length * beyond
+        result[f'MXR_{k + 1}'] = mass * across
+        result[f'ZZR_{k + 1}'] = (mass * (length ** 2 / 12.0 + along ** 2 + across ** 2)
+                                  + length ** 2 * beyond)
+    return result
+
+
+@pytest.mark.spatial
+def test_pose_strategy_identifies_the_panda_through_the_service(ros, tmp_path):
+    """The 7-DOF Panda from a prior 15 % off: gravity 1e-3 and mass matrix 1e-2 (RMS)."""
+    rig = Rig(ros, tmp_path, 'panda_prior.yaml', truth='panda.yaml',
+              quick={'settle_updates': 100}, strategy='poses')
+    response = rig.call('identify')
+    assert response.success, response.message
+    folder = tmp_path / results_dir(response).split('/')[-1]
+    identified = yaml.safe_load((folder / 'identified.yaml').read_text())
+    # The truth from the URDF with Pinocchio alone (the fingers are fixed in the file).
+    truth = pin.buildModelFromUrdf(str(find_config('panda.urdf')))
+    estimate = pin.buildModelFromUrdf(str(folder / 'identified.urdf'))
+    truth_data, estimate_data = truth.createData(), estimate.createData()
+    gravity, mass = [], []
+    rng = np.random.default_rng(7)
+    for _ in range(200):
+        q = rng.uniform(truth.lowerPositionLimit, truth.upperPositionLimit)
+        g = pin.computeGeneralizedGravity(truth, truth_data, q)
+        gravity.append(np.linalg.norm(pin.computeGeneralizedGravity(
+            estimate, estimate_data, q) - g) / np.linalg.norm(g))
+        a = pin.crba(truth, truth_data, q)
+        mass.append(np.linalg.norm(np.triu(pin.crba(estimate, estimate_data, q) - a))
+                    / np.linalg.norm(np.triu(a)))
+    assert np.sqrt(np.mean(np.square(gravity))) <= 1e-3
+    assert np.sqrt(np.mean(np.square(mass))) <= 1e-2
+    gravity_names = [n for n, r in identified['report'].items() if r['gravity']]
+    assert gravity_names and all(identified['report'][n]['determined'] for n in gravity_names)
+    log = read_jsonl(folder / 'experiments.jsonl')
+    assert sum(r['simulated_seconds'] for r in log) <= 60.0

@@ -17,7 +17,7 @@ the estimate to the physically consistent link set nearest to the prior
 """
 
 from dataclasses import dataclass, field
-from typing import Callable, List, Optional, Tuple
+from typing import Callable, List, Optional, Sequence, Tuple
 
 import numpy as np
 
@@ -137,6 +137,19 @@ class PoseStrategy:
             self._reserve = list(self.plan.reserve)
         return self.plan
 
+    def adopt(self, plan: Plan) -> None:
+        """
+        Take a plan made elsewhere (:func:`plan_for`, in another process).
+
+        :param plan: A plan for this arm and these settings.
+        :raises NatoscError: If it was made for another number of joints.
+        """
+        if any(len(e.q0) != self.arm.dof for e in plan.experiments):
+            raise NatoscError('the plan is for another arm')
+        self.plan = plan
+        self._queue = list(plan.experiments)
+        self._reserve = list(plan.reserve)
+
     def propose(self) -> Optional[PoseExperiment]:
         """
         Give the next experiment to run.
@@ -192,3 +205,33 @@ class PoseStrategy:
         return Identification(base=self.base, prior=self.x_prior[:nb].copy(), fit=fit,
                               consistency=consistency, plan=plan,
                               records=tuple(self.records))
+
+
+def plan_for(arm: ArmDescription, settings: PoseSettings) -> Plan:
+    """
+    Plan the pose experiments of an arm (a function a worker process can run).
+
+    :param arm: The arm description; its inertials are the prior.
+    :param settings: The strategy's settings.
+    :return: The plan.
+    :raises PlanningError: If the arm cannot be planned for.
+    """
+    return PoseStrategy(arm, settings).planned()
+
+
+def identify_records(arm: ArmDescription, settings: PoseSettings, plan: Plan,
+                     records: Sequence[Record]) -> Identification:
+    """
+    Fit records of a plan (a function a worker process can run).
+
+    :param arm: The arm description; its inertials are the prior.
+    :param settings: The strategy's settings.
+    :param plan: The plan the records ran.
+    :param records: The records that did not fall.
+    :return: The identification.
+    :raises FitError: If the records are not reproduced.
+    """
+    strategy = PoseStrategy(arm, settings)
+    strategy.adopt(plan)
+    strategy.records = list(records)
+    return strategy.result()

@@ -1,0 +1,160 @@
+"""
+The identifiability report: per base parameter, what the experiments said about it.
+
+Each base parameter gets its prior value, the estimate, the estimate's standard deviation from
+the fit, and whether the records determined it (the fit shrank its standard deviation well
+below the prior's) or it is the prior's: an undetermined one is reported as such, with the
+prior's value, never as identified.
+"""
+
+from dataclasses import dataclass
+import math
+from typing import Dict, List, Mapping, Optional, Tuple
+
+import numpy as np
+
+from .metrics import PoseErrors
+from .strategy import Identification
+from ..arm import ArmDescription
+
+
+@dataclass(frozen=True)
+class ParameterRow:
+    """
+    One base parameter in the report.
+
+    :ivar name: Its name (``MZR_3``, ``XX_7``, ...).
+    :ivar unit: ``kg``, ``kg.m`` or ``kg.m^2``.
+    :ivar prior: The prior's value.
+    :ivar estimate: The identified value (the prior's, if undetermined).
+    :ivar std: Standard deviation of the estimate from the fit.
+    :ivar determined: The records determined it.
+    :ivar gravity: It acts in the gravity torque.
+    """
+
+    name: str
+    unit: str
+    prior: float
+    estimate: float
+    std: float
+    determined: bool
+    gravity: bool
+
+    @property
+    def relative_std(self) -> float:
+        """
+        Give the standard deviation relative to the estimate.
+
+        :return: ``std / |estimate|`` [-] (inf for an estimate of 0).
+        """
+        return self.std / abs(self.estimate) if self.estimate else math.inf
+
+
+def report_rows(identification: Identification) -> Tuple[ParameterRow, ...]:
+    """
+    Build the report's rows.
+
+    :param identification: The pose strategy's result.
+    :return: One row per base parameter, in the base set's order.
+    """
+    base, fit = identification.base, identification.fit
+    rows = []
+    for i, name in enumerate(base.names):
+        determined = bool(fit.determined[i])
+        rows.append(ParameterRow(
+            name=name, unit=base.units[i], prior=float(identification.prior[i]),
+            estimate=float(fit.theta_b[i] if determined else identification.prior[i]),
+            std=float(fit.std[i]), determined=determined, gravity=bool(base.gravity[i])))
+    return tuple(rows)
+
+
+def report_dict(arm: ArmDescription, identification: Identification,
+                truth: Optional[np.ndarray] = None) -> Dict[str, object]:
+    """
+    Give the report as ``identified.yaml`` keeps it.
+
+    :param arm: The arm (joint names).
+    :param identification: The pose strategy's result.
+    :param truth: The true base parameters, where known (a simulated arm's benchmark).
+    :return: ``base_parameters`` (name to value), ``identified`` and ``from_prior`` (names),
+        ``report`` (per name: prior, estimate, std, unit, determined, gravity), the viscous
+        friction per joint [N.m.s/rad], the fit's residual [rad] and the plan's rank and
+        condition number.
+    """
+    rows = report_rows(identification)
+    fit, plan = identification.fit, identification.plan
+    nb = len(rows)
+    report = {}
+    for k, row in enumerate(rows):
+        entry = {'prior': row.prior, 'estimate': row.estimate, 'std': row.std,
+                 'unit': row.unit, 'determined': row.determined, 'gravity': row.gravity}
+        if truth is not None:
+            entry['true'] = float(truth[k])
+        report[row.name] = entry
+    friction = {name: {'estimate': float(fit.friction[j]), 'std': float(fit.std[nb + j]),
+                       'determined': bool(fit.determined[nb + j])}
+                for j, name in enumerate(arm.joint_names)}
+    return {
+        'base_parameters': {row.name: row.estimate for row in rows},
+        'identified': [row.name for row in rows if row.determined],
+        'from_prior': [row.name for row in rows if not row.determined],
+        'report': report,
+        'viscous_friction': friction,
+        'fit': {'rms_rad': fit.rms, 'iterations': fit.iterations, 'samples': fit.samples,
+                'experiments': len(identification.records),
+                'simulated_seconds': identification.simulated_seconds},
+        'plan': {'rank': plan.rank, 'unknowns': int(len(fit.std)),
+                 'condition_number': plan.condition},
+        'consistency': {'status': identification.consistency.status,
+                        'message': identification.consistency.message,
+                        'base_residual': identification.consistency.base_residual},
+    }
+
+
+def summary_table(identification: Identification,
+                  truth: Optional[Mapping[str, float]] = None) -> str:
+    """
+    Format the report as a text table for people.
+
+    :param identification: The pose strategy's result.
+    :param truth: True base parameters by name, where known.
+    :return: One line per base parameter (name, unit, prior, estimate, std, source), and a
+        closing line with the counts.
+    """
+    rows = report_rows(identification)
+    header = f'{"parameter":<10} {"unit":<7} {"prior":>12} {"estimate":>12} {"std":>9}'
+    if truth is not None:
+        header += f' {"true":>12} {"error":>9}'
+    lines: List[str] = [header + '  source']
+    for row in rows:
+        line = (f'{row.name:<10} {row.unit:<7} {_number(row.prior):>12} '
+                f'{_number(row.estimate):>12} {row.std:>9.2g}')
+        if truth is not None:
+            value = truth.get(row.name, math.nan)
+            line += f' {_number(value):>12} {abs(row.estimate - value):>9.2g}'
+        lines.append(line + ('  identified' if row.determined else '  prior (undetermined)'))
+    determined = [row for row in rows if row.determined]
+    worst = max((row.relative_std for row in determined if row.estimate), default=math.nan)
+    lines.append(f'{len(determined)} of {len(rows)} base parameters determined, worst '
+                 f'relative std {worst:.2g}; fit {identification.fit.rms:.2g} rad rms over '
+                 f'{len(identification.records)} experiments, '
+                 f'{identification.simulated_seconds:.1f} s')
+    return '\n'.join(lines)
+
+
+def errors_line(label: str, errors: PoseErrors) -> str:
+    """
+    Format pose-based errors for the summary.
+
+    :param label: ``prior`` or ``estimate``.
+    :param errors: The errors.
+    :return: One line: gravity-torque and mass-matrix errors, RMS and worst [-].
+    """
+    return (f'{label:<9} gravity torque {errors.gravity:.2e} rms ({errors.gravity_worst:.2e} '
+            f'worst), mass matrix {errors.mass_matrix:.2e} rms '
+            f'({errors.mass_matrix_worst:.2e} worst) over {errors.poses} poses')
+
+
+def _number(value: float) -> str:
+    # Adding 0.0 turns -0.0 into 0.0: a zero is printed as a zero.
+    return f'{value + 0.0:.6g}'
