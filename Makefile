@@ -6,7 +6,8 @@ SOURCES := $(shell find natosc_ros sim_node config scripts -type f -not -name '*
            setup.py setup.cfg package.xml
 STAMP := $(VENV)/.natosc_installed
 
-.PHONY: install test test-fast lint faults identify reproduce demo bench bench-identify clean
+.PHONY: install test test-fast test-spatial lint faults identify identify-panda reproduce demo \
+        bench bench-identify clean
 
 install: $(STAMP)
 
@@ -29,6 +30,9 @@ test: install
 test-fast: install
 	$(PY) -m pytest -m 'not linter and not faults'
 
+test-spatial: install
+	$(PY) -m pytest -m spatial
+
 faults: install
 	$(PY) -m pytest -m faults
 
@@ -37,6 +41,9 @@ lint: install
 
 identify: install
 	$(PY) scripts/identify.py
+
+identify-panda: install
+	$(PY) scripts/identify.py --arm panda
 
 reproduce: install
 	$(PY) scripts/reproduce.py

@@ -13,6 +13,7 @@ import json
 import math
 import multiprocessing
 from pathlib import Path
+import signal
 import threading
 import time
 import traceback
@@ -534,7 +535,8 @@ class IdentifierNode(Node):
         # 1 kHz state loop a 20 s fit took minutes. A process has a core of its own.
         if self._worker is None:
             self._worker = ProcessPoolExecutor(
-                max_workers=1, mp_context=multiprocessing.get_context('spawn'))
+                max_workers=1, mp_context=multiprocessing.get_context('spawn'),
+                initializer=_ignore_interrupts)
         future = Future()
         job = self._worker.submit(function, *args)
 
@@ -904,6 +906,11 @@ def _parameter(name: str, value) -> Parameter:
         # The only empty list the controller takes is free_joints (strings).
         return Parameter(name, Parameter.Type.STRING_ARRAY, [])
     return Parameter(name, value=value)
+
+
+def _ignore_interrupts() -> None:
+    # Ctrl-C (or a SIGINT to the process group) stops the node; the node stops its worker.
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
 def _finite(value) -> float:
