@@ -41,7 +41,8 @@ TORQUE_SHARE = 0.8
 
 
 def planned_excitation(arm: ArmDescription, model: ArmModel, seconds: float, seed: int,
-                       amplitude: float) -> FourierExcitation:
+                       amplitude: float, center: Optional[np.ndarray] = None
+                       ) -> FourierExcitation:
     """
     Choose a periodic excitation that fits the record and the effort limits.
 
@@ -51,13 +52,15 @@ def planned_excitation(arm: ArmDescription, model: ArmModel, seconds: float, see
     :param seed: Seed of the coefficients.
     :param amplitude: Largest excursion to start from [rad]; shrunk until the prior's
         feed-forward torque stays within ``TORQUE_SHARE`` of the limits.
+    :param center: Mean position of each joint [rad]; default zeros (upright bars).
     :return: The excitation.
     """
     period = seconds / max(1, round(seconds / TARGET_PERIOD))
     grid = np.arange(0.0, period, arm.time_step)
     limits = np.asarray(arm.effort_limits, dtype=float)
     while True:
-        excitation = fourier_excitation(arm.dof, period, amplitude=amplitude, seed=seed)
+        excitation = fourier_excitation(arm.dof, period, amplitude=amplitude, seed=seed,
+                                        center=center)
         q, dq, ddq = excitation.at(grid)
         peak = np.abs([model.inverse_dynamics(*state) for state in zip(q, dq, ddq)]).max(axis=0)
         if np.all(peak <= TORQUE_SHARE * limits) or amplitude < 0.05:
@@ -77,8 +80,10 @@ def run_least_squares(truth_arm: ArmDescription, prior_arm: ArmDescription,
     :param seconds: Simulated time of the record [s].
     :param seed: Seed of the excitation's coefficients.
     :param viscous: Identify viscous friction too; default: when the options have some.
-    :param amplitude: Largest excursion of each joint from upright [rad].
-    :return: ``base`` (name to value, [kg.m], [kg.m^2]), ``viscous`` (per joint
+    :param amplitude: Largest excursion of each joint from its centre [rad]; on an arm with
+        joint limits, at most 35 % of the narrowest half range.
+    :return: ``base`` (name to value, [kg.m], [kg.m^2]), ``theta_b`` (the same, in the base
+        set's order), ``viscous`` (per joint
         [N.m.s/rad] or None), ``simulated_seconds``, ``wall_seconds``, ``steps``,
         ``rms_torque_residual`` (over all joints [N.m]), ``period`` [s], ``amplitude`` [rad],
         ``cutoff`` [Hz], ``saturated`` (share of steps with a clamped joint).
@@ -89,7 +94,13 @@ def run_least_squares(truth_arm: ArmDescription, prior_arm: ArmDescription,
     model = ArmModel(prior_arm)
     pin_model = build_model(prior_arm)
     base = base_parameters(pin_model, planar=prior_arm.is_planar)
-    excitation = planned_excitation(prior_arm, model, seconds, seed, amplitude)
+    center = None
+    if not prior_arm.is_planar:
+        # Around the middle of the joint ranges: an arm's q = 0 may lie outside them.
+        lower, upper = pin_model.lowerPositionLimit, pin_model.upperPositionLimit
+        center = 0.5 * (lower + upper)
+        amplitude = min(amplitude, 0.35 * float(np.min(upper - lower)) / 2.0)
+    excitation = planned_excitation(prior_arm, model, seconds, seed, amplitude, center)
     steps = int(round(seconds / truth_arm.time_step))
     times, positions, torques, clamped = [], [], [], 0
     with ArmWorld(truth_arm, options=options) as world:
@@ -113,6 +124,7 @@ def run_least_squares(truth_arm: ArmDescription, prior_arm: ArmDescription,
     residual = float(np.sqrt(np.mean(result.residual_rms ** 2)))
     return {
         'base': base.as_dict(result.theta_b),
+        'theta_b': result.theta_b,
         'viscous': None if result.viscous is None else result.viscous.tolist(),
         'simulated_seconds': steps * truth_arm.time_step,
         'wall_seconds': time.perf_counter() - start,

@@ -23,8 +23,12 @@ HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE))
 
 from baseline_runner import run_least_squares  # noqa: E402 (beside this script)
-from direct import identify_model, identify_paper  # noqa: E402
+from direct import identify_model, identify_paper, identify_poses  # noqa: E402
 from natosc_ros.core import ArmDescription, find_config, load_arm  # noqa: E402
+from natosc_ros.core.base import base_parameters, link_scales  # noqa: E402
+from natosc_ros.core.base import nearest_parameters  # noqa: E402
+from natosc_ros.core.identification.metrics import pose_errors  # noqa: E402
+from natosc_ros.core.model import build_model, link_parameters  # noqa: E402
 from natosc_ros.core.model import planar_base_parameters  # noqa: E402
 from natosc_ros.core.model_strategy import LAYOUTS, ModelSettings  # noqa: E402
 from sim_node.world import WorldOptions  # noqa: E402
@@ -33,6 +37,11 @@ ARMS = [('arm_1dof.yaml', 'arm_1dof.yaml'), ('arm_2dof.yaml', 'arm_2dof.yaml'),
         ('arm_2dof_unequal.yaml', 'arm_2dof_unequal_prior.yaml'),
         ('arm_3dof.yaml', 'arm_3dof.yaml'),
         ('arm_3dof_unequal.yaml', 'arm_3dof_unequal_prior.yaml')]
+#: Arms of the any-arm table (the pose strategy): off-axis planar bars and 7-DOF URDF arms.
+ANY_ARMS = [('arm_2dof_offaxis.yaml', 'arm_2dof_offaxis_prior.yaml'),
+            ('arm_3dof_offaxis.yaml', 'arm_3dof_offaxis_prior.yaml'),
+            ('iiwa.yaml', 'iiwa_prior.yaml'), ('panda.yaml', 'panda_prior.yaml')]
+ANY_CONDITIONS = {'clean': {}, 'noisy': {'position_noise': 1e-4, 'viscous_friction': 0.02}}
 CONDITIONS = {'clean': {}, 'noise': {'position_noise': 1e-4},
               'friction': {'viscous_friction': 0.02},
               'both': {'position_noise': 1e-4, 'viscous_friction': 0.02}}
@@ -94,12 +103,126 @@ def model_row(truth, prior, condition: str, exact: dict, options: WorldOptions,
             f'{result["wall_seconds"]:.1f} | |'), seconds
 
 
+def planar_goal_errors(values: dict, truth: dict) -> tuple:
+    """
+    Give the worst first-moment and second-moment errors as the goals define them.
+
+    :param values: Identified base parameters by name.
+    :param truth: True base parameters by name (``MZR``, ``MXR`` [kg.m], ``ZZR`` [kg.m^2]).
+    :return: (worst MZR/MXR error, relative; MXR relative to max |MZR| where it is small,
+        worst ZZR relative error).
+    """
+    largest = max(abs(v) for k, v in truth.items() if k.startswith('MZR'))
+    first = max(abs(values[k] - v) / (max(abs(v), largest) if k.startswith('MXR') else abs(v))
+                for k, v in truth.items() if k[:3] in ('MZR', 'MXR'))
+    second = max(abs(values[k] / v - 1.0) for k, v in truth.items() if k.startswith('ZZR'))
+    return first, second
+
+
+def any_arm_rows(truth_name: str, prior_name: str, condition: str, values: dict) -> list:
+    """
+    Identify one arm under one condition with the pose strategy and least squares.
+
+    :param truth_name: The simulated arm file.
+    :param prior_name: The controller's and the identifier's arm file.
+    :param condition: The condition's name.
+    :param values: Its noise [rad] and viscous friction [N.m.s/rad].
+    :return: Markdown rows: prior, pose strategy, least squares at the same seconds.
+    """
+    truth, prior = load_arm(find_config(truth_name)), load_arm(find_config(prior_name))
+    options = WorldOptions(
+        position_noise=values.get('position_noise', 0.0), seed=1,
+        viscous_friction=[values['viscous_friction']] * truth.dof
+        if 'viscous_friction' in values else ())
+    model = build_model(truth)
+    true_theta = link_parameters(model)
+    prior_model = build_model(prior)
+    prior_theta = link_parameters(prior_model)
+    base = base_parameters(prior_model, planar=prior.is_planar)
+    planar_truth = planar_base_parameters(truth) if truth.is_planar else None
+    rows = []
+
+    def row(method, theta, theta_b=None, counts='- | - | -', note=''):
+        errors = pose_errors(model, true_theta, theta)
+        goals = ''
+        if planar_truth is not None and theta_b is not None:
+            first, second = planar_goal_errors(base.as_dict(theta_b), planar_truth)
+            goals = f'{first:.1e} / {second:.1e}'
+        return (f'| {truth.name} | {condition} | {method} | {errors.gravity:.1e} | '
+                f'{errors.mass_matrix:.1e} | {goals} | {counts} | {note} |')
+
+    rows.append(row('prior', prior_theta))
+    seconds = 24.0
+    try:
+        result = identify_poses(truth, prior, options)
+        identification = result['identification']
+        fit = identification.fit
+        nb = len(base.names)
+        determined = fit.determined[:nb]
+        relative = fit.std[:nb] / abs(fit.theta_b).clip(1e-12)
+        seconds = result['simulated_seconds']
+        note = (f'{int(determined.sum())}/{nb} determined, worst rel. std '
+                f'{relative[determined].max():.1e}; rank {identification.plan.rank}, cond '
+                f'{identification.plan.condition:.1e}; {identification.consistency.status}; '
+                f'wall: plan {result["plan_seconds"]:.0f} s, fit {result["fit_seconds"]:.0f} s')
+        rows.append(row('poses', identification.theta, fit.theta_b,
+                        f'{result["experiments"]} | {seconds:.1f} | '
+                        f'{result["wall_seconds"]:.0f}', note))
+    except Exception as err:  # noqa: B902 (a failed row is a result too)
+        rows.append(f'| {truth.name} | {condition} | poses | - | - | - | - | - | - | '
+                    f'failed: {str(err)[:90]} |')
+    try:
+        start = time.monotonic()
+        ls = run_least_squares(truth, prior, options, seconds)
+        theta = nearest_parameters(base, ls['theta_b'], prior_theta, link_scales(prior_model))
+        rows.append(row('least squares', theta, ls['theta_b'],
+                        f'1 | {ls["simulated_seconds"]:.1f} | {time.monotonic() - start:.0f}',
+                        f'saturated {ls["saturated"]:.0%} of steps'))
+    except Exception as err:  # noqa: B902
+        rows.append(f'| {truth.name} | {condition} | least squares | - | - | - | - | - | - | '
+                    f'failed: {str(err)[:90]} |')
+    return rows
+
+
+ANY_HEADER = ('| arm | condition | method | gravity-torque err | mass-matrix err | '
+              'planar MZR,MXR / ZZR err | experiments | simulated s | wall s | note |\n'
+              '|---|---|---|---|---|---|---|---|---|---|')
+
+
 def main() -> int:
     """Run the table; return the exit code."""
     parser = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
     parser.add_argument('--out', default=str(HERE.parent / 'results' / 'bench_identify.md'))
-    parser.add_argument('--arms', nargs='*', default=[a for a, _ in ARMS])
+    parser.add_argument('--arms', nargs='*', default=[a for a, _ in ARMS + ANY_ARMS])
+    parser.add_argument('--tables', nargs='*', default=['any', 'planar'],
+                        help='any: the pose strategy on any arm; planar: the planar bars')
     args = parser.parse_args()
+    out = Path(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    text = '# Identification benchmark\n\n'
+    if 'any' in args.tables:
+        print(ANY_HEADER)
+        any_rows = []
+        for truth_name, prior_name in ANY_ARMS:
+            if truth_name not in args.arms:
+                continue
+            for condition, values in ANY_CONDITIONS.items():
+                for line in any_arm_rows(truth_name, prior_name, condition, values):
+                    print(line, flush=True)
+                    any_rows.append(line)
+        text += ('## Any arm: the pose strategy against least squares\n\n'
+                 'Errors of what a controller sees, against the simulated truth, over 200 '
+                 'random poses within the joint limits (RMS of the per-pose relative error): '
+                 'gravity torque |g~ - g| / |g| and mass matrix |A~ - A|_F / |A|_F. Planar '
+                 'arms also give the worst base-parameter errors (MXR relative to max |MZR|). '
+                 'Noisy: 1e-4 rad on positions and viscous friction 0.02 N.m.s/rad per joint. '
+                 'Least squares tracks a Fourier excitation for as many simulated seconds as '
+                 'the pose strategy took and differentiates the measured positions.\n\n'
+                 + ANY_HEADER + '\n' + '\n'.join(any_rows) + '\n\n')
+        out.write_text(text)
+    if 'planar' not in args.tables:
+        print(f'\nwritten to {out}')
+        return 0
     rows = []
     header = ('| arm | condition | method | gravity err | inertia err | experiments | '
               'simulated s | wall s | note |\n|---|---|---|---|---|---|---|---|---|')
@@ -132,9 +255,7 @@ def main() -> int:
             row = paper_row(truth, prior, condition, exact, options)
             print(row, flush=True)
             rows.append(row)
-    out = Path(args.out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text('# Identification benchmark\n\nWorst relative error of the gravity (MZR) '
+    out.write_text(text + '## Planar bars\n\nWorst relative error of the gravity (MZR) '
                    'and inertia (ZZR) base parameters against the simulated arm file. '
                    'Noise: 1e-4 rad on positions; friction: viscous 0.02 N.m.s/rad per '
                    'joint. Paper: fm and fi are the common gravity and inertia factors found, '

@@ -61,6 +61,11 @@ def run_node(make_node: Callable[[], Node], name: str, args=None) -> int:
         rclpy.logging.get_logger(name).fatal(f'cannot start: {err}')
         rclpy.try_shutdown()
         return 1
+    except (KeyboardInterrupt, ExternalShutdownException):
+        # Ctrl-C while the node was still being built (its first message may already be
+        # out): a clean stop, as during spin. The node destroys itself on a failed setup.
+        rclpy.try_shutdown()
+        return 0
     try:
         rclpy.spin(node)
     except (KeyboardInterrupt, ExternalShutdownException):

@@ -322,3 +322,26 @@ def test_pose_strategy_identifies_the_panda_through_the_service(ros, tmp_path):
     assert gravity_names and all(identified['report'][n]['determined'] for n in gravity_names)
     log = read_jsonl(folder / 'experiments.jsonl')
     assert sum(r['simulated_seconds'] for r in log) <= 60.0
+
+
+def test_an_unplannable_arm_is_refused_before_any_experiment(ros, tmp_path):
+    """Effort limits below what a release needs: the call fails with the reason, no run."""
+    links = ''.join(
+        f'<link name="l{k}"><inertial><origin xyz="0.02 0.01 0.15"/><mass value="1.5"/>'
+        '<inertia ixx="0.012" ixy="0" ixz="0" iyy="0.011" iyz="0" izz="0.002"/></inertial>'
+        '</link>' for k in (1, 2))
+    joints = ''.join(
+        f'<joint name="j{k + 1}" type="revolute"><parent link="{parent}"/>'
+        f'<child link="l{k + 1}"/><origin xyz="0 0 {z}"/><axis xyz="{axis}"/>'
+        '<limit lower="-1.5" upper="1.5" effort="0.05" velocity="2"/></joint>'
+        for k, (parent, axis, z) in enumerate((('base', '0 0 1', 0.1), ('l1', '0 1 0', 0.3))))
+    (tmp_path / 'weak.urdf').write_text(
+        f'<robot name="weak"><link name="base"/>{links}{joints}</robot>')
+    arm = tmp_path / 'weak.yaml'
+    arm.write_text('urdf: weak.urdf\ntime_step: 0.005\n')
+    rig = Rig(ros, tmp_path, str(arm), quick={}, strategy='poses', poses_experiments=2)
+    response = rig.call('identify')
+    assert not response.success
+    assert 'no experiment plan' in response.message and 'release needs' in response.message
+    assert '0 experiments kept' in response.message
+    assert not list(tmp_path.glob('identify-*/experiments.jsonl'))

@@ -64,8 +64,9 @@ class ModelSettings:
     :ivar torque_share: Share of a joint's effort limit a planned experiment may use [-].
     :ivar hold_kp: Gain of the held joints [1/s^2].
     :ivar hold_kv: Damping of the held joints [1/s].
-    :ivar min_updates: Fewest updates recorded per experiment.
-    :ivar max_updates: Most updates recorded per experiment.
+    :ivar min_seconds: Shortest record of an experiment [s].
+    :ivar max_seconds: Longest record of an experiment; a planned record longer than this is
+        refused, not cut [s].
     :ivar still_tolerance: Motion below this is standing still [rad].
     :ivar layout: One of :data:`LAYOUTS`.
     :ivar release_share: ``all_free``: share of the displacement the arm is released at; the
@@ -82,8 +83,8 @@ class ModelSettings:
     torque_share: float = 0.6
     hold_kp: float = 100.0
     hold_kv: float = 8.0
-    min_updates: int = 100
-    max_updates: int = 3000
+    min_seconds: float = 1.0
+    max_seconds: float = 60.0
     still_tolerance: float = 1e-5
     layout: str = 'all_free'
     release_share: float = 1.0 / 3.0
@@ -108,8 +109,8 @@ class ModelSettings:
             raise NatoscError(f'torque_share must be in (0, 1], got {self.torque_share}')
         if not (self.periods > 0.5 and self.hold_kp > 0.0 and self.hold_kv >= 0.0):
             raise NatoscError('periods must be > 0.5, hold_kp > 0 and hold_kv >= 0')
-        if not (10 <= self.min_updates <= self.max_updates):
-            raise NatoscError('min_updates must be >= 10 and <= max_updates')
+        if not (0.0 < self.min_seconds <= self.max_seconds):
+            raise NatoscError('min_seconds must be > 0 s and <= max_seconds')
         if self.layout not in LAYOUTS:
             raise NatoscError(f'layout must be one of {", ".join(LAYOUTS)}, got '
                               f'{self.layout!r}')
@@ -341,10 +342,8 @@ class ModelIdentification:
         if omegas is None:
             raise StrategyError(f'{label}: the planned closed loop is not a stable oscillation '
                                 '(is the arm planar and upright at the centre?)')
-        s = self.settings
-        updates = int(round(s.periods * 2.0 * math.pi / omegas.min() / self.arm.time_step))
-        experiment = replace(experiment, updates=int(np.clip(updates, s.min_updates,
-                                                             s.max_updates)))
+        experiment = replace(experiment, updates=self._updates(
+            experiment, self.settings.periods * 2.0 * math.pi / omegas.min()))
         self._check_torque(experiment)
         return experiment
 
@@ -537,10 +536,8 @@ class ModelIdentification:
         if not math.isfinite(omega):
             raise StrategyError(f'{experiment.label}: the planned closed loop does not '
                                 'oscillate (is the arm planar and upright at the centre?)')
-        s = self.settings
-        updates = int(round(s.periods * 2.0 * math.pi / omega / self.arm.time_step))
-        experiment = replace(experiment, updates=int(np.clip(updates, s.min_updates,
-                                                             s.max_updates)))
+        experiment = replace(experiment, updates=self._updates(
+            experiment, self.settings.periods * 2.0 * math.pi / omega))
         self._check_torque(experiment)
         return experiment
 
@@ -550,6 +547,14 @@ class ModelIdentification:
                           inertia_factors=np.ones(self.dof), kp=float(kp),
                           start=self._start(joint), center=self.center.copy(),
                           updates=updates, hold_kp=s.hold_kp, hold_kv=s.hold_kv, label=label)
+
+    def _updates(self, experiment: Experiment, seconds: float) -> int:
+        """Give the updates of a record of ``seconds`` [s]; refuse one over max_seconds."""
+        s = self.settings
+        if seconds > s.max_seconds:
+            raise StrategyError(f'{experiment.label}: the planned record of {seconds:.1f} s is '
+                                f'longer than max_seconds {s.max_seconds} s: raise the omegas')
+        return int(round(max(seconds, s.min_seconds) / self.arm.time_step))
 
     def _release_torque(self, experiment: Experiment) -> np.ndarray:
         self.controller.update(None, Factors(experiment.gravity_factors,
