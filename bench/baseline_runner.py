@@ -70,7 +70,8 @@ def planned_excitation(arm: ArmDescription, model: ArmModel, seconds: float, see
 
 def run_least_squares(truth_arm: ArmDescription, prior_arm: ArmDescription,
                       options: WorldOptions, seconds: float, seed: int = 0,
-                      viscous: Optional[bool] = None, amplitude: float = 0.5) -> dict:
+                      viscous: Optional[bool] = None, amplitude: float = 0.5,
+                      record: Optional[str] = None) -> dict:
     """
     Identify the base parameters of the true arm by least squares on a tracked excitation.
 
@@ -82,6 +83,9 @@ def run_least_squares(truth_arm: ArmDescription, prior_arm: ArmDescription,
     :param viscous: Identify viscous friction too; default: when the options have some.
     :param amplitude: Largest excursion of each joint from its centre [rad]; on an arm with
         joint limits, at most 35 % of the narrowest half range.
+    :param record: Write the record to this ``.npz`` file (``t`` [s], ``q`` [rad], ``dq``
+        [rad/s] as measured, ``tau`` [N.m] applied, ``dt`` [s], ``cutoff`` [Hz]), so that
+        another tool can fit the same data.
     :return: ``base`` (name to value, [kg.m], [kg.m^2]), ``theta_b`` (the same, in the base
         set's order), ``viscous`` (per joint
         [N.m.s/rad] or None), ``simulated_seconds``, ``wall_seconds``, ``steps``,
@@ -102,7 +106,7 @@ def run_least_squares(truth_arm: ArmDescription, prior_arm: ArmDescription,
         amplitude = min(amplitude, 0.35 * float(np.min(upper - lower)) / 2.0)
     excitation = planned_excitation(prior_arm, model, seconds, seed, amplitude, center)
     steps = int(round(seconds / truth_arm.time_step))
-    times, positions, torques, clamped = [], [], [], 0
+    times, positions, velocities, torques, clamped = [], [], [], [], 0
     with ArmWorld(truth_arm, options=options) as world:
         state = world.reset(excitation.at(0.0)[0])
         dt = world.time_step
@@ -115,9 +119,13 @@ def run_least_squares(truth_arm: ArmDescription, prior_arm: ArmDescription,
             # The pair (q_k, tau_k): the torque applied after the position was measured.
             times.append(k * dt)
             positions.append(state.position)
+            velocities.append(state.velocity)
             torques.append(tau)
             state = world.step(tau)
     cutoff = CUTOFF_FACTOR * excitation.highest_frequency
+    if record is not None:
+        np.savez(record, t=np.array(times), q=np.array(positions), dq=np.array(velocities),
+                 tau=np.array(torques), dt=truth_arm.time_step, cutoff=cutoff)
     result = least_squares(base, pin_model, pin_model.createData(), np.array(times),
                            np.array(positions), np.array(torques), cutoff=cutoff,
                            viscous=viscous, weighted=True)

@@ -173,7 +173,10 @@ def any_arm_rows(truth_name: str, prior_name: str, condition: str, values: dict)
                     f'failed: {str(err)[:90]} |')
     try:
         start = time.monotonic()
-        ls = run_least_squares(truth, prior, options, seconds)
+        records = HERE.parent / 'results' / 'records'
+        records.mkdir(parents=True, exist_ok=True)
+        ls = run_least_squares(truth, prior, options, seconds,
+                               record=str(records / f'{truth.name}_{condition}.npz'))
         theta = nearest_parameters(base, ls['theta_b'], prior_theta, link_scales(prior_model))
         rows.append(row('least squares', theta, ls['theta_b'],
                         f'1 | {ls["simulated_seconds"]:.1f} | {time.monotonic() - start:.0f}',

@@ -60,15 +60,16 @@ def main() -> int:
                              'the --arm file')
     parser.add_argument('--params', default='',
                         help='identifier parameter file; default: config/identifier.yaml '
-                             '(model strategy) for planar arms, config/identifier_poses.yaml '
-                             '(pose strategy) for URDF arms')
+                             '(model strategy) for the default arm, config/identifier_poses.yaml '
+                             '(pose strategy) for every other arm')
     parser.add_argument('--results', default=str(ROOT / 'results'), help='results folder')
     args = parser.parse_args()
     prior_file, truth_file = resolve(args.arm, args.truth)
     arm = load_arm(find_config(truth_file))
     prior_arm = load_arm(find_config(prior_file))
+    default = parser.get_default('arm')
     params = args.params or str(find_config(
-        'identifier.yaml' if prior_arm.is_planar else 'identifier_poses.yaml'))
+        'identifier.yaml' if prior_file == default else 'identifier_poses.yaml'))
     start = time.monotonic()
     rig = Rig(prior_file, ['--params-file', params, '-p', f'results_dir:={args.results}'],
               truth=truth_file)

@@ -165,22 +165,21 @@ def stiffness_spread(loop: ClosedLoop, q: np.ndarray, uncertainty: float) -> flo
     return float(uncertainty * np.abs(rates).max())
 
 
-def offset_gain(loop: ClosedLoop, q: np.ndarray, uncertainty: float,
-                offset: float) -> float:
+def offset_gain(loop: ClosedLoop, q: np.ndarray, error: np.ndarray, offset: float) -> float:
     """
     Give the gain that keeps the centre within ``offset`` of the pose for a wrong gravity.
 
-    The centre sits where ``kp A~ (q_c - q0) = g~ - g``; a gravity off by ``uncertainty`` of
-    ``g~`` moves it by about ``uncertainty |A~^-1 g~| / kp``.
+    The centre sits where ``kp A~ (q_c - q0) = g~ - g``; a gravity off by up to ``error``
+    per joint moves it by up to ``|A~^-1| error / kp``.
 
     :param loop: The closed loop (its controller model).
     :param q: The pose [rad].
-    :param uncertainty: Relative error of the prior's gravity [-].
+    :param error: Largest gravity error per joint [N.m].
     :param offset: Largest centre offset to allow [rad].
     :return: The smallest such gain [1/s^2].
     """
-    shift = np.linalg.solve(loop.controller.mass_matrix(q), loop.controller.gravity(q))
-    return float(uncertainty * np.abs(shift).max() / offset)
+    shift = np.abs(np.linalg.inv(loop.controller.mass_matrix(q))) @ np.asarray(error)
+    return float(shift.max() / offset)
 
 
 def release_displacement(loop: ClosedLoop, q0: np.ndarray, amplitude: float,
@@ -318,12 +317,17 @@ def plan_experiments(loop: ClosedLoop, x_prior: np.ndarray, prior_std: np.ndarra
     sigma2 = settings.expected_noise ** 2
     prior_information = np.diag(1.0 / np.asarray(prior_std) ** 2)
     n = len(lower)
-    # Arms the prior may be wrong about, physical ones: each link of the prior scaled
-    # (mass, first moment and inertia together) by up to prior_uncertainty.
+    # Arms the prior may be wrong about.
     perturbed = []
     for _ in range(settings.robustness):
+        # Each link scaled, and its centre of mass moved by up to prior_uncertainty of the
+        # link's reach, in a random direction.
         factors = 1.0 + settings.prior_uncertainty * rng.uniform(-1.0, 1.0, n)
         theta = loop.prior * np.repeat(factors, 10)
+        for j in range(n):
+            direction = rng.standard_normal(3)
+            shift = 0.5 * settings.prior_uncertainty * loop.scales[10 * j + 1]
+            theta[10 * j + 1:10 * j + 4] += shift * direction / np.linalg.norm(direction)
         perturbed.append(np.concatenate([loop.base.of(theta), np.zeros(n)]))
     pool: List[Tuple[PoseExperiment, np.ndarray]] = []
     rejected = {}
@@ -332,13 +336,19 @@ def plan_experiments(loop: ClosedLoop, x_prior: np.ndarray, prior_std: np.ndarra
         start = q0 + release_displacement(loop, q0, settings.amplitude,
                                           rng.choice([-1.0, 1.0], n))
         gain = max(kp, 2.0 * stiffness_spread(loop, q0, settings.prior_uncertainty),
-                   offset_gain(loop, q0, settings.prior_uncertainty,
+                   offset_gain(loop, q0, settings.prior_uncertainty
+                               * np.abs(loop.controller.gravity(q0)),
                                settings.offset_share * settings.fall_limit))
-        experiment = PoseExperiment(f'pose {k + 1}', q0, start, gain, settings.duration,
-                                    settings.fall_limit)
-        reason, predicted = admissible(loop, experiment, settings, names, dt)
-        if reason is None:
-            reason = robust(loop, experiment, settings, perturbed, x_prior, dt, names)
+        for _ in range(4):
+            experiment = PoseExperiment(f'pose {k + 1}', q0, start, gain, settings.duration,
+                                        settings.fall_limit)
+            reason, predicted = admissible(loop, experiment, settings, names, dt)
+            if reason is None:
+                reason = robust(loop, experiment, settings, perturbed, x_prior, dt, names)
+                # A stiffer law holds an arm the prior has wrong closer to the pose.
+                gain *= 2.0
+            if reason is None or 'falls' not in reason:
+                break
         if reason is not None:
             # Reasons differ in their numbers only: count them by their words.
             key = ' '.join(w for w in reason.split() if not any(c.isdigit() for c in w))

@@ -72,6 +72,7 @@ class ClosedLoop:
         self.plant = controller.model.copy()
         self.data = self.plant.createData()
         self.prior = np.asarray(prior, dtype=float)
+        self.scales = np.asarray(scales, dtype=float)
         self.dof = self.plant.nv
         p = base.projection
         weighted = p * scales
