@@ -1,0 +1,145 @@
+"""
+The identifier's parameters: declared once, with descriptors, and read into settings.
+
+The node declares them all at start-up (:func:`declare`); the strategies get frozen settings
+objects built from them (:func:`model_settings`, :func:`pose_settings`), so no strategy reads
+a ROS parameter itself.
+"""
+
+import math
+
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+
+from .core.identification.fit import FitSettings
+from .core.identification.planning import PlanSettings
+from .core.identification.strategy import PoseSettings
+from .core.model_strategy import ModelSettings
+from .node_tools import describe
+
+#: The strategies the identifier runs.
+STRATEGIES = ('model', 'paper', 'poses')
+
+
+def declare(node: Node) -> None:
+    """
+    Declare every identifier parameter on a node.
+
+    :param node: The identifier node.
+    """
+    d = node.declare_parameter
+    d('arm', 'arm_2dof.yaml', describe("Arm description (as the controller's)"))
+    d('strategy', 'model', describe(
+        'model: planar arms, gravity and inertia stages fitted per link (default); '
+        'poses: any serial arm (URDF), oscillations about planned poses, every base '
+        'parameter fitted; paper: the common-factor search of section III-C'))
+    d('poses_experiments', 8, describe('poses: experiments in the plan', False))
+    d('poses_duration', 3.0, describe('poses: length of each record [s]', False, 0.1,
+                                      600.0))
+    d('poses_omega', 2.0 * math.pi, describe(
+        'poses: natural frequency of the law, kp = omega^2 (raised where gravity needs) '
+        '[rad/s]', False, 0.1, 100.0))
+    d('poses_amplitude', 0.05, describe(
+        'poses: release displacement of the lightest joint [rad]', False, 1e-3, 0.5))
+    d('poses_margin', 0.15, describe(
+        "poses: share of each joint's range kept free at both ends [-]", False, 0.0,
+        0.45))
+    d('poses_prior_uncertainty', 0.3, describe(
+        "poses: relative error the prior's parameters may have [-]", False, 0.01, 0.95))
+    d('poses_seed', 0, describe('poses: seed of the candidate poses', False))
+    d('model_gravity_omega', [4.0, 5.7], describe(
+        'model: target omega of the two gravity experiments [rad/s]'))
+    d('model_inertia_omega', [4.0, 5.7], describe(
+        'model: target omega of the two inertia experiments [rad/s]'))
+    d('model_layout', 'all_free', describe(
+        'model: all_free (every joint free in each experiment, whole records fitted; 2 '
+        'experiments per stage) or one_free (one joint free at a time, the others held, '
+        'omegas fitted; 2 per joint and stage)'))
+    d('model_periods', 1.5, describe('model: periods recorded per experiment', False,
+                                     0.6, 100.0))
+    d('model_prior_uncertainty', 0.25, describe(
+        "model: largest relative error of the prior's first moments (the first gravity "
+        'factor stays above it, so the arm never falls) [-]', False, 0.0, 0.95))
+    d('model_hold_kp', 100.0, describe('model: gain of the held joints [1/s^2]', False,
+                                       1.0, 1e5))
+    d('model_hold_kv', 8.0, describe('model: damping of the held joints [1/s]', False,
+                                     0.0, 1e3))
+    d('controller', 'controller', describe('Name of the controller node'))
+    d('sim_node', 'sim', describe(
+        'Name of the simulator node (its ~/reset places the arm exactly); empty on a '
+        "real arm: the controller's hold places it"))
+    d('displacement', Parameter.Type.DOUBLE_ARRAY, describe(
+        'Initial displacement [rad]; unset: +-15 deg alternating'))
+    d('center', Parameter.Type.DOUBLE_ARRAY, describe(
+        'Oscillation centre, the gravity-neutral pose [rad]; unset: zeros (upright)'))
+    d('gravity_factors', Parameter.Type.DOUBLE_ARRAY, describe(
+        'Gravity factors the inertia stage uses until the gravity stage has run; unset: 1'))
+    d('settle_updates', 300, describe('Updates the hold gets to place the arm', False))
+    d('gravity_updates', 5000, describe('Updates recorded per gravity experiment', False))
+    d('inertia_updates', 20000, describe('Updates recorded per inertia experiment', False))
+    d('kp', 1.25, describe('Gain of the inertia stage [1/s^2]', False, 1e-3, 1e4))
+    d('gravity_start', 1.10, describe('First gravity factor [-]', False, 0.5, 2.0))
+    d('gravity_coarse_step', 0.01, describe('Coarse gravity step [-]', False, 1e-5, 0.5))
+    d('gravity_fine_step', 0.001, describe('Fine gravity step [-]', False, 1e-6, 0.5))
+    d('inertia_start', 1.10, describe('First inertia factor [-]', False, 0.5, 2.0))
+    d('inertia_step', 0.01, describe('Inertia step [-]', False, 1e-5, 0.5))
+    # 1 rad, not the controller's 0.5: released at +-15 deg, the 3-DOF bars' coupled modes
+    # swing the last joint to 0.53 rad without falling.
+    d('fall_limit', 1.0, describe('Excursion from the centre that is a fall [rad]', False,
+                                  1e-3, 10.0))
+    d('still_tolerance', 1e-5, describe(
+        'Motion below this is standing still [rad]', False, 0.0, 1.0))
+    d('sweep_stage', 'gravity', describe('Stage of ~/sweep: gravity or inertia', False))
+    d('sweep_factors', Parameter.Type.DOUBLE_ARRAY, describe(
+        'Common factors ~/sweep runs, in order', False))
+    d('results_dir', 'results', describe('Folder of the result folders', False))
+    d('state_timeout', 5.0, describe(
+        'A stage fails when no joint state came for this long [s]', False, 0.1, 600.0))
+    d('plots', True, describe('Write PNG plots at the end of a stage', False))
+
+
+def array(node: Node, name: str) -> list:
+    """
+    Read an array parameter declared without a default.
+
+    :param node: The node.
+    :param name: The parameter.
+    :return: Its values; empty when unset.
+    """
+    # Arrays are declared typed without a default (an empty list would type as bytes).
+    return list(node.get_parameter_or(name, Parameter(name, value=None)).value or [])
+
+
+def model_settings(node: Node) -> ModelSettings:
+    """
+    Build the model strategy's settings from the node's parameters.
+
+    :param node: The identifier node.
+    :return: The settings (not yet validated).
+    """
+    p = node.get_parameter
+    return ModelSettings(
+        gravity_omega=tuple(array(node, 'model_gravity_omega')),
+        inertia_omega=tuple(array(node, 'model_inertia_omega')),
+        periods=p('model_periods').value, layout=p('model_layout').value,
+        prior_uncertainty=p('model_prior_uncertainty').value,
+        hold_kp=p('model_hold_kp').value, hold_kv=p('model_hold_kv').value,
+        still_tolerance=p('still_tolerance').value)
+
+
+def pose_settings(node: Node) -> PoseSettings:
+    """
+    Build the pose strategy's settings from the node's parameters.
+
+    :param node: The identifier node.
+    :return: The settings (not yet validated).
+    """
+    p = node.get_parameter
+    plan = PlanSettings(
+        experiments=p('poses_experiments').value, duration=p('poses_duration').value,
+        omega=p('poses_omega').value, amplitude=p('poses_amplitude').value,
+        margin=p('poses_margin').value,
+        prior_uncertainty=p('poses_prior_uncertainty').value, seed=p('poses_seed').value,
+        fall_limit=p('fall_limit').value)
+    return PoseSettings(plan=plan, fit=FitSettings(
+        prior_uncertainty=p('poses_prior_uncertainty').value))

@@ -1,0 +1,191 @@
+"""
+The identifier's recorder: the joint states of one experiment, from its release on.
+
+A record starts at the release, by stamp: the controller answers every parameter change with a
+``configured`` event on ``/controller/events`` naming the last state it answered before the
+change, and only later states are kept (the identifier may read them a second or more after the
+loop made them). It lasts a span of the arm's own time (its stamps), however many messages that
+is, and ends early when a watched joint leaves the fall limit. Waiters (``wait``) are resolved
+by state counts, so that the node's coroutines never block the executor.
+"""
+
+import json
+import math
+import time
+from typing import List, Optional, Tuple
+
+import numpy as np
+from rclpy.task import Future
+from sensor_msgs.msg import JointState
+from std_msgs.msg import String
+
+from .conversions import JointStateReader
+from .core import NatoscError
+
+#: How long a release may go unconfirmed by the controller's ``configured`` event [s].
+RELEASE_TIMEOUT = 2.0
+
+
+class StateRecorder:
+    """Counts the joint states, and records those of an experiment."""
+
+    def __init__(self, joint_names, logger):
+        """
+        Start counting.
+
+        :param joint_names: The arm's joints, in the order of the recorded arrays.
+        :param logger: Where a refused state or a missing release event is said.
+        """
+        self.reader = JointStateReader(joint_names)
+        self.logger = logger
+        self.count = 0
+        self.last_state_wall = time.monotonic()
+        self.fell = False
+        self._waiters: List[Tuple[float, Future]] = []
+        self._recording: Optional[list] = None
+        self._watched = np.ones(len(joint_names), dtype=bool)
+        self._fall_center = np.zeros(len(joint_names))
+        self._fall_limit = math.inf
+        self._span = 0.0
+        self._configured: List[tuple] = []
+        self._release: Optional[tuple] = None
+        self._release_after: Optional[float] = None
+
+    @property
+    def waiting(self) -> bool:
+        """
+        Tell whether a coroutine waits for states.
+
+        :return: True if a wait is pending.
+        """
+        return bool(self._waiters)
+
+    def on_joint_state(self, msg: JointState) -> None:
+        """
+        Count a joint state; record it if an experiment runs and it is the experiment's.
+
+        :param msg: The joint state.
+        """
+        try:
+            stamp, q, dq, _ = self.reader.read(msg)
+        except NatoscError as err:
+            self.logger.error(f'ignoring joint state: {err}', throttle_duration_sec=1.0)
+            return
+        self.count += 1
+        self.last_state_wall = time.monotonic()
+        if self._recording is not None:
+            after = self._released_after()
+            if after is not None and stamp > after and (
+                    not self._recording or stamp > self._recording[-1][0]):
+                # By stamp: a re-sent state is not a new sample, and a state the controller
+                # answered before the release belongs to the hold.
+                self._recording.append((stamp, q, dq))
+            if not self._recording:
+                self.resolve(None, due_only=True)
+                return
+            span = self._recording[-1][0] - self._recording[0][0]
+            if np.any(np.abs(q - self._fall_center)[self._watched] > self._fall_limit):
+                self.fell = True
+                self.resolve(None)
+                return
+            if span >= self._span - 1e-9:
+                self.resolve(None)
+                return
+        self.resolve(None, due_only=True)
+
+    def on_controller_event(self, msg: String) -> None:
+        """
+        Note the controller's ``configured`` events (when a release took effect).
+
+        :param msg: An event of ``/controller/events`` (JSON).
+        """
+        try:
+            event = json.loads(msg.data)
+        except ValueError:
+            return
+        if isinstance(event, dict) and event.get('event') == 'configured':
+            self._configured.append((event.get('stamp'), event.get('mode')))
+            # Only the events since the last release matter; a user's changes between
+            # experiments must not pile up.
+            del self._configured[:-100]
+
+    def expect_release(self, mode: str) -> None:
+        """
+        Say that the controller is about to be switched to an experiment's mode.
+
+        :param mode: The experiment's mode; its next ``configured`` event marks the release.
+        """
+        self._configured.clear()
+        self._release = (mode, time.monotonic())
+        self._release_after = None
+
+    def start(self, seconds: float, watched: np.ndarray, fall_center: np.ndarray,
+              fall_limit: float) -> None:
+        """
+        Start recording the states after the release.
+
+        :param seconds: Span of the arm's time to record [s].
+        :param watched: The joints watched for a fall (a mask).
+        :param fall_center: The pose a fall is measured from [rad].
+        :param fall_limit: Excursion from it that is a fall [rad].
+        """
+        self._recording, self.fell = [], False
+        self._watched = np.asarray(watched, dtype=bool)
+        self._fall_center = np.asarray(fall_center, dtype=float)
+        self._fall_limit = float(fall_limit)
+        self._span = float(seconds)
+
+    def stop(self) -> list:
+        """
+        End the recording.
+
+        :return: The recorded (stamp [s], q [rad], dq [rad/s]) samples.
+        """
+        trace, self._recording = self._recording or [], None
+        self._release = self._release_after = None
+        return trace
+
+    def wait(self, updates: float) -> Future:
+        """
+        Give a future resolved after ``updates`` more states, or when a record ends.
+
+        :param updates: States to wait for (``math.inf``: until the record ends).
+        :return: The future; its result is None or an error message.
+        """
+        future = Future()
+        self._waiters.append((self.count + updates, future))
+        return future
+
+    def resolve(self, error: Optional[str], due_only: bool = False) -> None:
+        """
+        Resolve the waiting futures.
+
+        :param error: What went wrong, or None.
+        :param due_only: Only those whose state count is reached.
+        """
+        keep = []
+        for target, future in self._waiters:
+            if due_only and self.count < target:
+                keep.append((target, future))
+            elif not future.done():
+                future.set_result(error)
+        self._waiters = keep
+
+    def _released_after(self) -> Optional[float]:
+        """Give the stamp after which the states are the experiment's; None: not known yet."""
+        if self._release is None:
+            return -math.inf
+        if self._release_after is None:
+            mode, sent = self._release
+            for stamp, event_mode in self._configured:
+                if event_mode == mode:
+                    self._release_after = -math.inf if stamp is None else float(stamp)
+                    break
+            else:
+                if time.monotonic() - sent > RELEASE_TIMEOUT:
+                    # A controller without the event: the first samples may be the hold's.
+                    self.logger.warning(
+                        'the controller did not say when the release took effect; '
+                        'recording from now', throttle_duration_sec=10.0)
+                    self._release_after = -math.inf
+        return self._release_after
