@@ -23,7 +23,7 @@ from .conversions import effort_command_message, JointStateReader
 from .core import find_config, load_arm, NatoscError
 from .core.control import (control_torque, ControlConfig, fallen_joint, MODES)
 from .core.model import ArmModel, Factors, load_estimates
-from .node_tools import describe, run_node
+from .node_tools import describe, run_node, warn_unknown_parameters
 
 #: Parameters the node re-reads when they change; the others are read-only.
 DYNAMIC = ('mode', 'kp', 'kv', 'hold_kp', 'hold_kv', 'q0', 'gravity_factors',
@@ -72,6 +72,7 @@ class ControllerNode(Node):
             JointState, '/joint_states', self._on_joint_state, 10)
         timeout = self.get_parameter('state_timeout').value
         self.watchdog_timer = self.create_timer(timeout / 2.0, self._on_watchdog_timer)
+        warn_unknown_parameters(self)
         self.get_logger().info(
             f'arm {self.arm.name!r} ({n} joints), mode {self.config.mode}, '
             f'effort limits {self.limits.tolist()} N.m')

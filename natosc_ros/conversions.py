@@ -96,8 +96,9 @@ def joint_state_arrays(msg: JointState,
     :param msg: The message.
     :param index: From :func:`joint_index` for this message's ``name`` field.
     :return: Stamp [s], positions [rad], velocities [rad/s], efforts [N.m] (zeros where the
-        message carries no velocity or effort).
-    :raises CommandError: If positions are missing or not finite.
+        message carries no effort).
+    :raises CommandError: If positions or velocities are missing or not finite: every law
+        of the controller and every record of the identifier needs the velocities.
     """
     position = np.asarray(msg.position, dtype=float)
     if position.size != len(msg.name):
@@ -107,7 +108,13 @@ def joint_state_arrays(msg: JointState,
     if not np.all(np.isfinite(q)):
         raise CommandError(f'joint_states has non-finite positions {q.tolist()}')
     velocity = np.asarray(msg.velocity, dtype=float)
-    dq = velocity[index] if velocity.size == len(msg.name) else np.zeros(index.size)
+    if velocity.size != len(msg.name):
+        # Reading them as zeros would damp nothing and record a motionless arm.
+        raise CommandError(f'joint_states has {len(msg.name)} names but {velocity.size} '
+                           'velocities: a driver must publish the joint velocities')
+    dq = velocity[index]
+    if not np.all(np.isfinite(dq)):
+        raise CommandError(f'joint_states has non-finite velocities {dq.tolist()}')
     effort = np.asarray(msg.effort, dtype=float)
     tau = effort[index] if effort.size == len(msg.name) else np.zeros(index.size)
     return from_time(msg.header.stamp), q, dq, tau

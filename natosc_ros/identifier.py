@@ -41,7 +41,7 @@ from .core.results import (append_jsonl, new_run_directory, plot_sweep, plot_tra
                            write_trace)
 from .core.strategy import PaperGravitySearch, PaperInertiaSearch, Trial
 from .identified_files import write_model_results, write_paper_results, write_pose_results
-from .node_tools import run_node
+from .node_tools import run_node, warn_unknown_parameters
 from .recorder import StateRecorder
 
 STAGES = ('gravity', 'inertia')
@@ -119,6 +119,7 @@ class IdentifierNode(Node):
             self.create_service(Trigger, '~/abort', self._on_abort, callback_group=group),
         ]
         self.timer = self.create_timer(0.5, self._on_watchdog_timer, callback_group=group)
+        warn_unknown_parameters(self)
         self.get_logger().info(f'arm {self.arm.name!r}, controller /{controller}, '
                                f'placement: hold{" + /" + sim + "/reset" if sim else ""}')
 

@@ -1,7 +1,8 @@
 """What every node of the package shares: parameter descriptors and the Jazzy main()."""
 
+import difflib
 import sys
-from typing import Callable, Optional
+from typing import Callable, List, Optional
 
 from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor, ParameterType
 import rclpy
@@ -33,6 +34,27 @@ def describe(text: str, read_only: bool = True, low: Optional[float] = None,
         descriptor.floating_point_range = [
             FloatingPointRange(from_value=low, to_value=high, step=0.0)]
     return descriptor
+
+
+def warn_unknown_parameters(node: Node) -> List[str]:
+    """
+    Warn about overrides (``--params-file``, ``-p``) of parameters the node never declared.
+
+    rclpy ignores them silently, so a misspelt name (``model_layot``) would change nothing
+    without a word.
+
+    :param node: The node, after it declared all its parameters.
+    :return: The unknown names.
+    """
+    # rclpy keeps the node's overrides only in this attribute; it has no public getter.
+    overrides = getattr(node, '_parameter_overrides', {})
+    known = list(node.list_parameters([], 0).names)
+    unknown = sorted(name for name in overrides if name not in known)
+    for name in unknown:
+        close = difflib.get_close_matches(name, known, n=3)
+        hint = f'; did you mean {", ".join(close)}?' if close else ''
+        node.get_logger().warning(f'unknown parameter {name!r} is ignored{hint}')
+    return unknown
 
 
 def run_node(make_node: Callable[[], Node], name: str, args=None) -> int:

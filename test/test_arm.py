@@ -125,9 +125,11 @@ def test_bad_arm_file_names_file_key_and_problem(tmp_path, text, key, problem):
 
 
 def test_missing_arm_file_is_a_clear_error(tmp_path):
-    """A file that does not exist is named in the error."""
-    with pytest.raises(ArmFileError, match='nope.yaml: cannot read'):
+    """A file that does not exist is named, with where it was looked for and the arms shipped."""
+    with pytest.raises(ArmFileError, match='nope.yaml: no such file') as error:
         load_arm(tmp_path / 'nope.yaml')
+    assert 'config' in str(error.value)
+    assert 'arm_2dof_unequal' in str(error.value) and 'panda' in str(error.value)
 
 
 def test_urdf_that_is_not_xml_is_refused(tmp_path):

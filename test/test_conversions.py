@@ -28,11 +28,18 @@ def test_missing_joint_is_named():
         joint_index(['a', 'b'], ['a', 'c'])
 
 
-def test_joint_state_without_velocity_reads_zero_velocity():
-    """A driver that publishes positions only gives zero velocities and efforts."""
+def test_joint_state_without_velocity_is_refused_with_the_reason():
+    """A driver that publishes positions only is refused: velocities are not zeros."""
     msg = JointState(name=['a'], position=[1.0])
+    with pytest.raises(CommandError, match='1 names but 0 velocities'):
+        joint_state_arrays(msg, joint_index(msg.name, ['a']))
+
+
+def test_joint_state_without_effort_reads_zero_effort():
+    """A driver that publishes no effort gives zero efforts (the applied torque is unknown)."""
+    msg = JointState(name=['a'], position=[1.0], velocity=[0.5])
     _, _, dq, tau = joint_state_arrays(msg, joint_index(msg.name, ['a']))
-    assert dq.tolist() == [0.0] and tau.tolist() == [0.0]
+    assert dq.tolist() == [0.5] and tau.tolist() == [0.0]
 
 
 def test_stamp_round_trip_keeps_nanoseconds():

@@ -145,10 +145,12 @@ def test_joint_states_with_other_joints_get_no_command(ros):
                                commands.append, 10)
     publisher = helper.create_publisher(JointState, '/joint_states', 10)
     assert ros.spin_until(lambda: publisher.get_subscription_count() > 0)
-    publisher.publish(JointState(name=['shoulder', 'elbow'], position=[0.1, 0.2]))
+    publisher.publish(JointState(name=['shoulder', 'elbow'], position=[0.1, 0.2],
+                                 velocity=[0.0, 0.0]))
     ros.spin_for(0.3)
     assert not commands
-    publisher.publish(JointState(name=['joint_2', 'joint_1'], position=[0.2, 0.1]))
+    publisher.publish(JointState(name=['joint_2', 'joint_1'], position=[0.2, 0.1],
+                                 velocity=[0.0, 0.0]))
     assert ros.spin_until(lambda: commands)
 
 

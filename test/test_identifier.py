@@ -1,5 +1,6 @@
 """The identifier end to end: real sim_node, controller and identifier, through services."""
 
+import difflib
 import json
 
 from natosc_ros.controller import ControllerNode
@@ -8,6 +9,7 @@ from natosc_ros.core.control import control_torque, ControlConfig
 from natosc_ros.core.model import ArmModel, Factors, load_estimates, planar_base_parameters
 from natosc_ros.core.results import read_jsonl
 from natosc_ros.identifier import IdentifierNode
+from natosc_ros.node_tools import warn_unknown_parameters
 from natosc_ros.rig import Rig as ProcessRig
 import numpy as np
 import pinocchio as pin
@@ -345,3 +347,14 @@ def test_an_unplannable_arm_is_refused_before_any_experiment(ros, tmp_path):
     assert 'no experiment plan' in response.message and 'release needs' in response.message
     assert '0 experiments kept' in response.message
     assert not list(tmp_path.glob('identify-*/experiments.jsonl'))
+
+
+def test_an_unknown_parameter_name_is_named_with_the_closest_known_ones(ros, tmp_path):
+    """A misspelt override (model_layot) is reported with model_layout as a suggestion."""
+    node = ros.add(IdentifierNode(context=ros.context, parameter_overrides=[
+        Parameter('arm', value='arm_2dof.yaml'), Parameter('model_layot', value='one_free'),
+        Parameter('results_dir', value=str(tmp_path))]))
+    assert warn_unknown_parameters(node) == ['model_layot']
+    assert node.get_parameter('model_layout').value == 'all_free'
+    assert 'model_layout' in difflib.get_close_matches(
+        'model_layot', node.list_parameters([], 0).names)

@@ -2,6 +2,7 @@
 
 import json
 import os
+import stat
 
 from natosc_ros.core import find_config, load_arm
 from natosc_ros.core.model import ArmModel, Factors, load_estimates
@@ -73,3 +74,9 @@ def test_a_trace_reads_back_to_the_last_digit(tmp_path):
     assert text[0] == 't,q_a,q_b,dq_a,dq_b'
     np.testing.assert_array_equal(np.loadtxt(text[1:], delimiter=','),
                                   np.column_stack([t, q, dq]))
+
+
+def test_an_atomically_written_file_is_as_readable_as_the_log(tmp_path):
+    """An atomically written result (identified.yaml, a trace) is 0644, not a temporary's 0600."""
+    write_atomic(tmp_path / 'identified.yaml', 'a: 1\n')
+    assert stat.S_IMODE((tmp_path / 'identified.yaml').stat().st_mode) == 0o644

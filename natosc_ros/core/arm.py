@@ -134,6 +134,8 @@ def load_arm(path: str | Path) -> ArmDescription:
     source = str(path)
     try:
         text = path.read_text()
+    except FileNotFoundError:
+        raise ArmFileError(source, '', _not_found()) from None
     except OSError as err:
         raise ArmFileError(source, '', f'cannot read the arm file ({err.strerror})') from None
     try:
@@ -145,6 +147,18 @@ def load_arm(path: str | Path) -> ArmDescription:
     if data is None:
         raise ArmFileError(source, '', 'the file is empty')
     return arm_from_dict(data, source=source, base_dir=path.parent)
+
+
+def _not_found() -> str:
+    """Say where an arm file was looked for, and which arms the package ships."""
+    from .resources import share_directories
+
+    folders = [share / 'config' for share in share_directories()]
+    shipped = sorted({f.stem for folder in folders for f in folder.glob('*.yaml')
+                      if not f.stem.startswith(('identifier', 'real_arm'))})
+    where = ', '.join(str(folder) for folder in folders) or 'no installed config/'
+    return (f'no such file (looked in the working directory and in {where}); the arms in '
+            f'config/: {", ".join(shipped)}')
 
 
 def arm_from_dict(data: Any, source: str = '<arm>',
