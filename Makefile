@@ -7,7 +7,7 @@ SOURCES := $(shell find natosc_ros sim_node config scripts -type f -not -name '*
 STAMP := $(VENV)/.natosc_installed
 
 .PHONY: install test test-fast test-spatial lint faults identify identify-panda reproduce demo \
-        bench bench-identify clean
+        bench bench-identify bench-figaroh clean
 
 install: $(STAMP)
 
@@ -56,6 +56,23 @@ bench: install
 
 bench-identify: install
 	$(PY) bench/bench_identify.py
+
+# FIGAROH on the records bench-identify writes, in its own lean environment (no natosc_ros).
+FIGAROH_VENV ?= .venv-figaroh
+FIGAROH_PY := $(FIGAROH_VENV)/bin/python
+RECORDS := results/records
+
+$(FIGAROH_VENV)/.deps: requirements-figaroh.txt
+	$(PYTHON) -m venv $(FIGAROH_VENV)
+	$(FIGAROH_PY) -m pip install --quiet -r requirements-figaroh.txt
+	touch $@
+
+bench-figaroh: $(FIGAROH_VENV)/.deps
+	$(FIGAROH_PY) bench/figaroh_baseline.py \
+	    --record $(RECORDS)/panda_clean.npz config/panda_prior.urdf config/panda.urdf \
+	    --record $(RECORDS)/panda_noisy.npz config/panda_prior.urdf config/panda.urdf \
+	    --record $(RECORDS)/iiwa_clean.npz config/iiwa_prior.urdf config/iiwa.urdf \
+	    --record $(RECORDS)/iiwa_noisy.npz config/iiwa_prior.urdf config/iiwa.urdf
 
 clean:
 	rm -rf $(VENV) build natosc_ros.egg-info results .pytest_cache

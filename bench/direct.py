@@ -16,13 +16,15 @@ from typing import Optional, Tuple
 
 from natosc_ros.core import (ArmDescription, default_initial_positions, find_config,
                              NatoscError)
-from natosc_ros.core.control import control_torque
+from natosc_ros.core.control import control_torque, ControlConfig
 from natosc_ros.core.identification.experiments import PoseExperiment, Record
-from natosc_ros.core.identification.strategy import PoseSettings, PoseStrategy
+from natosc_ros.core.identification.strategy import PoseSettings
 from natosc_ros.core.model import ArmModel, Factors
-from natosc_ros.core.model_strategy import Experiment, ModelIdentification, ModelSettings
+from natosc_ros.core.model_strategy import (Experiment, ModelIdentification, ModelSettings,
+                                            StrategyError)
 from natosc_ros.core.oscillation import analyse
 from natosc_ros.core.results import identified_parameters
+from natosc_ros.core.stages import drive, ModelStage, PoseStage, Run, StageFailed
 from natosc_ros.core.strategy import PaperGravitySearch, PaperInertiaSearch, Trial
 import numpy as np
 from sim_node.world import ArmWorld, WorldOptions
@@ -109,6 +111,36 @@ class DirectRig:
         self.experiments += 1
         return Record(experiment, np.array(t) - t[0], q, dq, fell=fell)
 
+    def execute(self, run: Run) -> Record:
+        """
+        Place the arm at rest at a run's start, release it into the run's law, record it.
+
+        :param run: A run of any strategy's stage.
+        :return: The record; ``fell`` if a free joint left ``fall_limit`` of ``fall_center``.
+        """
+        self.model.update(None, Factors(run.gravity_factors, run.inertia_factors))
+        hold_kp, hold_kv = run.hold_gains or (0.0, 0.0)
+        config = ControlConfig(mode=run.mode, kp=run.kp, kv=0.0, hold_kp=hold_kp,
+                               hold_kv=hold_kv, q0=np.array(run.q0), free=run.free,
+                               fall_limit=run.fall_limit)
+        state = self.world.reset(run.start)
+        t, q, dq = [state.time], [state.position], [state.velocity]
+        fell = False
+        for _ in range(int(round(run.seconds / self.world.time_step))):
+            tau = control_torque(self.model, config, state.position, state.velocity, run.q0,
+                                 self.limits)
+            state = self.world.step(tau)
+            t.append(state.time)
+            q.append(state.position)
+            dq.append(state.velocity)
+            if np.any(np.abs(state.position - run.fall_center)[run.free] > run.fall_limit):
+                fell = True
+                break
+        self.simulated += t[-1] - t[0]
+        self.experiments += 1
+        experiment = run.experiment if isinstance(run.experiment, PoseExperiment) else run
+        return Record(experiment, np.array(t), q, dq, fell=fell)
+
     def close(self) -> None:
         """Disconnect pybullet."""
         self.world.close()
@@ -129,14 +161,15 @@ def identify_model(truth: ArmDescription, prior: ArmDescription,
     wall = time.monotonic()
     rig = DirectRig(truth, prior, options)
     displacement = np.array([math.radians(15.0) * (-1) ** k for k in range(prior.dof)])
-    strategy = ModelIdentification(prior, displacement, np.zeros(prior.dof),
-                                   settings or ModelSettings())
+    center = np.zeros(prior.dof)
+    strategy = ModelIdentification(prior, displacement, center, settings or ModelSettings())
     summary = []
     try:
         for stage in ('gravity', 'inertia'):
-            while (experiment := strategy.propose(stage)) is not None:
-                strategy.tell(experiment, *rig.run(experiment))
-            summary.append(strategy.finish(stage))
+            try:
+                summary.append(drive(ModelStage(strategy, stage, center), rig.execute))
+            except StageFailed as err:
+                raise StrategyError(str(err)) from None
     finally:
         rig.close()
     return {'base': strategy.base_values(), 'experiments': rig.experiments,
@@ -159,21 +192,23 @@ def identify_poses(truth: ArmDescription, prior: ArmDescription,
     """
     wall = time.monotonic()
     rig = DirectRig(truth, prior, options)
-    strategy = PoseStrategy(prior, settings or PoseSettings())
+    stage = PoseStage(prior, settings or PoseSettings())
+    job = stage.prepare_job()
     try:
-        strategy.planned()
+        stage.prepared(job[0](*job[1]))
         planned = time.monotonic()
-        while (experiment := strategy.propose()) is not None:
-            strategy.tell(rig.run_pose(experiment))
+        while (run := stage.propose()) is not None:
+            stage.tell(run, rig.execute(run))
     finally:
         rig.close()
     fitting = time.monotonic()
-    identification = strategy.result()
+    job = stage.result_job()
+    summary = stage.finished(job[0](*job[1]))
     end = time.monotonic()
-    return {'identification': identification, 'experiments': rig.experiments,
+    return {'identification': stage.identification, 'experiments': rig.experiments,
             'simulated_seconds': rig.simulated, 'wall_seconds': end - wall,
             'plan_seconds': planned - wall, 'fit_seconds': end - fitting,
-            'strategy': strategy}
+            'strategy': stage.strategy, 'summary': summary}
 
 
 #: The identifier's parameter file of the paper strategy (config/).

@@ -18,7 +18,6 @@ import time
 import traceback
 from typing import List, Optional
 
-from natosc_ros.core.oscillation import analyse
 import numpy as np
 from rclpy.callback_groups import ReentrantCallbackGroup
 from rclpy.node import Node
@@ -32,14 +31,13 @@ from . import identifier_parameters
 from .arm_client import Aborted, ArmClient, DISCOVERY_TIMEOUT, StageError
 from .core import default_initial_positions, find_config, load_arm, NatoscError
 from .core.identification.experiments import PoseExperiment, Record
-from .core.identification.report import summary_table
-from .core.identification.strategy import (Identification, identify_records, plan_for,
-                                           PoseStrategy)
+from .core.identification.strategy import Identification
 from .core.model import Factors
-from .core.model_strategy import Experiment, ModelIdentification, StrategyError
+from .core.model_strategy import ModelIdentification
 from .core.results import (append_jsonl, new_run_directory, plot_sweep, plot_trace, to_json,
                            write_trace)
-from .core.strategy import PaperGravitySearch, PaperInertiaSearch, Trial
+from .core.stages import (ModelStage, paper_search, PaperStage, PoseStage, Run, Stage,
+                          StageFailed)
 from .identified_files import write_model_results, write_paper_results, write_pose_results
 from .node_tools import run_node, warn_unknown_parameters
 from .recorder import StateRecorder
@@ -175,64 +173,19 @@ class IdentifierNode(Node):
         if await self.client.reset_arm():
             await self._wait_states(2)
 
-    async def _experiment(self, stage: str, factor: float, updates: int, label: str) -> dict:
-        """Run one experiment with a common factor; log it; return its record."""
-        n = self.arm.dof
-        kp = self.get_parameter('kp').value
-        if stage == 'gravity':
-            gravity, inertia, mode = np.full(n, factor), self.inertia_factors, 'gravity'
-        else:
-            gravity, inertia, mode = self.gravity_factors, np.full(n, factor), 'proportional'
-        wall = time.monotonic()
-        await self._place(gravity, inertia, kp, estimates_file='')
-        await self._release_to(mode=mode, q0=self.center)
-        t, q, dq = await self._record(updates, label, np.ones(n, dtype=bool))
-        tolerance = self.get_parameter('still_tolerance').value
-        joints = [analyse(t, q[:, j], self.center[j], self.get_parameter('fall_limit').value,
-                          tolerance, fell=self.recorder.fell) for j in range(n)]
-        first = joints[0]
-        record = {
-            'experiment': self.experiments_done + 1, 'stage': stage, 'label': label,
-            'mode': mode, 'factor': factor, 'gravity_factors': gravity,
-            'inertia_factors': inertia, 'kp': kp if mode == 'proportional' else None,
-            'updates': int(round((t[-1] - t[0]) / self.arm.time_step)),
-            'updates_asked': updates, 'samples': len(t), 'fell': self.recorder.fell,
-            'omega': first.omega, 'omega_std': first.omega_std, 'damping': first.damping,
-            'period': first.period, 'periods': first.periods,
-            'periods_crude': first.periods_crude, 'still': first.still,
-            'reason': first.reason, 'simulated_seconds': float(t[-1] - t[0]),
-            'wall_seconds': time.monotonic() - wall,
-            'joints': {name: o.to_dict() for name, o in zip(self.arm.joint_names, joints)}}
-        self.experiments_done += 1
-        self._save_trace(t, q, dq)
-        append_jsonl(self._run_dir / 'experiments.jsonl', record)
-        self.experiment_publisher.publish(String(data=to_json(record)))
-        omega = 'fell' if self.recorder.fell else (
-            'still' if first.still else f'omega {first.omega:.4f} rad/s, '
-            f'{first.periods:.2f} periods ({first.periods_crude:.1f} counted)'
-            if first.enough else first.reason)
-        self.get_logger().info(f'{stage} experiment {self.experiments_done} ({label}): '
-                               f'factor {factor:.4f}: {omega}')
-        return record
-
     def _save_trace(self, t: np.ndarray, q: np.ndarray, dq: np.ndarray) -> None:
         folder = self._run_dir / 'traces'
         folder.mkdir(exist_ok=True)
         write_trace(folder / f'experiment_{self.experiments_done:03d}.csv', t, q, dq,
                     self.arm.joint_names)
 
-    async def _record(self, updates: int, label: str, watched: np.ndarray):
-        """Record ``updates`` time steps of a released experiment (see _record_seconds)."""
-        return await self._record_seconds(updates * self.arm.time_step, label, watched)
-
     async def _record_seconds(self, seconds: float, label: str, watched: np.ndarray,
-                              fall_center: Optional[np.ndarray] = None):
+                              fall_center: np.ndarray, fall_limit: float):
         """Record the joint states of a released experiment: (t [s], q [rad], dq [rad/s])."""
         # Recording starts when the controller has confirmed the release, so that no state
         # of the hold is taken for part of the oscillation (the answer can take a while), and
         # lasts `seconds` of the arm's time (its stamps), however many messages that is.
-        self.recorder.start(seconds, watched, self.center if fall_center is None else fall_center,
-                            self.get_parameter('fall_limit').value)
+        self.recorder.start(seconds, watched, fall_center, fall_limit)
         try:
             await self._wait_states(math.inf)
         finally:
@@ -244,54 +197,6 @@ class IdentifierNode(Node):
         dq = np.array([sample[2] for sample in trace])
         self._last_trace = (t, q, label)
         return t, q, dq
-
-    async def _model_experiment(self, experiment: Experiment) -> dict:
-        """Run one experiment the model strategy planned; log it; hand it back."""
-        wall = time.monotonic()
-        mask = experiment.free_mask()
-        free = [name for name, on in zip(self.arm.joint_names, mask) if on]
-        await self._place(experiment.gravity_factors, experiment.inertia_factors,
-                          experiment.kp, start=experiment.start, estimates_file='',
-                          hold_kp=experiment.hold_kp, hold_kv=experiment.hold_kv)
-        await self._release_to(mode=experiment.mode, q0=experiment.center,
-                               free_joints=free)
-        watched = mask
-        t, q, dq = await self._record(experiment.updates, experiment.label, watched)
-        # Solving a joint simulates its experiments for a second or more: in a thread, so
-        # that the executor goes on serving the other callbacks.
-        observation = await self._in_thread(self._strategy.tell, experiment, t, q, dq,
-                                            self.recorder.fell)
-        o = observation.oscillation
-        record = {
-            'experiment': self.experiments_done + 1, 'stage': experiment.stage,
-            'strategy': 'model', 'label': experiment.label, 'mode': experiment.mode,
-            'free_joints': free, 'factor': float(experiment.gravity_factors[
-                experiment.joint]) if experiment.stage == 'gravity' else None,
-            'gravity_factors': experiment.gravity_factors,
-            'inertia_factors': experiment.inertia_factors,
-            'kp': experiment.kp if experiment.mode == 'proportional' else None,
-            'hold_kp': experiment.hold_kp, 'hold_kv': experiment.hold_kv,
-            'start': experiment.start,
-            'updates': int(round((t[-1] - t[0]) / self.arm.time_step)),
-            'updates_asked': experiment.updates, 'samples': len(t), 'fell': self.recorder.fell,
-            'omega': o.omega, 'omega_std': o.omega_std, 'damping': o.damping,
-            'period': o.period, 'periods': o.periods, 'periods_crude': o.periods_crude,
-            'still': o.still, 'reason': o.reason,
-            'simulated_seconds': float(t[-1] - t[0]),
-            'wall_seconds': time.monotonic() - wall,
-            'estimate': self._strategy.base_values()}
-        self.experiments_done += 1
-        self._save_trace(t, q, dq)
-        append_jsonl(self._run_dir / 'experiments.jsonl', record)
-        self.experiment_publisher.publish(String(data=to_json(record)))
-        self.get_logger().info(
-            f'{experiment.stage} experiment {self.experiments_done} ({experiment.label}): '
-            + ('fell' if self.recorder.fell
-               else f'omega {o.omega:.5f} rad/s, {o.periods:.2f} periods'))
-        if self.recorder.fell:
-            # The fall guard holds the arm where it caught it; the strategy plans again.
-            await self._set_controller(mode='hold', q0=self.center)
-        return record
 
     async def _in_process(self, function, *args):
         """Run a long computation in the worker process; await it without blocking."""
@@ -332,126 +237,114 @@ class IdentifierNode(Node):
             raise value
         return value
 
-    async def _poses_stage(self) -> str:
-        settings = identifier_parameters.pose_settings(self)
-        strategy = PoseStrategy(self.arm, settings)
-        try:
-            # Planning replays every candidate on the prior: seconds on a 7-joint arm.
-            plan = await self._in_process(plan_for, self.arm, settings)
-            strategy.adopt(plan)
-        except NatoscError as err:
-            raise StageError(f'no experiment plan: {err}') from None
-        self.get_logger().info(
-            f'poses: {len(plan.experiments)} experiments planned, information rank '
-            f'{plan.rank} of {strategy.loop.unknowns}, condition number {plan.condition:.3g}')
-        while (experiment := strategy.propose()) is not None:
-            record = await self._pose_experiment(experiment)
-            try:
-                strategy.tell(record)
-            except NatoscError as err:
-                raise StageError(str(err)) from None
-        try:
-            identification = await self._in_process(identify_records, self.arm, settings,
-                                                    plan, strategy.records)
-        except NatoscError as err:
-            raise StageError(str(err)) from None
-        self._identification = identification
-        self.get_logger().info('poses: identified\n' + summary_table(identification))
-        fit = identification.fit
-        nb = len(identification.base.names)
-        return (f'poses: {int(fit.determined[:nb].sum())} of {nb} base parameters determined,'
-                f' fit {fit.rms:.2g} rad rms ({len(identification.records)} experiments, '
-                f'{identification.simulated_seconds:.1f} s simulated)')
-
-    async def _pose_experiment(self, experiment: PoseExperiment) -> Record:
-        """Place, release and record one pose experiment; log it; give its record."""
-        wall = time.monotonic()
-        ones = np.ones(self.arm.dof)
-        await self._place(ones, ones, experiment.kp, start=experiment.start,
-                          estimates_file='')
-        await self._release_to(mode=experiment.mode, q0=experiment.q0, kp=experiment.kp,
-                               free_joints=[])
-        t, q, dq = await self._record_seconds(experiment.duration, experiment.label,
-                                              np.ones(self.arm.dof, dtype=bool), experiment.q0)
-        fell = self.recorder.fell
-        record = Record(experiment, t - t[0], q, dq, fell=fell)
+    async def _execute(self, run: Run) -> Record:
+        """Place the arm, release it into the run's mode, record it; save the trace."""
+        await self._place(run.gravity_factors, run.inertia_factors, run.kp, start=run.start,
+                          estimates_file='', **({} if run.hold_gains is None else {
+                              'hold_kp': run.hold_gains[0], 'hold_kv': run.hold_gains[1]}))
+        free = [] if run.free.all() else [
+            name for name, on in zip(self.arm.joint_names, run.free) if on]
+        await self._release_to(mode=run.mode, q0=run.q0, kp=run.kp, free_joints=free)
+        t, q, dq = await self._record_seconds(run.seconds, run.label, run.free,
+                                              run.fall_center, run.fall_limit)
         self.experiments_done += 1
         self._save_trace(t, q, dq)
-        entry = {'experiment': self.experiments_done, 'stage': 'poses', 'strategy': 'poses',
-                 **experiment.to_dict(), 'samples': len(t), 'fell': fell,
-                 'simulated_seconds': float(t[-1] - t[0]),
-                 'mean_offset': (np.mean(q, axis=0) - experiment.q0).tolist(),
-                 'wall_seconds': time.monotonic() - wall}
-        append_jsonl(self._run_dir / 'experiments.jsonl', entry)
-        self.experiment_publisher.publish(String(data=to_json(entry)))
-        outcome = 'fell' if fell else f'{float(t[-1] - t[0]):.2f} s recorded'
-        self.get_logger().info(f'poses experiment {self.experiments_done} ({experiment.label}, '
-                               f'kp {experiment.kp:.3g} 1/s^2): {outcome}')
-        if fell:
-            await self._set_controller(mode='hold', q0=q[-1])
-        return record
+        return Record(run.experiment if isinstance(run.experiment, PoseExperiment) else run,
+                      t, q, dq, fell=self.recorder.fell)
 
-    async def _model_stage(self, stage: str) -> str:
-        if self._strategy is None:
-            self._strategy = ModelIdentification(self.arm, self.displacement, self.center,
-                                                 identifier_parameters.model_settings(self))
-            self.get_logger().info(f'model strategy on {self.arm.dof} joints')
-        records = []
-        try:
-            while (experiment := self._strategy.propose(stage)) is not None:
-                records.append(await self._model_experiment(experiment))
-            summary = await self._in_thread(self._strategy.finish, stage)
-        except StrategyError as err:
-            raise StageError(str(err)) from None
-        self._plots(stage, records)
-        if stage == 'gravity':
-            self.gravity_factors = self._strategy.gravity_factors()
+    async def _drive(self, stage: Stage) -> str:
+        """Run a stage: the one loop every strategy's stages go through."""
+        job = stage.prepare_job()
+        if job is not None:
+            # Heavy numerics in the worker process: a thread would share the interpreter
+            # lock with this node's 1 kHz state loop.
+            try:
+                stage.prepared(await self._in_process(job[0], *job[1]))
+            except NatoscError as err:
+                raise StageFailed(f'no experiment plan: {err}') from None
+            self._log_plan(stage)
+        entries = []
+        while (run := stage.propose()) is not None:
+            wall = time.monotonic()
+            record = await self._execute(run)
+            # A model stage solves a joint when its pair is complete: seconds, in a thread.
+            entry, line = await self._in_thread(stage.tell, run, record)
+            t = record.t
+            entry = {'experiment': self.experiments_done, 'stage': run.stage,
+                     'label': run.label, **entry,
+                     'updates': int(round((t[-1] - t[0]) / self.arm.time_step)),
+                     'samples': len(t), 'fell': record.fell,
+                     'simulated_seconds': float(t[-1] - t[0]),
+                     'wall_seconds': time.monotonic() - wall}
+            append_jsonl(self._run_dir / 'experiments.jsonl', entry)
+            self.experiment_publisher.publish(String(data=to_json(entry)))
+            entries.append(entry)
+            self.get_logger().info(f'{run.stage} experiment {self.experiments_done} '
+                                   f'({run.label}): {line}')
+            if record.fell and run.hold_after_fall is not None:
+                # The fall guard holds the arm where it caught it; this stage wants it back.
+                await self._set_controller(mode='hold', q0=run.hold_after_fall)
+        job = stage.result_job()
+        summary = (stage.finished(await self._in_process(job[0], *job[1])) if job is not None
+                   else await self._in_thread(stage.result))
+        if stage.plots:
+            self._plots(stage.name, entries)
         return summary
 
-    # --- stages ---------------------------------------------------------------------------
+    def _log_plan(self, stage: Stage) -> None:
+        plan = getattr(stage, 'plan', None)
+        if plan is not None:
+            self.get_logger().info(
+                f'{stage.name}: {len(plan.experiments)} experiments planned, information rank '
+                f'{plan.rank}, condition number {plan.condition:.3g}')
 
-    async def _gravity_stage(self) -> str:
+    def _stages(self, name: str) -> List[Stage]:
+        """Build the stages of a call from the parameters and what earlier calls found."""
         p = self.get_parameter
-        if p('strategy').value == 'model':
-            return await self._model_stage('gravity')
-        search = PaperGravitySearch(start=p('gravity_start').value,
-                                    coarse=p('gravity_coarse_step').value,
-                                    fine=p('gravity_fine_step').value)
-        records = []
-        while (factor := search.propose()) is not None:
-            record = await self._experiment('gravity', factor, p('gravity_updates').value,
-                                            f'gravity {len(records) + 1}')
-            records.append(record)
-            search.tell(Trial(factor, record['fell'], _finite(record['omega'])))
-        best, fell_at = search.result()
-        self._plots('gravity', records)
-        if best is None:
-            raise StageError(f'the arm fell at every factor down from {search.start}')
-        self.gravity_factors = np.full(self.arm.dof, best)
-        bracket = f'fell at {fell_at:.4f}' if fell_at is not None else 'no fall seen'
-        return f'gravity factor {best:.4f} ({bracket}; {len(records)} experiments)'
+        strategy = p('strategy').value
+        if name == 'sweep':
+            stage = p('sweep_stage').value
+            return [self._paper_stage(stage, identifier_parameters.array(self, 'sweep_factors'),
+                                      name=f'sweep_{stage}')]
+        if strategy == 'poses':
+            # One run identifies every base parameter: gravity and inertia are not stages.
+            return [PoseStage(self.arm, identifier_parameters.pose_settings(self))]
+        wanted = {'identify_gravity': ['gravity'], 'identify_inertia': ['inertia'],
+                  'identify': ['gravity', 'inertia']}[name]
+        if strategy == 'model':
+            if self._strategy is None:
+                self._strategy = ModelIdentification(
+                    self.arm, self.displacement, self.center,
+                    identifier_parameters.model_settings(self))
+            return [ModelStage(self._strategy, stage, self.center, p('fall_limit').value)
+                    for stage in wanted]
+        return [self._paper_stage(stage) for stage in wanted]
 
-    async def _inertia_stage(self) -> str:
+    def _paper_stage(self, stage: str, factors=None, name=None) -> PaperStage:
         p = self.get_parameter
-        if p('strategy').value == 'model':
-            return await self._model_stage('inertia')
-        search = PaperInertiaSearch(kp=p('kp').value, start=p('inertia_start').value,
-                                    step=p('inertia_step').value)
-        records = []
-        while (factor := search.propose()) is not None:
-            record = await self._experiment('inertia', factor, p('inertia_updates').value,
-                                            f'inertia {len(records) + 1}')
-            records.append(record)
-            search.tell(Trial(factor, record['fell'], _finite(record['omega'])))
-        best = search.result()
-        self._plots('inertia', records)
-        if best is None:
-            raise StageError(search.reason or 'omega^2 = kp was not bracketed '
-                             '(see experiments.jsonl)')
-        self.inertia_factors = np.full(self.arm.dof, best)
-        return f'inertia factor {best:.4f} ({len(records)} experiments)'
+        search = factors if factors is not None else paper_search(
+            stage, p('kp').value, p('gravity_start').value, p('gravity_coarse_step').value,
+            p('gravity_fine_step').value, p('inertia_start').value, p('inertia_step').value)
+        return PaperStage(self.arm, stage, search,
+                          p(f'{stage}_updates').value * self.arm.time_step, p('kp').value,
+                          self.gravity_factors, self.inertia_factors, self.displacement,
+                          self.center, p('fall_limit').value, p('still_tolerance').value,
+                          name=name)
 
-    async def _run(self, name: str, stages, response: Trigger.Response) -> Trigger.Response:
+    def _adopt(self, stage: Stage) -> None:
+        """Keep what a stage found for the next stage and the next call."""
+        if isinstance(stage, PaperStage) and not stage.name.startswith('sweep'):
+            if stage.stage == 'gravity':
+                self.gravity_factors = stage.gravity_factors
+            else:
+                self.inertia_factors = stage.inertia_factors
+        elif isinstance(stage, ModelStage) and stage.stage == 'gravity':
+            self.gravity_factors = self._strategy.gravity_factors()
+        elif isinstance(stage, PoseStage):
+            self._identification = stage.identification
+            self.get_logger().info('poses: identified\n' + stage.table())
+
+    async def _run(self, name: str, response: Trigger.Response) -> Trigger.Response:
         if self.stage is not None:
             response.success = False
             response.message = (f'busy: {self.stage} is running ({self.experiments_done} '
@@ -459,9 +352,6 @@ class IdentifierNode(Node):
             return response
         self.stage, self._abort, self.experiments_done = name, False, 0
         self._identification = None
-        if self.get_parameter('strategy').value == 'poses' and name != 'sweep':
-            # One run identifies every base parameter: gravity and inertia are not stages.
-            stages = [self._poses_stage]
         if name != 'identify_inertia':
             # A new gravity stage starts from the prior; the inertia stage alone builds on
             # the gravity stage of the last run.
@@ -471,12 +361,17 @@ class IdentifierNode(Node):
         summary = []
         try:
             self._run_dir = new_run_directory(self.get_parameter('results_dir').value, name)
-            if stages[0] != self._poses_stage:
+            stages = self._stages(name)
+            if not isinstance(stages[0], PoseStage):
                 # The pose strategy places every release itself (from the joint limits).
                 await self.client.set_initial_positions(self.displacement)
             for stage in stages:
-                summary.append(await stage())
-            path = self._write_identified(summary, stages)
+                try:
+                    summary.append(await self._drive(stage))
+                except StageFailed as err:
+                    raise StageError(str(err)) from None
+                self._adopt(stage)
+            path = self._write_identified(summary)
             if (self._strategy is not None or self._identification is not None) and \
                     name != 'sweep':
                 # The controller now runs on the identified link parameters.
@@ -524,7 +419,7 @@ class IdentifierNode(Node):
             return self._last_trace[1][-1]
         return self.center
 
-    def _write_identified(self, summary: List[str], stages) -> Path:
+    def _write_identified(self, summary: List[str]) -> Path:
         folder, arm = self._run_dir, self.arm
         if self._identification is not None:
             return write_pose_results(folder, arm, self._identification, summary)
@@ -546,29 +441,16 @@ class IdentifierNode(Node):
         except (OSError, ValueError) as err:
             self.get_logger().warning(f'no plots: {err}')
 
-    async def _sweep_stage(self) -> str:
-        p = self.get_parameter
-        stage = p('sweep_stage').value
-        factors = identifier_parameters.array(self, 'sweep_factors')
-        updates = p(f'{stage}_updates').value
-        records = []
-        for k, factor in enumerate(factors):
-            records.append(await self._experiment(stage, float(factor), updates,
-                                                  f'sweep {k + 1} of {len(factors)}'))
-        self._plots(f'sweep_{stage}', records)
-        return f'sweep of {len(records)} {stage} factors'
-
     # --- services -------------------------------------------------------------------------
 
     async def _on_identify_gravity(self, request, response):
-        return await self._run('identify_gravity', [self._gravity_stage], response)
+        return await self._run('identify_gravity', response)
 
     async def _on_identify_inertia(self, request, response):
-        return await self._run('identify_inertia', [self._inertia_stage], response)
+        return await self._run('identify_inertia', response)
 
     async def _on_identify(self, request, response):
-        return await self._run('identify', [self._gravity_stage, self._inertia_stage],
-                               response)
+        return await self._run('identify', response)
 
     async def _on_sweep(self, request, response):
         p = self.get_parameter
@@ -583,7 +465,7 @@ class IdentifierNode(Node):
         if problem:
             response.success, response.message = False, problem
             return response
-        return await self._run('sweep', [self._sweep_stage], response)
+        return await self._run('sweep', response)
 
     def _on_abort(self, request, response):
         if self.stage is None:
@@ -599,10 +481,6 @@ class IdentifierNode(Node):
 def _ignore_interrupts() -> None:
     # Ctrl-C (or a SIGINT to the process group) stops the node; the node stops its worker.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
-
-
-def _finite(value) -> float:
-    return math.nan if value is None else float(value)
 
 
 def main(args=None) -> int:

@@ -3,29 +3,93 @@ The simulated arm as a ROS 2 node: what a real arm's driver would offer.
 
 Publishes ``/joint_states`` (and ``/clock`` when asked), applies the torques received on
 ``/effort_controller/commands`` (ros2_control's JointGroupEffortController convention) and
-offers ``~/reset`` (``/sim/reset``) to put the arm at rest at ``initial_positions``.
+offers ``~/reset`` (``/sim/reset``) to put the arm at rest at ``initial_positions``. In
+``realtime`` it also publishes how well the wall-clock timer keeps its period on
+``/diagnostics``, once a second.
 """
 
 import time
-from typing import List
+from typing import Dict, List
 
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from natosc_ros.conversions import (clock_message, command_stamp, effort_command_array,
                                     joint_state_message, stamp_key)
 from natosc_ros.core import (ArmDescription, CommandError, default_initial_positions,
                              find_config, load_arm, NatoscError)
-from natosc_ros.node_tools import describe, run_node
+from natosc_ros.node_tools import describe, run_node, warn_unknown_parameters
 import numpy as np
-from rcl_interfaces.msg import SetParametersResult
+from rcl_interfaces.msg import IntegerRange, ParameterDescriptor, SetParametersResult
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
-from std_msgs.msg import Float64MultiArray
+from std_msgs.msg import Float64MultiArray, Header
 from std_srvs.srv import Trigger
 
 from .world import ArmWorld, WorldOptions
 
 STEP_MODES = ('lockstep', 'realtime')
+# Wall-clock period of the /diagnostics report [s].
+DIAGNOSTICS_PERIOD = 1.0
+
+
+class StepTiming:
+    """
+    How well a periodic wall-clock step keeps its period.
+
+    A step is late when it runs more than one period after its due time. The periods it
+    started past are missed steps: rcl's timer skips them (it keeps its phase rather than
+    catch up), so the simulated arm falls behind the wall clock by one time step per missed
+    step.
+    """
+
+    def __init__(self, period: float, start: float):
+        """
+        Start counting.
+
+        :param period: Step period [s].
+        :param start: Wall time the timer started at; the first step is due a period later
+            [s].
+        """
+        self.period = float(period)
+        self.steps = 0
+        self.late = 0
+        self.missed = 0
+        self._due = start + self.period
+        self._last = None
+        self._periods: List[float] = []
+
+    def tick(self, now: float) -> None:
+        """
+        Count one step.
+
+        :param now: Wall time the step ran at (monotonic) [s].
+        """
+        lateness = now - self._due
+        skipped = 0
+        if lateness > self.period:
+            self.late += 1
+            skipped = int(lateness // self.period)
+            self.missed += skipped
+        self._due += (skipped + 1) * self.period
+        if self._last is not None:
+            self._periods.append(now - self._last)
+        self._last = now
+        self.steps += 1
+
+    def report(self) -> Dict[str, float]:
+        """
+        Summarise, and start a new window for the period statistics.
+
+        :return: ``steps``, ``late``, ``missed`` since the start; ``mean_period`` and
+            ``p99_period`` [s] of the steps since the last report (NaN if none).
+        """
+        periods = np.array(self._periods)
+        self._periods = []
+        return {'steps': self.steps, 'late': self.late, 'missed': self.missed,
+                'mean_period': float(periods.mean()) if periods.size else float('nan'),
+                'p99_period': (float(np.percentile(periods, 99.0)) if periods.size
+                               else float('nan'))}
 
 
 class SimulatorNode(Node):
@@ -61,7 +125,13 @@ class SimulatorNode(Node):
             position_noise=get('position_noise').value,
             viscous_friction=self._array('viscous_friction'),
             coulomb_friction=self._array('coulomb_friction'),
-            seed=get('noise_seed').value, gui=get('gui').value)
+            seed=get('noise_seed').value, gui=get('gui').value,
+            physics_substeps=get('physics_substeps').value,
+            velocity_source=get('velocity_source').value,
+            velocity_cutoff=get('velocity_cutoff').value,
+            encoder_resolution=get('encoder_resolution').value,
+            effort_noise=get('effort_noise').value,
+            command_delay=get('command_delay').value)
         self._initial_positions = self._check_initial(self._array('initial_positions'))
         self.world = ArmWorld(self.arm, time_step=time_step, options=options)
         self._state = self.world.reset(self._initial_positions)
@@ -77,6 +147,7 @@ class SimulatorNode(Node):
         self._sent_stamp = None
         self.stale_commands = 0
         self.add_on_set_parameters_callback(self._on_set_parameters)
+        warn_unknown_parameters(self)
 
         self.joint_state_publisher = self.create_publisher(JointState, '/joint_states', 10)
         self.clock_publisher = (self.create_publisher(Clock, '/clock', 10)
@@ -84,8 +155,15 @@ class SimulatorNode(Node):
         self.command_subscription = self.create_subscription(
             Float64MultiArray, '/effort_controller/commands', self._on_effort_command, 10)
         self.reset_service = self.create_service(Trigger, '~/reset', self._on_reset)
+        self.timing = None
+        self._reported_late = 0
         if self.step_mode == 'realtime':
+            self.diagnostics_publisher = self.create_publisher(
+                DiagnosticArray, '/diagnostics', 10)
+            self.timing = StepTiming(self.world.time_step, time.monotonic())
             self.timer = self.create_timer(self.world.time_step, self._on_step_timer)
+            self.diagnostics_timer = self.create_timer(DIAGNOSTICS_PERIOD,
+                                                       self._publish_diagnostics)
         else:
             # The loop runs on commands. This timer re-sends the state when a controller
             # (re)appears, whose first state was lost with the old one or sent before it
@@ -122,6 +200,23 @@ class SimulatorNode(Node):
         self.declare_parameter('publish_clock', False, describe(
             'Publish the simulated time on /clock (for use_sim_time nodes)'))
         self.declare_parameter('gui', False, describe('Open the pybullet GUI (needs a display)'))
+        self.declare_parameter('physics_substeps', 1, _integers(describe(
+            'pybullet steps per time step, the command held over them'), 1, 1000))
+        self.declare_parameter('velocity_source', 'exact', describe(
+            "exact: pybullet's joint velocities; difference: backward difference of the "
+            'measured positions over the time step'))
+        self.declare_parameter('velocity_cutoff', 0.0, describe(
+            'difference: cutoff of a first-order low-pass on the velocities [Hz]; 0: none',
+            low=0.0, high=1e6))
+        self.declare_parameter('encoder_resolution', 0.0, describe(
+            'Quantum of the measured positions [rad], before the noise; 0: none',
+            low=0.0, high=0.1))
+        self.declare_parameter('effort_noise', 0.0, describe(
+            'Standard deviation of the torque ripple on the applied torque [N.m] (not in '
+            'joint_states.effort); 0: none', low=0.0, high=100.0))
+        self.declare_parameter('command_delay', 0, _integers(describe(
+            'Steps a command waits before it acts (lockstep: commands; realtime: timer '
+            'ticks); 0: the next step'), 0, 1000))
 
     def _array(self, name: str) -> List[float]:
         # Arrays are declared typed without a default (an empty list would type as bytes).
@@ -179,8 +274,22 @@ class SimulatorNode(Node):
             self._publish_state()
 
     def _on_step_timer(self) -> None:
+        self.timing.tick(time.monotonic())
         self._state = self.world.step(self._command)
         self._publish_state()
+
+    def _publish_diagnostics(self) -> None:
+        figures = self.timing.report()
+        window_late = figures['late'] - self._reported_late
+        self._reported_late = figures['late']
+        status = DiagnosticStatus(
+            level=DiagnosticStatus.WARN if window_late else DiagnosticStatus.OK,
+            name=f'{self.get_name()}: realtime step timing', hardware_id=self.arm.name,
+            message=(f'{window_late} late steps in the last {DIAGNOSTICS_PERIOD:g} s'
+                     if window_late else f'period {self.world.time_step:g} s kept'),
+            values=[KeyValue(key=key, value=repr(value)) for key, value in figures.items()])
+        self.diagnostics_publisher.publish(DiagnosticArray(
+            header=Header(stamp=self.get_clock().now().to_msg()), status=[status]))
 
     def _on_watchdog_timer(self) -> None:
         peers = (self.joint_state_publisher.get_subscription_count(),
@@ -209,6 +318,12 @@ class SimulatorNode(Node):
         if self.world is not None:
             self.world.close()
         super().destroy_node()
+
+
+def _integers(descriptor: ParameterDescriptor, low: int, high: int) -> ParameterDescriptor:
+    # node_tools.describe gives ranges to doubles only.
+    descriptor.integer_range = [IntegerRange(from_value=low, to_value=high, step=1)]
+    return descriptor
 
 
 def main(args=None) -> int:

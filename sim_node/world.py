@@ -3,10 +3,15 @@ The simulated torque-controlled arm: pybullet, no ROS.
 
 This is the only place that knows the true parameters of the arm. Each :meth:`ArmWorld.step`
 applies the commanded joint torques, clamped to the effort limits, plus the friction a real
-arm has, and advances one fixed time step.
+arm has, and advances one fixed time step. Optionally (:class:`WorldOptions`, all off by
+default) it also behaves as a real arm's driver does: the physics runs finer than the command
+rate, the command acts some steps late and with torque ripple, and the positions are
+quantised by the encoder, noisy, and differentiated into velocities.
 """
 
+from collections import deque
 from dataclasses import dataclass
+import math
 import os
 import tempfile
 from typing import Optional, Sequence
@@ -15,6 +20,8 @@ from natosc_ros.core import ArmDescription, CommandError, default_initial_positi
 import numpy as np
 import pybullet
 
+VELOCITY_SOURCES = ('exact', 'difference')
+
 
 @dataclass(frozen=True)
 class WorldOptions:
@@ -22,10 +29,21 @@ class WorldOptions:
     What a real arm adds to the rigid-body model.
 
     :ivar position_noise: Standard deviation of the measured joint positions [rad].
-    :ivar viscous_friction: Per joint viscous friction [N.m.s/rad] (empty: none).
-    :ivar coulomb_friction: Per joint Coulomb friction [N.m] (empty: none).
-    :ivar seed: Seed of the position noise.
+    :ivar viscous_friction: Per joint viscous friction [N.m.s/rad] (empty: none; one value:
+        the same on every joint).
+    :ivar coulomb_friction: Per joint Coulomb friction [N.m] (empty: none; one value: the
+        same on every joint).
+    :ivar seed: Seed of the position and effort noise.
     :ivar gui: Open pybullet's GUI instead of DIRECT (needs a display).
+    :ivar physics_substeps: pybullet steps per time step, the command held over them.
+    :ivar velocity_source: ``exact`` (pybullet's joint velocities) or ``difference`` (the
+        backward difference of the measured positions over the time step).
+    :ivar velocity_cutoff: Cutoff of the first-order low-pass on the differenced velocities
+        [Hz] (0: none; ``difference`` only).
+    :ivar encoder_resolution: Quantum of the measured positions [rad] (0: none).
+    :ivar effort_noise: Standard deviation of the torque ripple added to the applied torque
+        [N.m] (0: none).
+    :ivar command_delay: Steps between a command and the step it acts in (0: the next step).
     """
 
     position_noise: float = 0.0
@@ -33,6 +51,12 @@ class WorldOptions:
     coulomb_friction: Sequence[float] = ()
     seed: int = 0
     gui: bool = False
+    physics_substeps: int = 1
+    velocity_source: str = 'exact'
+    velocity_cutoff: float = 0.0
+    encoder_resolution: float = 0.0
+    effort_noise: float = 0.0
+    command_delay: int = 0
 
 
 @dataclass(frozen=True)
@@ -41,9 +65,11 @@ class ArmState:
     One read-out of the arm, as a joint-state publisher would report it.
 
     :ivar time: Simulated time since the world was created; resets do not rewind it [s].
-    :ivar position: Measured joint positions (with noise, if any) [rad].
-    :ivar velocity: Joint velocities [rad/s].
-    :ivar effort: Motor torque applied during the last step (the clamped command) [N.m].
+    :ivar position: Measured joint positions (quantised and noisy, if so configured) [rad].
+    :ivar velocity: Joint velocities, exact or differenced from the measured positions
+        [rad/s].
+    :ivar effort: Motor torque applied during the last step (the clamped command, without
+        the ripple) [N.m].
     :ivar steps: Physics steps since the world was created.
     """
 
@@ -64,18 +90,37 @@ class ArmWorld:
 
         :param arm: The arm to simulate (its URDF carries the true parameters).
         :param time_step: Physics time step [s]; default: the arm file's.
-        :param options: Noise and friction.
-        :raises CommandError: If a friction vector has the wrong length or a negative entry.
+        :param options: Substeps, noise, friction, delay and the velocity read-out.
+        :raises CommandError: If an option is out of range or a friction vector has the
+            wrong length or a negative entry.
         """
         self.arm = arm
+        self.options = options
         self.time_step = float(time_step if time_step is not None else arm.time_step)
         n = arm.dof
         self._viscous = _per_joint(options.viscous_friction, n, 'viscous_friction')
         self._coulomb = _per_joint(options.coulomb_friction, n, 'coulomb_friction')
-        if not (np.isfinite(options.position_noise) and options.position_noise >= 0.0):
-            raise CommandError(f'position_noise must be >= 0 rad, got {options.position_noise}')
-        self._noise = float(options.position_noise)
+        self._noise = _non_negative(options.position_noise, 'position_noise', 'rad')
+        self._resolution = _non_negative(options.encoder_resolution, 'encoder_resolution',
+                                         'rad')
+        self._effort_noise = _non_negative(options.effort_noise, 'effort_noise', 'N.m')
+        cutoff = _non_negative(options.velocity_cutoff, 'velocity_cutoff', 'Hz')
+        self._substeps = _count(options.physics_substeps, 'physics_substeps', low=1)
+        self._delay = _count(options.command_delay, 'command_delay', low=0)
+        if options.velocity_source not in VELOCITY_SOURCES:
+            raise CommandError(f'velocity_source must be one of {VELOCITY_SOURCES}, '
+                               f'got {options.velocity_source!r}')
+        self._differenced = options.velocity_source == 'difference'
+        # The matched-pole (impulse invariant) discretisation of 1 / (1 + s / (2 pi fc)):
+        # its pole exp(-2 pi fc dt) is the continuous filter's, at any cutoff and step.
+        self._smoothing = (1.0 - math.exp(-2.0 * math.pi * cutoff * self.time_step)
+                           if cutoff > 0.0 else 1.0)
         self._rng = np.random.default_rng(options.seed)
+        # A stream of its own, so that turning the ripple on leaves the position noise as it
+        # was for the same seed.
+        self._effort_rng = np.random.default_rng([options.seed, 1])
+        # Commands not yet applied, oldest first; no torque until the first one arrives.
+        self._pending = deque(np.zeros(n) for _ in range(self._delay))
         self._limits = np.array(arm.effort_limits, dtype=float)
         self._client = pybullet.connect(pybullet.GUI if options.gui else pybullet.DIRECT)
         try:
@@ -84,6 +129,9 @@ class ArmWorld:
             pybullet.disconnect(self._client)
             raise
         self._effort = np.zeros(n)
+        self._measured = None
+        self._velocity_estimate = np.zeros(n)
+        self._state = None
         self._steps = -1
         self.reset(default_initial_positions(n))
 
@@ -91,8 +139,11 @@ class ArmWorld:
         c = self._client
         pybullet.resetSimulation(physicsClientId=c)
         pybullet.setGravity(0.0, 0.0, -arm.gravity, physicsClientId=c)
-        pybullet.setPhysicsEngineParameter(fixedTimeStep=self.time_step, numSubSteps=0,
-                                           physicsClientId=c)
+        # Substeps are explicit stepSimulation calls, not numSubSteps: pybullet clears a
+        # TORQUE_CONTROL torque after every stepSimulation call (not every internal substep),
+        # so this is what lets the viscous friction be re-evaluated on every substep.
+        pybullet.setPhysicsEngineParameter(fixedTimeStep=self.time_step / self._substeps,
+                                           numSubSteps=0, physicsClientId=c)
         if arm.urdf_path is not None:
             body = pybullet.loadURDF(arm.urdf_path, useFixedBase=True,
                                      flags=pybullet.URDF_USE_INERTIA_FROM_FILE,
@@ -122,7 +173,8 @@ class ArmWorld:
         for j, coulomb in zip(joints, self._coulomb):
             # The default velocity motors hold the joints; a force of 0 disables them.
             # A nonzero force turns the same motor into implicit (chatter-free) Coulomb
-            # friction: it resists motion up to that torque.
+            # friction: it resists motion up to that torque. The motor persists across
+            # stepSimulation calls, so it acts on every substep.
             pybullet.setJointMotorControl2(body, j, pybullet.VELOCITY_CONTROL,
                                            targetVelocity=0.0, force=float(coulomb),
                                            physicsClientId=c)
@@ -151,7 +203,10 @@ class ArmWorld:
         Put the arm at rest at the given joint positions.
 
         The clock goes on: simulated time never runs backwards for ``/clock`` users, and a
-        reset takes one time step, so that no two different states share a stamp.
+        reset takes one time step, so that no two different states share a stamp. The
+        differenced velocity restarts at zero (the arm is at rest; a driver would see the
+        jump, but a reset is the simulator's, not the arm's). Delayed commands stay queued,
+        as they would in a real arm's command path.
 
         :param positions: Joint positions [rad].
         :return: The state after the reset.
@@ -162,7 +217,9 @@ class ArmWorld:
             pybullet.resetJointState(self._body, j, float(qj), 0.0, physicsClientId=self._client)
         self._effort = np.zeros(self.dof)
         self._steps += 1
-        return self.state()
+        self._measured = None
+        self._velocity_estimate = np.zeros(self.dof)
+        return self._sample()
 
     def clamp(self, effort: Sequence[float]) -> np.ndarray:
         """
@@ -179,53 +236,90 @@ class ArmWorld:
         """
         Apply a torque command for one time step.
 
-        The motor torque is the command clamped to the effort limits; viscous friction
-        ``-b dq`` (explicit, from the velocity at the start of the step) and Coulomb friction
-        (implicit, in pybullet's joint motor) act on top of it.
+        The motor torque is the command clamped to the effort limits; with ``command_delay``
+        d it is the command given d calls earlier (zero torque before there was one). The
+        torque ripple (``effort_noise``: Gaussian, drawn once per time step) is added to it,
+        and viscous friction ``-b dq`` (explicit, from the velocity at the start of each
+        substep) and Coulomb friction (implicit, in pybullet's joint motor) act on top. The
+        torque is held over the ``physics_substeps`` pybullet steps of ``time_step /
+        physics_substeps`` each.
 
         :param effort: Commanded joint torques [N.m].
         :return: The state after the step.
         :raises CommandError: If the vector has the wrong length or non-finite entries; the
-            arm does not move then.
+            arm does not move then, and the command is not queued.
         """
         tau = self.clamp(effort)
-        total = tau
-        if self._viscous.any():
-            total = tau - self._viscous * self._velocity()
-        pybullet.setJointMotorControlArray(self._body, self._joints, pybullet.TORQUE_CONTROL,
-                                           forces=total.tolist(),
-                                           physicsClientId=self._client)
-        pybullet.stepSimulation(physicsClientId=self._client)
+        if self._delay:
+            self._pending.append(tau)
+            tau = self._pending.popleft()
+        applied = tau
+        if self._effort_noise > 0.0:
+            applied = tau + self._effort_rng.normal(0.0, self._effort_noise, size=tau.shape)
+        for _ in range(self._substeps):
+            total = applied
+            if self._viscous.any():
+                total = applied - self._viscous * self._velocity()
+            # Set on every substep: pybullet forgets a TORQUE_CONTROL torque after each step.
+            pybullet.setJointMotorControlArray(self._body, self._joints,
+                                               pybullet.TORQUE_CONTROL, forces=total.tolist(),
+                                               physicsClientId=self._client)
+            pybullet.stepSimulation(physicsClientId=self._client)
+        # What the driver knows it applied: the ripple is not measured.
         self._effort = tau
         self._steps += 1
-        return self.state()
+        return self._sample()
 
-    def state(self) -> ArmState:
-        """
-        Read the arm's state.
-
-        :return: Time [s], measured positions [rad], velocities [rad/s], applied effort
-            [N.m] and step count; the arrays are read-only copies.
-        """
+    def _sample(self) -> ArmState:
+        # One read-out per time step, as a driver samples its encoders once per cycle.
         states = pybullet.getJointStates(self._body, self._joints, physicsClientId=self._client)
         q = np.array([s[0] for s in states])
         dq = np.array([s[1] for s in states])
+        # The encoder quantises the true angle; the noise (electrical, estimation) comes after.
+        if self._resolution > 0.0:
+            q = np.round(q / self._resolution) * self._resolution
         if self._noise > 0.0:
             q = q + self._rng.normal(0.0, self._noise, size=q.shape)
+        if self._differenced:
+            if self._measured is not None:
+                raw = (q - self._measured) / self.time_step
+                self._velocity_estimate = (self._velocity_estimate
+                                           + self._smoothing * (raw - self._velocity_estimate))
+            dq = self._velocity_estimate.copy()
+        self._measured = q
         effort = self._effort.copy()
+        q = q.copy()
         for array in (q, dq, effort):
             array.setflags(write=False)
-        return ArmState(time=self._steps * self.time_step, position=q, velocity=dq, effort=effort,
-                        steps=self._steps)
+        self._state = ArmState(time=self._steps * self.time_step, position=q, velocity=dq,
+                               effort=effort, steps=self._steps)
+        return self._state
+
+    def state(self) -> ArmState:
+        """
+        Give the arm's latest read-out, the one the last step or reset returned.
+
+        :return: Time [s], measured positions [rad], velocities [rad/s], applied effort
+            [N.m] and step count; the arrays are read-only.
+        """
+        return self._state
 
     def true_positions(self) -> np.ndarray:
         """
-        Read the joint positions without measurement noise.
+        Read the joint positions without quantisation or noise.
 
         :return: Joint positions [rad].
         """
         states = pybullet.getJointStates(self._body, self._joints, physicsClientId=self._client)
         return np.array([s[0] for s in states])
+
+    def true_velocities(self) -> np.ndarray:
+        """
+        Read the joint velocities of the physics, whatever the velocity source.
+
+        :return: Joint velocities [rad/s].
+        """
+        return self._velocity()
 
     def _velocity(self) -> np.ndarray:
         states = pybullet.getJointStates(self._body, self._joints, physicsClientId=self._client)
@@ -288,7 +382,25 @@ def _check_vector(values: Sequence[float], size: int, what: str) -> np.ndarray:
 def _per_joint(values: Sequence[float], size: int, what: str) -> np.ndarray:
     if len(values) == 0:
         return np.zeros(size)
-    array = _check_vector(values, size, what)
+    # One value for every joint, so that a preset file fits any arm.
+    array = _check_vector(values, 1 if len(values) == 1 else size, what)
     if np.any(array < 0.0):
         raise CommandError(f'{what}: must be >= 0, got {array.tolist()}')
-    return array
+    return np.broadcast_to(array, (size,)).copy()
+
+
+def _non_negative(value: float, what: str, unit: str) -> float:
+    value = float(value)
+    if not (math.isfinite(value) and value >= 0.0):
+        raise CommandError(f'{what} must be >= 0 {unit}, got {value}')
+    return value
+
+
+def _count(value: int, what: str, low: int) -> int:
+    try:
+        whole = not isinstance(value, bool) and int(value) == value
+    except (TypeError, ValueError, OverflowError):
+        whole = False
+    if not whole or value < low:
+        raise CommandError(f'{what} must be an integer >= {low}, got {value!r}')
+    return int(value)

@@ -1,18 +1,22 @@
 """The simulator node over real rclpy topics and services, in-process."""
 
 import math
+from pathlib import Path
 
+from diagnostic_msgs.msg import DiagnosticArray
 from natosc_ros.conversions import effort_command_message, from_time
 import numpy as np
 from physics import bar_inertia_about_joint, planar_holding_torque
 import pytest
 from rclpy.parameter import Parameter
 from sensor_msgs.msg import JointState
-from sim_node.node import SimulatorNode
+from sim_node.node import SimulatorNode, StepTiming
 from std_msgs.msg import Float64MultiArray
 from std_srvs.srv import Trigger
+import yaml
 
 DT = 0.01
+WEIGHTLESS_BAR = 'gravity: 0.0\nlinks:\n  - {length: 0.25, mass: 1.0, effort_limit: 10.0}\n'
 
 
 class ArmClient:
@@ -161,9 +165,10 @@ def test_command_answering_an_older_state_is_dropped(ros):
         from_time(new.header.stamp) + DT)
 
 
-def test_applied_effort_is_the_command_clamped_to_its_limit(ros):
-    """joint_states reports the torque actually applied: the command clamped to the limit."""
-    sim, arm = start_sim(ros, arm='arm_2dof.yaml')
+@pytest.mark.parametrize('effort_noise', [0.0, 0.01])
+def test_applied_effort_is_the_command_clamped_to_its_limit(ros, effort_noise):
+    """joint_states reports the command clamped to the limit, without any torque ripple."""
+    sim, arm = start_sim(ros, arm='arm_2dof.yaml', effort_noise=effort_noise)
     state = arm.step([1e9, -3.0])
     np.testing.assert_array_equal(state.effort, [sim.arm.effort_limits[0], -3.0])
 
@@ -191,3 +196,81 @@ def test_a_bad_arm_file_stops_the_node_with_a_clear_error(ros, tmp_path):
     path.write_text('links:\n  - {length: 0.25, mass: -1.0, effort_limit: 5.0}\n')
     with pytest.raises(ValueError, match=r'bad\.yaml: links\[0\]\.mass: must be > 0'):
         SimulatorNode(context=ros.context, parameter_overrides=[Parameter('arm', value=str(path))])
+
+
+def test_difference_velocities_are_backward_differences_of_published_positions(ros):
+    """velocity_source difference: each velocity is (q_k - q_(k-1)) / dt of the positions sent."""
+    sim, arm = start_sim(ros, arm='arm_2dof.yaml', velocity_source='difference',
+                         encoder_resolution=1e-5, position_noise=1e-4)
+    states = [arm.step([0.0, 0.0]) for _ in range(30)]
+    q = np.array([s.position for s in states])
+    dq = np.array([s.velocity for s in states])
+    np.testing.assert_allclose(dq[1:], np.diff(q, axis=0) / DT, rtol=1e-12, atol=1e-12)
+    assert np.max(np.abs(dq)) > 0.1
+
+
+def test_command_delay_acts_d_steps_after_the_state_it_answers(ros, tmp_path):
+    """With command_delay d a torque answering the state at step k first acts in step k + d."""
+    delay, torque = 3, 1.0
+    path = tmp_path / 'weightless.yaml'
+    path.write_text(WEIGHTLESS_BAR)
+    sim, arm = start_sim(ros, arm=str(path), initial_positions=[0.0], command_delay=delay)
+    arm.reset()
+    for _ in range(2):
+        arm.step([0.0])
+    answered = from_time(arm.states[-1].header.stamp)
+    after = [arm.step([torque])] + [arm.step([0.0]) for _ in range(delay + 2)]
+    # after[i] is the state at step k + 1 + i: the one step k + d produced is after[d].
+    velocities = [s.velocity[0] for s in after]
+    assert velocities[:delay] == [0.0] * delay
+    assert velocities[delay] == pytest.approx(torque * DT / bar_inertia_about_joint(1.0, 0.25),
+                                              rel=1e-9)
+    assert [s.effort[0] for s in after] == [0.0] * delay + [torque] + [0.0] * 2
+    assert from_time(after[delay].header.stamp) == pytest.approx(answered + (delay + 1) * DT)
+
+
+def test_real_arm_preset_loads_and_sets_every_option(ros):
+    """config/real_arm.yaml is a parameter file for sim, and every option in it takes effect."""
+    # This tree's file, not an installed copy that find_config would prefer.
+    path = Path(__file__).resolve().parents[1] / 'config' / 'real_arm.yaml'
+    preset = yaml.safe_load(path.read_text())['sim']['ros__parameters']
+    sim = ros.add(SimulatorNode(
+        context=ros.context, cli_args=['--ros-args', '--params-file', str(path)],
+        parameter_overrides=[Parameter('arm', value='arm_2dof_unequal.yaml'),
+                             Parameter('step_mode', value='lockstep'),
+                             Parameter('time_step', value=0.001)]))
+    assert sim.step_mode == 'lockstep' and sim.world.time_step == 0.001
+    options = {name: value for name, value in preset.items()
+               if name not in ('step_mode', 'time_step')}
+    assert len(options) == 8
+    for name, value in options.items():
+        assert getattr(sim.world.options, name) == value, name
+    assert sim.world.options.physics_substeps == 10
+    np.testing.assert_array_equal(sim.world._viscous, [0.02, 0.02])
+    np.testing.assert_array_equal(sim.world._coulomb, [0.05, 0.05])
+
+
+def test_step_timing_counts_late_and_missed_periods():
+    """A step more than a period late is late, and the periods it started past are missed."""
+    timing = StepTiming(0.001, start=0.0)
+    for now in (0.0010, 0.0022, 0.0030, 0.0065, 0.0071):
+        timing.tick(now)
+    report = timing.report()
+    # 0.0065 s was due at 0.004 s: 2.5 periods late, past the ticks due at 0.005 and 0.006 s.
+    assert (report['steps'], report['late'], report['missed']) == (5, 1, 2)
+    assert report['mean_period'] == pytest.approx((0.0071 - 0.0010) / 4)
+    assert 0.0034 < report['p99_period'] <= 0.0035
+
+
+def test_realtime_mode_reports_step_timing_on_diagnostics(ros):
+    """In realtime the timer's steps, late and missed steps and periods reach /diagnostics."""
+    sim, arm = start_sim(ros, step_mode='realtime')
+    reports = []
+    arm.node.create_subscription(DiagnosticArray, '/diagnostics', reports.append, 10)
+    assert ros.spin_until(lambda: reports, timeout=5.0), 'no diagnostics'
+    status = reports[0].status[0]
+    values = {kv.key: float(kv.value) for kv in status.values}
+    assert set(values) == {'steps', 'late', 'missed', 'mean_period', 'p99_period'}
+    assert values['steps'] >= 10 and values['missed'] >= 0
+    assert values['mean_period'] == pytest.approx(DT, rel=0.5)
+    assert values['p99_period'] >= values['mean_period']

@@ -2,7 +2,7 @@
 
 import math
 
-from natosc_ros.core import arm_from_dict, find_config, load_arm
+from natosc_ros.core import arm_from_dict, CommandError, find_config, load_arm
 import numpy as np
 from physics import (bar_inertia_about_joint, crossing_times, measured_period,
                      planar_holding_torque)
@@ -16,6 +16,12 @@ ARMS = ['arm_1dof', 'arm_2dof', 'arm_3dof']
 
 def paper_arm(name):
     return load_arm(find_config(name))
+
+
+def weightless_bar():
+    """Give the 1-DOF bar without gravity: the command and friction are its only torques."""
+    return arm_from_dict({'gravity': 0.0, 'links': [
+        {'length': 0.25, 'mass': 1.0, 'effort_limit': 10.0}]})
 
 
 def bar_truth(arm):
@@ -104,11 +110,13 @@ def test_applied_effort_is_clamped_to_the_limit():
     np.testing.assert_array_equal(state.effort, [arm.effort_limits[0], -arm.effort_limits[1]])
 
 
-def test_viscous_friction_damps_at_b_over_2i():
-    """Viscous friction b makes a small swing decay as exp(-b t / (2 I))."""
+@pytest.mark.parametrize('substeps', [1, 10])
+def test_viscous_friction_damps_at_b_over_2i(substeps):
+    """Viscous friction b makes a small swing decay as exp(-b t / (2 I)), substepped or not."""
     b = 0.002
     inertia = bar_inertia_about_joint(1.0, 0.25)
-    with ArmWorld(paper_arm('arm_1dof'), options=WorldOptions(viscous_friction=[b])) as world:
+    options = WorldOptions(viscous_friction=[b], physics_substeps=substeps)
+    with ArmWorld(paper_arm('arm_1dof'), options=options) as world:
         world.reset([math.pi + 0.01])
         t, q = run(world, 4000, lambda s: [0.0])
     x = q[:, 0] - math.pi
@@ -120,10 +128,7 @@ def test_viscous_friction_damps_at_b_over_2i():
 def test_coulomb_friction_holds_below_and_slips_above():
     """Coulomb friction f holds a torque below f; above it the bar accelerates at (tau-f)/I."""
     f = 0.05
-    # Without gravity, so that the friction is the only torque besides the command.
-    arm = arm_from_dict({'gravity': 0.0, 'links': [
-        {'length': 0.25, 'mass': 1.0, 'effort_limit': 10.0}]})
-    with ArmWorld(arm, options=WorldOptions(coulomb_friction=[f])) as world:
+    with ArmWorld(weightless_bar(), options=WorldOptions(coulomb_friction=[f])) as world:
         world.reset([0.0])
         held = [world.step([0.8 * f]).position[0] for _ in range(50)]
         assert max(abs(p) for p in held) < 1e-9
@@ -134,13 +139,125 @@ def test_coulomb_friction_holds_below_and_slips_above():
     assert q[-1, 0] == pytest.approx(expected, rel=1e-3)
 
 
+def test_coulomb_friction_holds_and_slips_with_substeps():
+    """With 10 substeps Coulomb friction still holds below f and lets (tau - f) / I act above."""
+    f = 0.05
+    with ArmWorld(weightless_bar(),
+                  options=WorldOptions(coulomb_friction=[f], physics_substeps=10)) as world:
+        world.reset([0.0])
+        held = [world.step([0.8 * f]).position[0] for _ in range(50)]
+        assert max(abs(p) for p in held) < 1e-9
+        t, q = run(world, 20, lambda s: [1.5 * f])
+    acceleration = 0.5 * f / bar_inertia_about_joint(1.0, 0.25)
+    h, substeps = 0.001, 200  # semi-implicit Euler from rest at the substep
+    assert q[-1, 0] == pytest.approx(acceleration * h * h * substeps * (substeps + 1) / 2.0,
+                                     rel=1e-3)
+
+
+def test_substeps_shrink_the_period_error_as_n_squared():
+    """10 substeps bring a hanging bar's period 100 times closer to the exact pendulum period."""
+    amplitude = 0.01
+    scale = math.sqrt(bar_inertia_about_joint(1.0, 0.25) / (G * 0.125))
+    exact = 4.0 * scale * ellipk(math.sin(amplitude / 2.0) ** 2)
+    errors = []
+    for substeps in (1, 10):
+        with ArmWorld(paper_arm('arm_1dof'),
+                      options=WorldOptions(physics_substeps=substeps)) as world:
+            world.reset([math.pi + amplitude])
+            t, q = run(world, 2000, lambda s: [0.0])
+        errors.append(measured_period(t, q[:, 0] - math.pi) / exact - 1.0)
+    # Semi-implicit Euler's error, (omega h)^2 / 24 = 2.5e-4 at h = 10 ms, scales as h^2.
+    assert errors[0] == pytest.approx(discrete_period(exact) / exact - 1.0, rel=0.01)
+    assert errors[1] == pytest.approx(errors[0] / 100.0, rel=0.05)
+
+
+def test_single_friction_value_applies_to_every_joint():
+    """A one-value viscous or Coulomb friction moves a 2-DOF arm as the same value per joint."""
+    arm = paper_arm('arm_2dof')
+    paths = []
+    for viscous, coulomb in (([0.02], [0.05]), ([0.02, 0.02], [0.05, 0.05])):
+        with ArmWorld(arm, options=WorldOptions(viscous_friction=viscous,
+                                                coulomb_friction=coulomb)) as world:
+            paths.append(run(world, 300, lambda s: [0.0, 0.0])[1])
+    assert np.max(np.abs(paths[0][-1] - paths[0][0])) > 0.1
+    np.testing.assert_array_equal(paths[0], paths[1])
+
+
+def test_encoder_positions_are_multiples_of_the_resolution():
+    """With encoder_resolution r every measured position is k r, within r / 2 of the truth."""
+    r = 1e-3
+    with ArmWorld(paper_arm('arm_2dof'), options=WorldOptions(encoder_resolution=r)) as world:
+        for _ in range(300):
+            q = world.step([0.0, 0.0]).position
+            np.testing.assert_allclose(q / r, np.round(q / r), rtol=0.0, atol=1e-9)
+            assert np.all(np.abs(q - world.true_positions()) <= r / 2.0 + 1e-12)
+
+
+def test_velocity_cutoff_lags_a_velocity_ramp_by_the_filter_time_constant():
+    """A first-order low-pass at fc lags a ramp by dt / (exp(2 pi fc dt) - 1) ~ 1 / (2 pi fc)."""
+    fc, dt, torque = 5.0, 0.01, 0.01
+    options = WorldOptions(velocity_source='difference', velocity_cutoff=fc)
+    with ArmWorld(weightless_bar(), options=options) as world:
+        world.reset([0.0])
+        run(world, 300, lambda s: [torque])
+        # Semi-implicit Euler: the backward difference of the positions is the exact velocity.
+        error = world.true_velocities()[0] - world.state().velocity[0]
+    lag = error / (torque / bar_inertia_about_joint(1.0, 0.25))
+    assert lag == pytest.approx(dt / math.expm1(2.0 * math.pi * fc * dt), rel=1e-6)
+    assert lag == pytest.approx(1.0 / (2.0 * math.pi * fc), abs=dt)
+
+
+def test_effort_noise_changes_the_motion_but_not_the_reported_effort():
+    """Torque ripple moves the arm differently; the state still reports the clamped command."""
+    arm = paper_arm('arm_2dof')
+    command = lambda s: [20.0, -0.5]  # noqa: E731 (the first beyond its limit)
+    records = []
+    for sigma in (0.0, 0.01):
+        with ArmWorld(arm, options=WorldOptions(effort_noise=sigma, seed=2)) as world:
+            efforts = [world.step(command(None)).effort for _ in range(100)]
+            records.append((world.true_positions(), np.array(efforts)))
+    assert np.max(np.abs(records[0][0] - records[1][0])) > 1e-4
+    np.testing.assert_array_equal(records[1][1], records[0][1])
+    np.testing.assert_array_equal(records[1][1][-1], [arm.effort_limits[0], -0.5])
+
+
+def test_effort_noise_has_the_configured_deviation():
+    """The ripple on the applied torque, read back as I dv / dt from rest, has deviation sigma."""
+    sigma, dt = 0.01, 0.01
+    inertia = bar_inertia_about_joint(1.0, 0.25)
+    with ArmWorld(weightless_bar(), options=WorldOptions(effort_noise=sigma, seed=5)) as world:
+        ripple = []
+        for _ in range(4000):
+            world.reset([0.0])
+            ripple.append(inertia * world.step([0.0]).velocity[0] / dt)
+    assert np.std(ripple) == pytest.approx(sigma, rel=0.05)
+    assert abs(np.mean(ripple)) < 5 * sigma / math.sqrt(4000)
+
+
+@pytest.mark.parametrize('options, name', [
+    ({'physics_substeps': 0}, 'physics_substeps'),
+    ({'command_delay': -1}, 'command_delay'),
+    ({'velocity_source': 'estimated'}, 'velocity_source'),
+    ({'velocity_cutoff': -1.0}, 'velocity_cutoff'),
+    ({'encoder_resolution': math.nan}, 'encoder_resolution'),
+    ({'effort_noise': -0.1}, 'effort_noise'),
+    ({'viscous_friction': [0.1, 0.1, 0.1]}, 'viscous_friction'),
+])
+def test_bad_option_is_refused_by_name(options, name):
+    """An option out of range, unknown or of the wrong length is refused, naming it."""
+    with pytest.raises(CommandError, match=name):
+        ArmWorld(paper_arm('arm_2dof'), options=WorldOptions(**options))
+
+
 def test_position_noise_has_the_configured_deviation():
     """Measured positions scatter about the true ones with the configured deviation."""
     sigma = 1e-4
     with ArmWorld(paper_arm('arm_1dof'),
                   options=WorldOptions(position_noise=sigma, seed=3)) as world:
         world.reset([math.pi])
-        errors = [world.state().position[0] - world.true_positions()[0] for _ in range(4000)]
+        # The hanging bar stays at rest; each step is one read-out, with a fresh draw.
+        errors = [world.step([0.0]).position[0] - world.true_positions()[0]
+                  for _ in range(4000)]
     assert np.std(errors) == pytest.approx(sigma, rel=0.05)
     assert abs(np.mean(errors)) < 5 * sigma / math.sqrt(4000)
 

@@ -15,6 +15,7 @@ dg~/dq)`` (the mass matrix against the model's); the record carries both.
 """
 
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -93,14 +94,14 @@ class Record:
     """
     What one experiment recorded.
 
-    :ivar experiment: The experiment.
+    :ivar experiment: The experiment (a :class:`PoseExperiment`, or another strategy's).
     :ivar t: Sample times [s].
     :ivar q: Measured joint positions, one row per sample [rad].
     :ivar dq: Measured joint velocities, one row per sample [rad/s].
     :ivar fell: The fall guard ended it.
     """
 
-    experiment: PoseExperiment
+    experiment: Any
     t: np.ndarray
     q: np.ndarray
     dq: np.ndarray
@@ -111,15 +112,16 @@ class Record:
         t = np.array(self.t, dtype=float)
         q = np.atleast_2d(np.array(self.q, dtype=float))
         dq = np.atleast_2d(np.array(self.dq, dtype=float))
-        n = len(self.experiment.q0)
+        label = getattr(self.experiment, 'label', 'record')
+        q0 = getattr(self.experiment, 'q0', None)
+        n = len(q0) if q0 is not None else q.shape[1]
         if t.ndim != 1 or q.shape != (len(t), n) or dq.shape != (len(t), n):
-            raise NatoscError(f'{self.experiment.label}: a record needs t (k,), q and dq '
-                              f'(k, {n}); got {t.shape}, {q.shape}, {dq.shape}')
+            raise NatoscError(f'{label}: a record needs t (k,), q and dq (k, {n}); got '
+                              f'{t.shape}, {q.shape}, {dq.shape}')
         if len(t) < 3 or np.any(np.diff(t) <= 0.0):
-            raise NatoscError(f'{self.experiment.label}: a record needs 3 or more samples in '
-                              'increasing time')
+            raise NatoscError(f'{label}: a record needs 3 or more samples in increasing time')
         if not (np.all(np.isfinite(q)) and np.all(np.isfinite(dq))):
-            raise NatoscError(f'{self.experiment.label}: the record has non-finite states')
+            raise NatoscError(f'{label}: the record has non-finite states')
         for name, array in (('t', t), ('q', q), ('dq', dq)):
             array.setflags(write=False)
             object.__setattr__(self, name, array)

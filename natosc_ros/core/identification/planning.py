@@ -108,7 +108,8 @@ class Plan:
     :ivar condition: Condition number of the plan's information, prior-scaled [-].
     :ivar predicted_std: Predicted standard deviation of each unknown at
         ``expected_noise``.
-    :ivar rejected: Why candidates were not admissible (reason, count).
+    :ivar rejected: Why candidates were not admissible: (the first reason of a kind, how
+        many candidates had one of that kind).
     """
 
     experiments: Tuple[PoseExperiment, ...]
@@ -350,16 +351,20 @@ def plan_experiments(loop: ClosedLoop, x_prior: np.ndarray, prior_std: np.ndarra
             if reason is None or 'falls' not in reason:
                 break
         if reason is not None:
-            # Reasons differ in their numbers only: count them by their words.
+            # Reasons differ in their numbers only: count them by their words, and keep the
+            # first one whole.
             key = ' '.join(w for w in reason.split() if not any(c.isdigit() for c in w))
-            rejected[key] = rejected.get(key, 0) + 1
+            count, first = rejected.get(key, (0, reason))
+            rejected[key] = (count + 1, first)
             continue
         hessian = information(loop, [predicted], x_prior, settings.segment, dt)[0]
         # information() set the candidate to x_prior again: the next checks see the prior.
         pool.append((experiment, hessian / sigma2))
-    reasons = tuple(sorted(rejected.items(), key=lambda item: -item[1]))
+    reasons = tuple(sorted(((first, count) for count, first in rejected.values()),
+                           key=lambda item: -item[1]))
     if len(pool) < settings.experiments:
-        detail = '; '.join(f'{count} x {reason}' for reason, count in reasons)
+        detail = '; '.join(f'{count} x {reason}' + (' (the first of them)' if count > 1 else '')
+                           for reason, count in reasons)
         raise PlanningError(f'only {len(pool)} of {settings.candidates} candidate poses are '
                             f'admissible, {settings.experiments} needed: {detail}')
     chosen: List[int] = []

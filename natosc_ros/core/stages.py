@@ -1,0 +1,512 @@
+"""
+One protocol for every strategy's stage, and the loop that drives it.
+
+A stage proposes :class:`Run` s (what the arm must do: placed at rest at ``start`` under the
+controller's ``hold``, released into a mode about ``q0``, recorded for ``seconds``), is told
+each run's :class:`~natosc_ros.core.identification.experiments.Record`, and gives its result::
+
+    job = stage.prepare_job()                   # heavy set-up (pose planning), or None
+    while (run := stage.propose()) is not None:
+        entry, line = stage.tell(run, execute(run))
+    summary = stage.result()                    # or finished(result_job()) where heavy
+
+The identifier node drives it over ROS (each wait an ``await``, the heavy jobs in a worker
+process), the benchmark in-process (:func:`drive`); the strategies themselves are the paper's
+searches (:class:`PaperStage`), the model strategy (:class:`ModelStage`) and the pose strategy
+(:class:`PoseStage`).
+"""
+
+from dataclasses import dataclass, field
+import math
+from typing import Any, Callable, Optional, Tuple
+
+import numpy as np
+
+from .arm import ArmDescription
+from .exceptions import NatoscError
+from .identification.experiments import PoseExperiment, Record
+from .identification.report import summary_table
+from .identification.strategy import (Identification, identify_records, Plan, plan_for,
+                                      PoseSettings, PoseStrategy)
+from .model_strategy import Experiment, ModelIdentification, StrategyError
+from .oscillation import analyse
+from .strategy import PaperGravitySearch, PaperInertiaSearch, Trial
+
+#: A job for a worker process: a module-level function and its arguments.
+Job = Tuple[Callable, tuple]
+
+
+class StageFailed(NatoscError):
+    """A stage ended without an answer (every trial fell, no bracket, a failed fit)."""
+
+
+@dataclass(frozen=True, eq=False)
+class Run:
+    """
+    One experiment as the arm runs it.
+
+    :ivar label: For the log.
+    :ivar stage: The stage it belongs to.
+    :ivar mode: The controller's mode at the release.
+    :ivar q0: The law's centre or pose [rad].
+    :ivar start: Where the arm is placed at rest and released [rad].
+    :ivar seconds: Length of the record, in the arm's time [s].
+    :ivar kp: The law's gain [1/s^2].
+    :ivar gravity_factors: The controller's gravity factors [-].
+    :ivar inertia_factors: The controller's inertia factors [-].
+    :ivar free: The free joints (a mask); the others are held at ``q0``.
+    :ivar fall_center: The pose a fall is measured from [rad].
+    :ivar fall_limit: Excursion of a free joint from ``fall_center`` that is a fall [rad].
+    :ivar hold_gains: ``(hold_kp [1/s^2], hold_kv [1/s])`` of the held joints, or None.
+    :ivar hold_after_fall: Where the arm is held after a fall; None: where the controller's
+        fall guard caught it.
+    :ivar experiment: The strategy's own experiment object.
+    """
+
+    label: str
+    stage: str
+    mode: str
+    q0: np.ndarray
+    start: np.ndarray
+    seconds: float
+    kp: float
+    gravity_factors: np.ndarray
+    inertia_factors: np.ndarray
+    free: np.ndarray
+    fall_center: np.ndarray
+    fall_limit: float = 1.0
+    hold_gains: Optional[Tuple[float, float]] = None
+    hold_after_fall: Optional[np.ndarray] = None
+    experiment: Any = field(default=None)
+
+
+class Stage:
+    """The protocol; a stage needs no heavy job unless it says so."""
+
+    #: The stage's name, for the log and the plots.
+    name = 'stage'
+    #: Whether the node plots the stage's periods and last trace.
+    plots = False
+
+    def prepare_job(self) -> Optional[Job]:
+        """
+        Give the heavy set-up to run before the first proposal, if any.
+
+        :return: (function, args) for a worker process, or None.
+        """
+        return None
+
+    def prepared(self, value: Any) -> None:
+        """
+        Take the result of :meth:`prepare_job`.
+
+        :param value: What the job returned.
+        """
+
+    def propose(self) -> Optional[Run]:
+        """
+        Give the next run.
+
+        :return: The run, or None when the stage is done.
+        """
+        raise NotImplementedError
+
+    def tell(self, run: Run, record: Record) -> Tuple[dict, str]:
+        """
+        Hand back what a run recorded.
+
+        :param run: The run.
+        :param record: What it recorded.
+        :return: (the strategy's fields of the log entry, one line for the log).
+        """
+        raise NotImplementedError
+
+    def result_job(self) -> Optional[Job]:
+        """
+        Give the heavy final computation, if any.
+
+        :return: (function, args) for a worker process, or None (then :meth:`result`).
+        """
+        return None
+
+    def finished(self, value: Any) -> str:
+        """
+        Take the result of :meth:`result_job`.
+
+        :param value: What the job returned.
+        :return: The stage's summary line.
+        """
+        raise NotImplementedError
+
+    def result(self) -> str:
+        """
+        Finish the stage (when it has no result job).
+
+        :return: The stage's summary line.
+        :raises StageFailed: If the stage found no answer.
+        """
+        raise NotImplementedError
+
+
+def drive(stage: Stage, execute: Callable[[Run], Record]) -> str:
+    """
+    Run a stage in-process: the benchmark's loop, the node's without the awaits.
+
+    :param stage: The stage.
+    :param execute: Runs one run on an arm and gives its record.
+    :return: The stage's summary line.
+    """
+    job = stage.prepare_job()
+    if job is not None:
+        stage.prepared(job[0](*job[1]))
+    while (run := stage.propose()) is not None:
+        stage.tell(run, execute(run))
+    job = stage.result_job()
+    return stage.finished(job[0](*job[1])) if job is not None else stage.result()
+
+
+def analysis(record: Record, center: np.ndarray, fall_limit: float, tolerance: float) -> list:
+    """
+    Measure every joint's oscillation in a record.
+
+    :param record: The record.
+    :param center: The oscillation centre [rad].
+    :param fall_limit: Excursion that is a fall [rad].
+    :param tolerance: Motion below this is standing still [rad].
+    :return: One :class:`~natosc_ros.core.oscillation.Oscillation` per joint.
+    """
+    return [analyse(record.t, record.q[:, j], center[j], fall_limit, tolerance,
+                    fell=record.fell) for j in range(record.q.shape[1])]
+
+
+class PaperStage(Stage):
+    """The paper's search (section III-C): one common factor, every joint free."""
+
+    plots = True
+
+    def __init__(self, arm: ArmDescription, stage: str, search, seconds: float, kp: float,
+                 gravity_factors: np.ndarray, inertia_factors: np.ndarray,
+                 displacement: np.ndarray, center: np.ndarray, fall_limit: float,
+                 tolerance: float, name: Optional[str] = None):
+        """
+        Set the stage up.
+
+        :param arm: The arm.
+        :param stage: ``gravity`` or ``inertia``.
+        :param search: A :class:`PaperGravitySearch`, :class:`PaperInertiaSearch`, or a list
+            of factors (a sweep).
+        :param seconds: Record length of each experiment [s].
+        :param kp: Gain of the inertia stage [1/s^2].
+        :param gravity_factors: Gravity factors the inertia stage uses [-].
+        :param inertia_factors: Inertia factors the gravity stage uses [-].
+        :param displacement: Release position [rad].
+        :param center: Oscillation centre [rad].
+        :param fall_limit: Excursion that is a fall [rad].
+        :param tolerance: Motion below this is standing still [rad].
+        :param name: The stage's name (default: ``stage``).
+        """
+        self.arm, self.stage, self.search = arm, stage, search
+        self.name = name or stage
+        self.seconds, self.kp = seconds, kp
+        self.gravity_factors = np.asarray(gravity_factors, dtype=float)
+        self.inertia_factors = np.asarray(inertia_factors, dtype=float)
+        self.displacement, self.center = displacement, center
+        self.fall_limit, self.tolerance = fall_limit, tolerance
+        self.count = 0
+        self._sweep = list(search) if isinstance(search, (list, tuple)) else None
+
+    def propose(self) -> Optional[Run]:
+        """
+        Give the next factor's run.
+
+        :return: The run, or None when the search (or the sweep) is done.
+        """
+        if self._sweep is not None:
+            if self.count >= len(self._sweep):
+                return None
+            factor = float(self._sweep[self.count])
+            label = f'sweep {self.count + 1} of {len(self._sweep)}'
+        else:
+            factor = self.search.propose()
+            if factor is None:
+                return None
+            label = f'{self.stage} {self.count + 1}'
+        n = self.arm.dof
+        gravity, inertia, mode = ((np.full(n, factor), self.inertia_factors, 'gravity')
+                                  if self.stage == 'gravity' else
+                                  (self.gravity_factors, np.full(n, factor), 'proportional'))
+        return Run(label=label, stage=self.stage, mode=mode, q0=self.center,
+                   start=self.displacement, seconds=self.seconds, kp=self.kp,
+                   gravity_factors=gravity, inertia_factors=inertia,
+                   free=np.ones(n, dtype=bool), fall_center=self.center,
+                   fall_limit=self.fall_limit, experiment=factor)
+
+    def tell(self, run: Run, record: Record) -> Tuple[dict, str]:
+        """
+        Measure joint 1's oscillation (and every joint's, for the log); tell the search.
+
+        :param run: The run.
+        :param record: What it recorded.
+        :return: (log fields, log line).
+        """
+        self.count += 1
+        joints = analysis(record, self.center, self.fall_limit, self.tolerance)
+        first = joints[0]
+        factor = run.experiment
+        if self._sweep is None:
+            self.search.tell(Trial(factor, record.fell,
+                                   math.nan if first.omega is None else float(first.omega)))
+        entry = {
+            'mode': run.mode, 'factor': factor, 'gravity_factors': run.gravity_factors,
+            'inertia_factors': run.inertia_factors,
+            'kp': run.kp if run.mode == 'proportional' else None,
+            'updates_asked': int(round(run.seconds / self.arm.time_step)),
+            'omega': first.omega, 'omega_std': first.omega_std, 'damping': first.damping,
+            'period': first.period, 'periods': first.periods,
+            'periods_crude': first.periods_crude, 'still': first.still,
+            'reason': first.reason,
+            'joints': {name: o.to_dict() for name, o in zip(self.arm.joint_names, joints)}}
+        omega = 'fell' if record.fell else (
+            'still' if first.still else f'omega {first.omega:.4f} rad/s, '
+            f'{first.periods:.2f} periods ({first.periods_crude:.1f} counted)'
+            if first.enough else first.reason)
+        return entry, f'factor {factor:.4f}: {omega}'
+
+    def result(self) -> str:
+        """
+        Give the factor found.
+
+        :return: The summary line; :attr:`gravity_factors` or :attr:`inertia_factors` hold
+            the factor found.
+        :raises StageFailed: If the search found none.
+        """
+        n = self.arm.dof
+        if self._sweep is not None:
+            return f'sweep of {self.count} {self.stage} factors'
+        if self.stage == 'gravity':
+            best, fell_at = self.search.result()
+            if best is None:
+                raise StageFailed(f'the arm fell at every factor down from {self.search.start}')
+            self.gravity_factors = np.full(n, best)
+            bracket = f'fell at {fell_at:.4f}' if fell_at is not None else 'no fall seen'
+            return f'gravity factor {best:.4f} ({bracket}; {self.count} experiments)'
+        best = self.search.result()
+        if best is None:
+            raise StageFailed(self.search.reason or 'omega^2 = kp was not bracketed '
+                              '(see experiments.jsonl)')
+        self.inertia_factors = np.full(n, best)
+        return f'inertia factor {best:.4f} ({self.count} experiments)'
+
+
+def paper_search(stage: str, kp: float, start: float, coarse: float, fine: float,
+                 inertia_start: float, inertia_step: float):
+    """
+    Build the paper's search of a stage.
+
+    :param stage: ``gravity`` or ``inertia``.
+    :param kp: Gain of the inertia stage [1/s^2].
+    :param start: First gravity factor [-].
+    :param coarse: Coarse gravity step [-].
+    :param fine: Fine gravity step [-].
+    :param inertia_start: First inertia factor [-].
+    :param inertia_step: Inertia step [-].
+    :return: The search.
+    """
+    if stage == 'gravity':
+        return PaperGravitySearch(start=start, coarse=coarse, fine=fine)
+    return PaperInertiaSearch(kp=kp, start=inertia_start, step=inertia_step)
+
+
+class ModelStage(Stage):
+    """One stage of the model strategy (planar arms, per-link base parameters)."""
+
+    plots = True
+
+    def __init__(self, strategy: ModelIdentification, stage: str, center: np.ndarray,
+                 fall_limit: float = 1.0):
+        """
+        Set the stage up.
+
+        :param strategy: The model strategy (it may carry an earlier stage's estimate).
+        :param stage: ``gravity`` or ``inertia``.
+        :param center: The oscillation centre, where a fallen arm is held [rad].
+        :param fall_limit: Excursion of a free joint that is a fall [rad].
+        """
+        self.strategy, self.stage, self.name = strategy, stage, stage
+        self.center, self.fall_limit = center, fall_limit
+
+    def propose(self) -> Optional[Run]:
+        """
+        Give the strategy's next experiment.
+
+        :return: The run, or None when the stage has its experiments.
+        :raises StageFailed: If the strategy cannot plan one.
+        """
+        try:
+            experiment: Optional[Experiment] = self.strategy.propose(self.stage)
+        except StrategyError as err:
+            raise StageFailed(str(err)) from None
+        if experiment is None:
+            return None
+        hold = (experiment.hold_kp, experiment.hold_kv)
+        return Run(label=experiment.label, stage=self.stage, mode=experiment.mode,
+                   q0=experiment.center, start=experiment.start,
+                   seconds=experiment.updates * self.strategy.arm.time_step,
+                   kp=experiment.kp, gravity_factors=experiment.gravity_factors,
+                   inertia_factors=experiment.inertia_factors, free=experiment.free_mask(),
+                   fall_center=self.center, fall_limit=self.fall_limit, hold_gains=hold,
+                   hold_after_fall=self.center, experiment=experiment)
+
+    def tell(self, run: Run, record: Record) -> Tuple[dict, str]:
+        """
+        Hand the record to the strategy (it solves a joint when its pair is complete).
+
+        :param run: The run.
+        :param record: What it recorded.
+        :return: (log fields, log line).
+        :raises StageFailed: If the strategy cannot use it.
+        """
+        experiment = run.experiment
+        try:
+            observation = self.strategy.tell(experiment, record.t, record.q, record.dq,
+                                             record.fell)
+        except StrategyError as err:
+            raise StageFailed(str(err)) from None
+        o = observation.oscillation
+        names = [n for n, on in zip(self.strategy.arm.joint_names, run.free) if on]
+        entry = {
+            'strategy': 'model', 'mode': experiment.mode, 'free_joints': names,
+            'factor': (float(experiment.gravity_factors[experiment.joint])
+                       if self.stage == 'gravity' else None),
+            'gravity_factors': experiment.gravity_factors,
+            'inertia_factors': experiment.inertia_factors,
+            'kp': experiment.kp if experiment.mode == 'proportional' else None,
+            'hold_kp': experiment.hold_kp, 'hold_kv': experiment.hold_kv,
+            'start': experiment.start, 'updates_asked': experiment.updates,
+            'omega': o.omega, 'omega_std': o.omega_std, 'damping': o.damping,
+            'period': o.period, 'periods': o.periods, 'periods_crude': o.periods_crude,
+            'still': o.still, 'reason': o.reason, 'estimate': self.strategy.base_values()}
+        line = 'fell' if record.fell else f'omega {o.omega:.5f} rad/s, {o.periods:.2f} periods'
+        return entry, line
+
+    def result(self) -> str:
+        """
+        Fit the stage's unknowns to every experiment so far.
+
+        :return: The summary line (the stage's base parameters).
+        :raises StageFailed: If the fit fails.
+        """
+        try:
+            return self.strategy.finish(self.stage)
+        except StrategyError as err:
+            raise StageFailed(str(err)) from None
+
+
+class PoseStage(Stage):
+    """The pose strategy: every base parameter of any arm, in one stage."""
+
+    name = 'poses'
+
+    def __init__(self, arm: ArmDescription, settings: PoseSettings):
+        """
+        Set the stage up (the plan is the prepare job).
+
+        :param arm: The arm (the prior).
+        :param settings: The pose strategy's settings.
+        """
+        self.arm, self.settings = arm, settings
+        self.strategy = PoseStrategy(arm, settings)
+        self.identification: Optional[Identification] = None
+
+    def prepare_job(self) -> Job:
+        """
+        Plan in a worker: replaying every candidate on the prior takes seconds on 7 joints.
+
+        :return: (:func:`plan_for`, its arguments).
+        """
+        return plan_for, (self.arm, self.settings)
+
+    def prepared(self, value: Plan) -> None:
+        """
+        Take the plan.
+
+        :param value: The plan.
+        """
+        self.strategy.adopt(value)
+
+    @property
+    def plan(self) -> Optional[Plan]:
+        """
+        Give the plan, once prepared.
+
+        :return: The plan or None.
+        """
+        return self.strategy.plan
+
+    def propose(self) -> Optional[Run]:
+        """
+        Give the next pose experiment.
+
+        :return: The run, or None when every planned pose has a record.
+        """
+        experiment: Optional[PoseExperiment] = self.strategy.propose()
+        if experiment is None:
+            return None
+        n = self.arm.dof
+        return Run(label=experiment.label, stage='poses', mode=experiment.mode,
+                   q0=experiment.q0, start=experiment.start, seconds=experiment.duration,
+                   kp=experiment.kp, gravity_factors=np.ones(n), inertia_factors=np.ones(n),
+                   free=np.ones(n, dtype=bool), fall_center=experiment.q0,
+                   fall_limit=experiment.fall_limit, experiment=experiment)
+
+    def tell(self, run: Run, record: Record) -> Tuple[dict, str]:
+        """
+        Hand the record to the strategy (a fall is replaced by the next candidate).
+
+        :param run: The run.
+        :param record: What it recorded.
+        :return: (log fields, log line).
+        :raises StageFailed: If the arm fell too often.
+        """
+        experiment = run.experiment
+        try:
+            self.strategy.tell(Record(experiment, record.t, record.q, record.dq,
+                                      fell=record.fell))
+        except NatoscError as err:
+            raise StageFailed(str(err)) from None
+        entry = {'strategy': 'poses', **experiment.to_dict(),
+                 'mean_offset': (np.mean(record.q, axis=0) - experiment.q0).tolist()}
+        line = (f'kp {experiment.kp:.3g} 1/s^2: '
+                + ('fell' if record.fell else f'{record.t[-1] - record.t[0]:.2f} s recorded'))
+        return entry, line
+
+    def result_job(self) -> Job:
+        """
+        Fit in a worker: every base parameter from every record.
+
+        :return: (:func:`identify_records`, its arguments).
+        """
+        return identify_records, (self.arm, self.settings, self.strategy.plan,
+                                  tuple(self.strategy.records))
+
+    def finished(self, value: Identification) -> str:
+        """
+        Take the identification.
+
+        :param value: The fit's result.
+        :return: The summary line: how many base parameters the records determined.
+        """
+        self.identification = value
+        fit = value.fit
+        nb = len(value.base.names)
+        return (f'poses: {int(fit.determined[:nb].sum())} of {nb} base parameters determined,'
+                f' fit {fit.rms:.2g} rad rms ({len(value.records)} experiments, '
+                f'{value.simulated_seconds:.1f} s simulated)')
+
+    def table(self) -> str:
+        """
+        Give the identifiability report as text.
+
+        :return: One line per base parameter.
+        """
+        return summary_table(self.identification) if self.identification else ''
