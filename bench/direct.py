@@ -8,11 +8,11 @@ the model strategy (:func:`identify_model`) and the paper's common-factor search
 (:func:`identify_paper`).
 """
 
-from dataclasses import dataclass, fields, MISSING, replace
+from dataclasses import dataclass, fields, MISSING
 import math
 from pathlib import Path
 import time
-from typing import Optional, Tuple
+from typing import Optional
 
 from natosc_ros.core import (ArmDescription, default_initial_positions, find_config,
                              NatoscError)
@@ -20,12 +20,10 @@ from natosc_ros.core.control import control_torque, ControlConfig
 from natosc_ros.core.identification.experiments import PoseExperiment, Record
 from natosc_ros.core.identification.strategy import PoseSettings
 from natosc_ros.core.model import ArmModel, Factors
-from natosc_ros.core.model_strategy import (Experiment, ModelIdentification, ModelSettings,
-                                            StrategyError)
-from natosc_ros.core.oscillation import analyse
+from natosc_ros.core.model_strategy import ModelIdentification, ModelSettings, StrategyError
 from natosc_ros.core.results import identified_parameters
-from natosc_ros.core.stages import drive, ModelStage, PoseStage, Run, StageFailed
-from natosc_ros.core.strategy import PaperGravitySearch, PaperInertiaSearch, Trial
+from natosc_ros.core.stages import (drive, ModelStage, paper_search, PaperStage, PoseStage,
+                                    Run, StageFailed)
 import numpy as np
 from sim_node.world import ArmWorld, WorldOptions
 import yaml
@@ -48,68 +46,6 @@ class DirectRig:
         self.limits = np.array(prior.effort_limits, dtype=float)
         self.simulated = 0.0
         self.experiments = 0
-
-    def run(self, experiment: Experiment, fall_limit: float = 1.0,
-            free: Optional[np.ndarray] = None):
-        """
-        Place the arm at the release, run the experiment, record every state.
-
-        :param experiment: What to run.
-        :param fall_limit: Excursion of a free joint from the centre that ends it as a fall
-            [rad].
-        :param free: Which joints are free, and watched for a fall (a mask); default: the
-            experiment's one joint, the others held (the model strategy).
-        :return: (t [s], q [rad], dq [rad/s], fell).
-        """
-        self.model.update(None, Factors(experiment.gravity_factors,
-                                        experiment.inertia_factors))
-        config = experiment.config(fall_limit)
-        if free is not None:
-            config = replace(config, free=np.asarray(free, dtype=bool))
-        # The identifier watches exactly the free joints: a held one cannot fall.
-        watched = config.free
-        state = self.world.reset(experiment.start)
-        t, q, dq = [state.time], [state.position], [state.velocity]
-        fell = False
-        for _ in range(experiment.updates):
-            tau = control_torque(self.model, config, state.position, state.velocity,
-                                 experiment.center, self.limits)
-            state = self.world.step(tau)
-            t.append(state.time)
-            q.append(state.position)
-            dq.append(state.velocity)
-            if np.any(np.abs(state.position - experiment.center)[watched] > fall_limit):
-                fell = True
-                break
-        self.simulated += t[-1] - t[0]
-        self.experiments += 1
-        return np.array(t), np.array(q), np.array(dq), fell
-
-    def run_pose(self, experiment: PoseExperiment) -> Record:
-        """
-        Release the arm at rest at the experiment's start and record its free swing.
-
-        :param experiment: A pose experiment (``proportional`` about its pose).
-        :return: The record; ``fell`` if a joint left ``fall_limit`` of the pose.
-        """
-        self.model.update(None, Factors.ones(self.model.dof))
-        config = experiment.config()
-        state = self.world.reset(experiment.start)
-        t, q, dq = [state.time], [state.position], [state.velocity]
-        fell = False
-        for _ in range(int(round(experiment.duration / self.world.time_step))):
-            tau = control_torque(self.model, config, state.position, state.velocity,
-                                 experiment.q0, self.limits)
-            state = self.world.step(tau)
-            t.append(state.time)
-            q.append(state.position)
-            dq.append(state.velocity)
-            if np.any(np.abs(state.position - experiment.q0) > experiment.fall_limit):
-                fell = True
-                break
-        self.simulated += t[-1] - t[0]
-        self.experiments += 1
-        return Record(experiment, np.array(t) - t[0], q, dq, fell=fell)
 
     def execute(self, run: Run) -> Record:
         """
@@ -215,10 +151,6 @@ def identify_poses(truth: ArmDescription, prior: ArmDescription,
 PAPER_FILE = 'identifier_paper.yaml'
 
 
-class PaperStageError(NatoscError):
-    """A stage of the paper strategy found no factor (every trial fell, no bracket)."""
-
-
 @dataclass(frozen=True)
 class PaperSettings:
     """
@@ -310,76 +242,6 @@ def paper_base_parameters(prior: ArmDescription, gravity: float,
     return dict(parameters['base_parameters'])
 
 
-def _paper_trial(rig: DirectRig, settings: PaperSettings, stage: str, factor: float,
-                 factors: Factors, start: np.ndarray, center: np.ndarray) -> Trial:
-    """Run one experiment with every joint free; measure joint 1 as the identifier does."""
-    n = len(start)
-    proportional = stage == 'inertia'
-    # No joint is held, so the hold gains are never used.
-    experiment = Experiment(
-        stage=stage, joint=0, mode='proportional' if proportional else 'gravity',
-        gravity_factors=factors.gravity, inertia_factors=factors.inertia, kp=settings.kp,
-        start=start, center=center,
-        updates=settings.inertia_updates if proportional else settings.gravity_updates,
-        hold_kp=0.0, hold_kv=0.0, label=f'{stage} {factor:.4f}')
-    t, q, _, fell = rig.run(experiment, settings.fall_limit, np.ones(n, dtype=bool))
-    first = analyse(t, q[:, 0], center[0], settings.fall_limit, settings.still_tolerance,
-                    fell=fell)
-    return Trial(factor, fell, first.omega)
-
-
-def paper_gravity_stage(rig: DirectRig, settings: PaperSettings, start: np.ndarray,
-                        center: np.ndarray) -> Tuple[float, Optional[float]]:
-    """
-    Run the paper's gravity stage: ``gravity`` mode, one factor on every link, all free.
-
-    :param rig: The direct rig.
-    :param settings: The paper strategy's parameters.
-    :param start: Release positions [rad].
-    :param center: Oscillation centre [rad].
-    :return: (the lowest factor that stood [-], the highest that fell [-] or None).
-    :raises PaperStageError: If the arm fell at every factor.
-    """
-    n = len(start)
-    search = PaperGravitySearch(start=settings.gravity_start,
-                                coarse=settings.gravity_coarse_step,
-                                fine=settings.gravity_fine_step)
-    while (factor := search.propose()) is not None:
-        factors = Factors(np.full(n, factor), np.ones(n))
-        search.tell(_paper_trial(rig, settings, 'gravity', factor, factors, start, center))
-    best, fell_at = search.result()
-    if best is None:
-        raise PaperStageError(f'gravity: the arm fell at every factor down from '
-                              f'{search.start}')
-    return best, fell_at
-
-
-def paper_inertia_stage(rig: DirectRig, settings: PaperSettings, gravity: float,
-                        start: np.ndarray, center: np.ndarray) -> float:
-    """
-    Run the paper's inertia stage: ``proportional`` mode, one inertia factor, all free.
-
-    :param rig: The direct rig.
-    :param settings: The paper strategy's parameters (``kp`` [1/s^2]).
-    :param gravity: The common gravity factor of the gravity stage [-].
-    :param start: Release positions [rad].
-    :param center: Oscillation centre [rad].
-    :return: The factor at which ``omega^2 = kp`` [-].
-    :raises PaperStageError: If no pair of trials brackets it.
-    """
-    n = len(start)
-    search = PaperInertiaSearch(kp=settings.kp, start=settings.inertia_start,
-                                step=settings.inertia_step)
-    while (factor := search.propose()) is not None:
-        factors = Factors(np.full(n, gravity), np.full(n, factor))
-        search.tell(_paper_trial(rig, settings, 'inertia', factor, factors, start, center))
-    best = search.result()
-    if best is None:
-        raise PaperStageError('inertia: ' + (search.reason or 'omega^2 = kp was not '
-                                             'bracketed'))
-    return best
-
-
 def identify_paper(truth: ArmDescription, prior: ArmDescription,
                    options: WorldOptions = WorldOptions(),
                    settings: Optional[PaperSettings] = None) -> dict:
@@ -403,19 +265,31 @@ def identify_paper(truth: ArmDescription, prior: ArmDescription,
     wall = time.monotonic()
     settings = settings or paper_settings()
     rig = DirectRig(truth, prior, options)
-    start, center = default_initial_positions(prior.dof), np.zeros(prior.dof)
+    n = prior.dof
+    start, center = default_initial_positions(n), np.zeros(n)
     gravity = inertia = fell_at = None
     failure, summary = '', []
+
+    def stage(name, gravity_factors):
+        search = paper_search(name, settings.kp, settings.gravity_start,
+                              settings.gravity_coarse_step, settings.gravity_fine_step,
+                              settings.inertia_start, settings.inertia_step)
+        updates = settings.gravity_updates if name == 'gravity' else settings.inertia_updates
+        return PaperStage(prior, name, search, updates * prior.time_step, settings.kp,
+                          gravity_factors, np.ones(n), start, center, settings.fall_limit,
+                          settings.still_tolerance)
+
     try:
-        gravity, fell_at = paper_gravity_stage(rig, settings, start, center)
-        summary.append(f'gravity factor {gravity:.4f} ({rig.experiments} experiments)')
-        done = rig.experiments
-        inertia = paper_inertia_stage(rig, settings, gravity, start, center)
-        summary.append(f'inertia factor {inertia:.4f} ({rig.experiments - done} '
-                       'experiments)')
-    except PaperStageError as err:
+        first = stage('gravity', np.ones(n))
+        summary.append(drive(first, rig.execute))
+        gravity, fell_at = float(first.gravity_factors[0]), first.fell_at
+        second = stage('inertia', first.gravity_factors)
+        summary.append(drive(second, rig.execute))
+        inertia = float(second.inertia_factors[0])
+    except StageFailed as err:
         # Finding no factor is a result of the method, not a fault of the bench.
-        failure = str(err)
+        failure = f'{"inertia" if gravity is not None else "gravity"}: {err}'
+        fell_at = first.fell_at
     finally:
         rig.close()
     base = None if failure else paper_base_parameters(prior, gravity, inertia)

@@ -213,6 +213,8 @@ class PaperStage(Stage):
         self.displacement, self.center = displacement, center
         self.fall_limit, self.tolerance = fall_limit, tolerance
         self.count = 0
+        #: The highest gravity factor that fell, once the gravity search has its result [-].
+        self.fell_at: Optional[float] = None
         self._sweep = list(search) if isinstance(search, (list, tuple)) else None
 
     def propose(self) -> Optional[Run]:
@@ -285,6 +287,7 @@ class PaperStage(Stage):
             return f'sweep of {self.count} {self.stage} factors'
         if self.stage == 'gravity':
             best, fell_at = self.search.result()
+            self.fell_at = fell_at
             if best is None:
                 raise StageFailed(f'the arm fell at every factor down from {self.search.start}')
             self.gravity_factors = np.full(n, best)
