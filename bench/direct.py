@@ -129,21 +129,23 @@ def identify_poses(truth: ArmDescription, prior: ArmDescription,
     wall = time.monotonic()
     rig = DirectRig(truth, prior, options)
     stage = PoseStage(prior, settings or PoseSettings())
-    job = stage.prepare_job()
+    marks = []
+
+    def execute(run: Run) -> Record:
+        # The loop's own clock: planning ends at the first run, the fit starts after the last.
+        marks.append(time.monotonic())
+        record = rig.execute(run)
+        marks.append(time.monotonic())
+        return record
+
     try:
-        stage.prepared(job[0](*job[1]))
-        planned = time.monotonic()
-        while (run := stage.propose()) is not None:
-            stage.tell(run, rig.execute(run))
+        summary = drive(stage, execute)
     finally:
         rig.close()
-    fitting = time.monotonic()
-    job = stage.result_job()
-    summary = stage.finished(job[0](*job[1]))
     end = time.monotonic()
     return {'identification': stage.identification, 'experiments': rig.experiments,
             'simulated_seconds': rig.simulated, 'wall_seconds': end - wall,
-            'plan_seconds': planned - wall, 'fit_seconds': end - fitting,
+            'plan_seconds': marks[0] - wall, 'fit_seconds': end - marks[-1],
             'strategy': stage.strategy, 'summary': summary}
 
 
