@@ -191,7 +191,9 @@ class Processes:
         args = {'sim_node': [],
                 'controller': ['-p', 'mode:=hold'],
                 'identifier': ['-p', 'gravity_updates:=1000', '-p', 'gravity_start:=1.03',
-                               '-p', 'settle_updates:=100', '-p', 'state_timeout:=2.0',
+                               # Twice the simulator's 2 s re-send period: a state lost
+                               # while a restarted node is matched is not a dead arm.
+                               '-p', 'settle_updates:=100', '-p', 'state_timeout:=4.0',
                                '-p', f'results_dir:={self.tmp_path}']}[name]
         log = open(self.tmp_path / f'{name}.log', 'a')
         self.running[name] = subprocess.Popen(
