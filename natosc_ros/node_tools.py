@@ -2,6 +2,7 @@
 
 import difflib
 import sys
+import time
 from typing import Callable, List, Optional
 
 from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor, ParameterType
@@ -93,7 +94,7 @@ def run_node(make_node: Callable[[], Node], name: str, args=None) -> int:
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except Exception:
-        if rclpy.ok(context=node.context):
+        if not _shut_down_soon(node.context):
             raise
         # Ctrl-C shut the context down while a callback was publishing or taking a message:
         # that callback's error is the shutdown itself, not a fault.
@@ -101,3 +102,15 @@ def run_node(make_node: Callable[[], Node], name: str, args=None) -> int:
         node.destroy_node()
         rclpy.try_shutdown()
     return 0
+
+
+def _shut_down_soon(context, wait: float = 1.0) -> bool:
+    """Tell whether the context shuts down within ``wait`` [s] (a Ctrl-C in progress)."""
+    # rclpy's signal handler shuts the contexts down a moment after the interrupt; an error
+    # it caused in a message being taken can surface before that.
+    deadline = time.monotonic() + wait
+    while rclpy.ok(context=context):
+        if time.monotonic() > deadline:
+            return False
+        time.sleep(0.01)
+    return True
