@@ -42,3 +42,23 @@ def measured_period(t, x):
     times = crossing_times(t, x)
     assert times.size >= 3, 'fewer than one full period recorded'
     return 2.0 * (times[-1] - times[0]) / (times.size - 1)
+
+
+def planar_bar_base_parameters(links):
+    """
+    Compute MZR, MXR [kg.m] and ZZR [kg.m^2] of planar slender bars from their file values.
+
+    ``MZR_k = m_k c_k + L_k sum_{i>k} m_i``, ``MXR_k = m_k c_across_k`` and
+    ``ZZR_k = m_k (L_k^2 / 12 + c_k^2 + c_across_k^2) + L_k^2 sum_{i>k} m_i`` (a slender bar
+    about its centre of mass, moved to the joint), with ``links`` the arm file's entries.
+    """
+    result = {}
+    for k, link in enumerate(links):
+        beyond = sum(other['mass'] for other in links[k + 1:])
+        length, mass = link['length'], link['mass']
+        along, across = link['com']
+        result[f'MZR_{k + 1}'] = mass * along + length * beyond
+        result[f'MXR_{k + 1}'] = mass * across
+        result[f'ZZR_{k + 1}'] = (mass * (length ** 2 / 12.0 + along ** 2 + across ** 2)
+                                  + length ** 2 * beyond)
+    return result

@@ -12,6 +12,7 @@ from natosc_ros.identifier import IdentifierNode
 from natosc_ros.node_tools import warn_unknown_parameters
 from natosc_ros.rig import Rig as ProcessRig
 import numpy as np
+from physics import planar_bar_base_parameters
 import pinocchio as pin
 import pytest
 from rclpy.parameter import Parameter
@@ -282,17 +283,7 @@ def test_identified_urdf_has_the_links_of_identified_yaml(ros, tmp_path):
 
 def offaxis_base_parameters(arm_name):
     """Compute MZR, MXR and ZZR from the arm file's bar values, by hand."""
-    links = yaml.safe_load(find_config(arm_name).read_text())['links']
-    result = {}
-    for k, link in enumerate(links):
-        beyond = sum(other['mass'] for other in links[k + 1:])
-        length, mass = link['length'], link['mass']
-        along, across = link['com']
-        result[f'MZR_{k + 1}'] = mass * along + length * beyond
-        result[f'MXR_{k + 1}'] = mass * across
-        result[f'ZZR_{k + 1}'] = (mass * (length ** 2 / 12.0 + along ** 2 + across ** 2)
-                                  + length ** 2 * beyond)
-    return result
+    return planar_bar_base_parameters(yaml.safe_load(find_config(arm_name).read_text())['links'])
 
 
 @pytest.mark.spatial

@@ -9,6 +9,7 @@ from natosc_ros.core.identification.planning import PlanningError, PlanSettings
 from natosc_ros.core.identification.strategy import PoseSettings, PoseStrategy
 from natosc_ros.core.model import ArmModel, build_model, Factors, link_parameters
 import numpy as np
+from physics import planar_bar_base_parameters
 import pytest
 from sim_node.world import ArmWorld, WorldOptions
 import yaml
@@ -49,18 +50,7 @@ def identify(truth_name: str, prior_name: str, options: WorldOptions = WorldOpti
 
 def planar_truth(arm_name: str) -> dict:
     """Compute the planar base parameters from the arm file's bar values, by hand."""
-    links = yaml.safe_load(find_config(arm_name).read_text())['links']
-    result = {}
-    for k, link in enumerate(links):
-        beyond = sum(other['mass'] for other in links[k + 1:])
-        length, mass = link['length'], link['mass']
-        along, across = link['com']
-        result[f'MZR_{k + 1}'] = mass * along + length * beyond
-        result[f'MXR_{k + 1}'] = mass * across
-        # A slender bar about its centre of mass (m L^2 / 12), moved to the joint.
-        result[f'ZZR_{k + 1}'] = (mass * (length ** 2 / 12.0 + along ** 2 + across ** 2)
-                                  + length ** 2 * beyond)
-    return result
+    return planar_bar_base_parameters(yaml.safe_load(find_config(arm_name).read_text())['links'])
 
 
 def test_replay_of_the_truth_reproduces_pybullet():
