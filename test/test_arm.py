@@ -150,3 +150,17 @@ def test_default_displacement_alternates_fifteen_degrees():
     """The paper's initial displacement: +15, -15, +15 deg on consecutive joints."""
     np.testing.assert_allclose(default_initial_positions(3),
                                [math.radians(15), -math.radians(15), math.radians(15)])
+
+
+def test_every_problem_of_a_file_is_reported_at_once(tmp_path):
+    """A file with several mistakes names each, not only the first."""
+    path = tmp_path / 'arm.yaml'
+    path.write_text('time_step: 0\ncolour: red\nlinks:\n'
+                    '  - {length: 0.25, mass: -1.0, effort_limit: 5}\n'
+                    '  - {length: .nan, mass: 1.0}\n')
+    with pytest.raises(ArmFileError) as error:
+        load_arm(path)
+    message = str(error.value)
+    for part in ('colour: unknown key', 'time_step: must be > 0', 'links[0].mass: must be > 0',
+                 'links[1].length: must be finite', 'links[1].effort_limit: missing'):
+        assert part in message, part

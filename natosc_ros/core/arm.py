@@ -174,27 +174,34 @@ def arm_from_dict(data: Any, source: str = '<arm>',
     """
     if not isinstance(data, Mapping):
         raise ArmFileError(source, '', f'expected a mapping of keys, got {_kind(data)}')
-    _reject_unknown(data, _TOP_KEYS, source, '')
+    # Every problem of the file is reported at once, so a user fixes them in one pass.
+    problems = _Problems(source)
+    problems.check(_reject_unknown, data, _TOP_KEYS, source, '')
     name = data.get('name', Path(source).stem if source != '<arm>' else 'arm')
     if not isinstance(name, str) or not name.strip():
-        raise ArmFileError(source, 'name', f'must be a non-empty string, got {name!r}')
-    time_step = _number(data, 'time_step', source, 'time_step', default=0.01, positive=True)
+        problems.add('name', f'must be a non-empty string, got {name!r}')
+        name = 'arm'
+    time_step = problems.check(_number, data, 'time_step', source, 'time_step', default=0.01,
+                               positive=True, fallback=0.01)
     if time_step > 0.1:
-        raise ArmFileError(source, 'time_step', f'must be at most 0.1 s, got {time_step}')
-    gravity = _number(data, 'gravity', source, 'gravity', default=9.81, positive=False)
+        problems.add('time_step', f'must be at most 0.1 s, got {time_step}')
+    gravity = problems.check(_number, data, 'gravity', source, 'gravity', default=9.81,
+                             positive=False, fallback=9.81)
     has_links, has_urdf = 'links' in data, 'urdf' in data
     if has_links == has_urdf:
-        raise ArmFileError(source, '', 'give exactly one of "links" (planar bars) or "urdf"')
+        problems.add('', 'give exactly one of "links" (planar bars) or "urdf"')
+        problems.raise_any()
     if has_links:
         if 'effort_limits' in data:
-            raise ArmFileError(source, 'effort_limits',
-                               'planar links give "effort_limit" per link instead')
-        links = _planar_links(data['links'], source)
+            problems.add('effort_limits', 'planar links give "effort_limit" per link instead')
+        links = _planar_links(data['links'], source, problems)
+        problems.raise_any()
         return ArmDescription(
             name=name, source=source, urdf=planar_urdf(name, links),
             joint_names=tuple(link.joint for link in links),
             effort_limits=_frozen([link.effort_limit for link in links]),
             time_step=time_step, gravity=gravity, links=links)
+    problems.raise_any()
     return _urdf_arm(data, name, source, base_dir, time_step, gravity)
 
 
@@ -257,31 +264,69 @@ def slender_bar_inertia(mass: float, length: float) -> Tuple[float, float, float
     return transverse, transverse, mass * (length / 100.0) ** 2 / 2.0
 
 
-def _planar_links(raw: Any, source: str) -> Tuple[PlanarLink, ...]:
+def _planar_links(raw: Any, source: str, problems: '_Problems') -> Tuple[PlanarLink, ...]:
     if not isinstance(raw, list) or not raw:
-        raise ArmFileError(source, 'links', f'must be a non-empty list, got {_kind(raw)}')
+        problems.add('links', f'must be a non-empty list, got {_kind(raw)}')
+        return ()
     links = []
     names = set()
     for i, item in enumerate(raw):
         key = f'links[{i}]'
         if not isinstance(item, Mapping):
-            raise ArmFileError(source, key, f'must be a mapping, got {_kind(item)}')
-        _reject_unknown(item, _LINK_KEYS, source, key)
-        length = _number(item, 'length', source, key + '.length', positive=True)
-        mass = _number(item, 'mass', source, key + '.mass', positive=True)
-        effort = _number(item, 'effort_limit', source, key + '.effort_limit', positive=True)
-        com = _vector(item.get('com', [length / 2.0, 0.0]), 2, source, key + '.com')
-        inertia = _inertia(item.get('inertia'), mass, length, source, key + '.inertia')
-        link_name = _name(item, 'name', f'link_{i + 1}', source, key)
-        joint_name = _name(item, 'joint', f'joint_{i + 1}', source, key)
+            problems.add(key, f'must be a mapping, got {_kind(item)}')
+            continue
+        before = len(problems.found)
+        check = problems.check
+        check(_reject_unknown, item, _LINK_KEYS, source, key)
+        length = check(_number, item, 'length', source, key + '.length', positive=True,
+                       fallback=1.0)
+        mass = check(_number, item, 'mass', source, key + '.mass', positive=True,
+                     fallback=1.0)
+        effort = check(_number, item, 'effort_limit', source, key + '.effort_limit',
+                       positive=True, fallback=1.0)
+        com = check(_vector, item.get('com', [length / 2.0, 0.0]), 2, source, key + '.com',
+                    fallback=(0.0, 0.0))
+        inertia = check(_inertia, item.get('inertia'), mass, length, source, key + '.inertia',
+                        fallback=(1.0, 1.0, 1.0))
+        link_name = check(_name, item, 'name', f'link_{i + 1}', source, key,
+                          fallback=f'link_{i + 1}')
+        joint_name = check(_name, item, 'joint', f'joint_{i + 1}', source, key,
+                           fallback=f'joint_{i + 1}')
         for label in (link_name, joint_name):
             if label in names or label == 'base_link':
-                raise ArmFileError(source, key, f'the name {label!r} is used twice')
+                problems.add(key, f'the name {label!r} is used twice')
             names.add(label)
-        links.append(PlanarLink(length=length, mass=mass, com=(com[0], com[1]),
-                                inertia=inertia, effort_limit=effort,
-                                name=link_name, joint=joint_name))
+        if len(problems.found) == before:
+            links.append(PlanarLink(length=length, mass=mass, com=(com[0], com[1]),
+                                    inertia=inertia, effort_limit=effort,
+                                    name=link_name, joint=joint_name))
     return tuple(links)
+
+
+class _Problems:
+    """The problems of one arm file, collected so that all are reported at once."""
+
+    def __init__(self, source: str):
+        self.source = source
+        self.found: list = []
+
+    def add(self, key: str, problem: str) -> None:
+        self.found.append(ArmFileError(self.source, key, problem))
+
+    def check(self, function, *args, fallback: Any = None, **kwargs) -> Any:
+        # A failed check gives a stand-in value, so that the checks after it still run.
+        try:
+            return function(*args, **kwargs)
+        except ArmFileError as err:
+            self.found.append(err)
+            return fallback
+
+    def raise_any(self) -> None:
+        if not self.found:
+            return
+        first, rest = self.found[0], self.found[1:]
+        more = ''.join(f'; {err.key + ": " if err.key else ""}{err.problem}' for err in rest)
+        raise ArmFileError(self.source, first.key, first.problem + more)
 
 
 def _inertia(raw: Any, mass: float, length: float, source: str,
@@ -350,11 +395,12 @@ def _urdf_arm(data: Mapping, name: str, source: str, base_dir: Optional[Path],
 
 
 def _reject_unknown(data: Mapping, allowed: frozenset, source: str, key: str) -> None:
-    for item in data:
-        if item not in allowed:
-            where = f'{key}.{item}' if key else str(item)
-            raise ArmFileError(source, where,
-                               f'unknown key; allowed here: {", ".join(sorted(allowed))}')
+    unknown = [str(item) for item in data if item not in allowed]
+    if unknown:
+        where = ', '.join(f'{key}.{item}' if key else item for item in unknown)
+        raise ArmFileError(source, where,
+                           f'unknown key{"s" if len(unknown) > 1 else ""}; allowed here: '
+                           f'{", ".join(sorted(allowed))}')
 
 
 def _number(data: Mapping, item: str, source: str, key: str, default: Any = None,
