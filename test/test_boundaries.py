@@ -25,8 +25,14 @@ def test_natosc_ros_sources_import_no_simulator():
     assert not offenders
 
 
-def test_core_imports_without_rclpy_or_pybullet():
-    """Importing natosc_ros.core loads neither rclpy nor pybullet."""
-    code = ('import sys, natosc_ros.core; '
+def test_every_core_module_imports_without_rclpy_or_pybullet():
+    """Importing every module of natosc_ros.core loads neither rclpy nor pybullet."""
+    core = Path(natosc_ros.__file__).parent / 'core'
+    modules = sorted('natosc_ros.' + '.'.join(path.relative_to(core.parent).with_suffix('')
+                                              .parts).replace('.__init__', '')
+                     for path in core.rglob('*.py'))
+    assert 'natosc_ros.core.identification.strategy' in modules
+    code = ('import importlib, sys\n'
+            f'for name in {modules!r}: importlib.import_module(name)\n'
             'bad = {"rclpy", "pybullet"} & set(sys.modules); assert not bad, bad')
     subprocess.run([sys.executable, '-c', code], check=True)

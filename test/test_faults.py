@@ -15,7 +15,7 @@ import sys
 from hypothesis import given, HealthCheck, settings
 from hypothesis import strategies as st
 from natosc_ros.controller import ControllerNode
-from natosc_ros.conversions import from_time
+from natosc_ros.conversions import command_stamp, from_time
 from natosc_ros.core import arm_from_dict, ArmFileError, load_arm, NatoscError
 from natosc_ros.core.results import read_jsonl
 import numpy as np
@@ -145,13 +145,15 @@ def test_joint_states_with_other_joints_get_no_command(ros):
                                commands.append, 10)
     publisher = helper.create_publisher(JointState, '/joint_states', 10)
     assert ros.spin_until(lambda: publisher.get_subscription_count() > 0)
-    publisher.publish(JointState(name=['shoulder', 'elbow'], position=[0.1, 0.2],
-                                 velocity=[0.0, 0.0]))
-    ros.spin_for(0.3)
-    assert not commands
-    publisher.publish(JointState(name=['joint_2', 'joint_1'], position=[0.2, 0.1],
-                                 velocity=[0.0, 0.0]))
+    foreign = JointState(name=['shoulder', 'elbow'], position=[0.1, 0.2], velocity=[0.0, 0.0])
+    foreign.header.stamp.sec = 1
+    publisher.publish(foreign)
+    ours = JointState(name=['joint_2', 'joint_1'], position=[0.2, 0.1], velocity=[0.0, 0.0])
+    ours.header.stamp.sec = 2
+    publisher.publish(ours)
+    # Commands come in order: an answer to the foreign state would arrive before ours.
     assert ros.spin_until(lambda: commands)
+    assert [command_stamp(c) for c in commands] == [(2, 0)]
 
 
 @pytest.mark.parametrize('mode', ['gravity', 'proportional', 'tracking'])

@@ -126,8 +126,7 @@ def test_bad_command_is_rejected_and_the_sim_goes_on(ros, bad):
     first = from_time(arm.step([0.0]).header.stamp)
     arm.send(bad)
     assert arm.ros.spin_until(lambda: sim.rejected_commands == 1)
-    arm.ros.spin_for(0.1)
-    assert all(from_time(s.header.stamp) == first for s in arm.states[-1:])
+    # Had the bad command stepped the arm, the good one's state would be two steps on.
     assert from_time(arm.step([0.0]).header.stamp) == pytest.approx(first + DT)
 
 
@@ -142,10 +141,10 @@ def test_reset_during_a_running_loop_keeps_one_command_per_state(ros):
             np.array([1e-4 * from_time(state.header.stamp)]), state.header.stamp))
 
     arm.node.create_subscription(JointState, '/joint_states', echo, 100)
-    arm.ros.spin_until(lambda: len(arm.states) > 50)
+    assert arm.ros.spin_until(lambda: len(arm.states) > 50)
     arm.reset()
     count = len(arm.states)
-    arm.ros.spin_until(lambda: len(arm.states) > count + 50)
+    assert arm.ros.spin_until(lambda: len(arm.states) > count + 50)
     for before, after in zip(arm.states[count:-1], arm.states[count + 1:]):
         if from_time(after.header.stamp) > from_time(before.header.stamp):
             assert after.effort[0] == pytest.approx(1e-4 * from_time(before.header.stamp))
