@@ -17,7 +17,7 @@ from typing import Optional
 from natosc_ros.core import (ArmDescription, default_initial_positions, find_config,
                              NatoscError)
 from natosc_ros.core.control import control_torque, ControlConfig
-from natosc_ros.core.identification.experiments import PoseExperiment, Record
+from natosc_ros.core.identification.experiments import Record
 from natosc_ros.core.identification.strategy import PoseSettings
 from natosc_ros.core.model import ArmModel, Factors
 from natosc_ros.core.model_strategy import ModelIdentification, ModelSettings, StrategyError
@@ -74,8 +74,7 @@ class DirectRig:
                 break
         self.simulated += t[-1] - t[0]
         self.experiments += 1
-        experiment = run.experiment if isinstance(run.experiment, PoseExperiment) else run
-        return Record(experiment, np.array(t), q, dq, fell=fell)
+        return run.record(np.array(t), q, dq, fell)
 
     def close(self) -> None:
         """Disconnect pybullet."""

@@ -30,7 +30,7 @@ from std_srvs.srv import Trigger
 from . import identifier_parameters
 from .arm_client import Aborted, ArmClient, DISCOVERY_TIMEOUT, StageError
 from .core import default_initial_positions, find_config, load_arm, NatoscError
-from .core.identification.experiments import PoseExperiment, Record
+from .core.identification.experiments import Record
 from .core.identification.strategy import Identification
 from .core.model import Factors
 from .core.model_strategy import ModelIdentification
@@ -160,11 +160,9 @@ class IdentifierNode(Node):
         self.recorder.expect_release(mode)
         await self._set_controller(mode=mode, **values)
 
-    async def _place(self, gravity, inertia, kp, start: Optional[np.ndarray] = None,
-                     **extra) -> None:
+    async def _place(self, gravity, inertia, kp, start: np.ndarray, **extra) -> None:
         # Hold the arm at the release with this experiment's model; the hold's steady
         # error (the model error over the hold gain) is what the reset then removes.
-        start = self.displacement if start is None else start
         await self._set_controller(mode='hold', q0=start, gravity_factors=gravity,
                                    inertia_factors=inertia, kp=kp, free_joints=[],
                                    fall_limit=self.get_parameter('fall_limit').value, **extra)
@@ -249,8 +247,7 @@ class IdentifierNode(Node):
                                               run.fall_center, run.fall_limit)
         self.experiments_done += 1
         self._save_trace(t, q, dq)
-        return Record(run.experiment if isinstance(run.experiment, PoseExperiment) else run,
-                      t, q, dq, fell=self.recorder.fell)
+        return run.record(t, q, dq, self.recorder.fell)
 
     async def _drive(self, stage: Stage) -> str:
         """Run a stage: the one loop every strategy's stages go through."""

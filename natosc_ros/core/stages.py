@@ -79,6 +79,20 @@ class Run:
     hold_after_fall: Optional[np.ndarray] = None
     experiment: Any = field(default=None)
 
+    def record(self, t: np.ndarray, q: np.ndarray, dq: np.ndarray, fell: bool) -> Record:
+        """
+        Wrap what the arm did in this run as the record its stage is told.
+
+        :param t: Sample times [s].
+        :param q: Joint positions, one row per sample [rad].
+        :param dq: Joint velocities, one row per sample [rad/s].
+        :param fell: The fall guard ended the run.
+        :return: The record; a pose experiment's record carries the pose experiment, the
+            pose strategy's own bookkeeping key.
+        """
+        experiment = self.experiment if isinstance(self.experiment, PoseExperiment) else self
+        return Record(experiment, t, q, dq, fell=fell)
+
 
 class Stage:
     """The protocol; a stage needs no heavy job unless it says so."""
@@ -473,8 +487,7 @@ class PoseStage(Stage):
         """
         experiment = run.experiment
         try:
-            self.strategy.tell(Record(experiment, record.t, record.q, record.dq,
-                                      fell=record.fell))
+            self.strategy.tell(record)
         except NatoscError as err:
             raise StageFailed(str(err)) from None
         entry = {'strategy': 'poses', **experiment.to_dict(),
