@@ -81,6 +81,7 @@ def run_least_squares(truth_arm: ArmDescription, prior_arm: ArmDescription,
     :param seconds: Simulated time of the record [s].
     :param seed: Seed of the excitation's coefficients.
     :param viscous: Identify viscous friction too; default: when the options have some.
+        Coulomb friction is identified when the options have some.
     :param amplitude: Largest excursion of each joint from its centre [rad]; on an arm with
         joint limits, at most 35 % of the narrowest half range.
     :param record: Write the record to this ``.npz`` file (``t`` [s], ``q`` [rad], ``dq``
@@ -94,6 +95,7 @@ def run_least_squares(truth_arm: ArmDescription, prior_arm: ArmDescription,
     """
     if viscous is None:
         viscous = bool(np.any(np.asarray(options.viscous_friction, dtype=float) > 0.0))
+    coulomb = bool(np.any(np.asarray(options.coulomb_friction, dtype=float) > 0.0))
     start = time.perf_counter()
     model = ArmModel(prior_arm)
     pin_model = build_model(prior_arm)
@@ -116,19 +118,21 @@ def run_least_squares(truth_arm: ArmDescription, prior_arm: ArmDescription,
                                       KP, KV)
             tau = world.clamp(command)
             clamped += int(np.any(tau != command))
-            # The pair (q_k, tau_k): the torque applied after the position was measured.
+            # The pair (q_k, tau_k): the torque applied after the position was measured, as
+            # the arm reports it (joint_states.effort of the next state): a delayed command
+            # is paired with the step it acted in.
             times.append(k * dt)
             positions.append(state.position)
             velocities.append(state.velocity)
-            torques.append(tau)
             state = world.step(tau)
+            torques.append(state.effort)
     cutoff = CUTOFF_FACTOR * excitation.highest_frequency
     if record is not None:
         np.savez(record, t=np.array(times), q=np.array(positions), dq=np.array(velocities),
                  tau=np.array(torques), dt=truth_arm.time_step, cutoff=cutoff)
     result = least_squares(base, pin_model, pin_model.createData(), np.array(times),
                            np.array(positions), np.array(torques), cutoff=cutoff,
-                           viscous=viscous, weighted=True)
+                           viscous=viscous, weighted=True, coulomb=coulomb)
     residual = float(np.sqrt(np.mean(result.residual_rms ** 2)))
     return {
         'base': base.as_dict(result.theta_b),

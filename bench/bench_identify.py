@@ -15,6 +15,7 @@ and prints it.
 """
 
 import argparse
+import dataclasses
 from pathlib import Path
 import sys
 import time
@@ -28,6 +29,8 @@ from natosc_ros.core import ArmDescription, find_config, load_arm  # noqa: E402
 from natosc_ros.core.base import base_parameters, link_scales  # noqa: E402
 from natosc_ros.core.base import nearest_parameters  # noqa: E402
 from natosc_ros.core.identification.metrics import pose_errors  # noqa: E402
+from natosc_ros.core.identification.planning import PlanSettings  # noqa: E402
+from natosc_ros.core.identification.strategy import PoseSettings  # noqa: E402
 from natosc_ros.core.model import build_model, link_parameters  # noqa: E402
 from natosc_ros.core.model import planar_base_parameters  # noqa: E402
 from natosc_ros.core.model_strategy import LAYOUTS, ModelSettings  # noqa: E402
@@ -38,10 +41,22 @@ ARMS = [('arm_1dof.yaml', 'arm_1dof.yaml'), ('arm_2dof.yaml', 'arm_2dof.yaml'),
         ('arm_3dof.yaml', 'arm_3dof.yaml'),
         ('arm_3dof_unequal.yaml', 'arm_3dof_unequal_prior.yaml')]
 #: Arms of the any-arm table (the pose strategy): off-axis planar bars and 7-DOF URDF arms.
-ANY_ARMS = [('arm_2dof_offaxis.yaml', 'arm_2dof_offaxis_prior.yaml'),
+ANY_ARMS = [('arm_2dof_unequal.yaml', 'arm_2dof_unequal_prior.yaml'),
+            ('arm_2dof_offaxis.yaml', 'arm_2dof_offaxis_prior.yaml'),
+            ('arm_3dof_unequal.yaml', 'arm_3dof_unequal_prior.yaml'),
             ('arm_3dof_offaxis.yaml', 'arm_3dof_offaxis_prior.yaml'),
             ('iiwa.yaml', 'iiwa_prior.yaml'), ('panda.yaml', 'panda_prior.yaml')]
-ANY_CONDITIONS = {'clean': {}, 'noisy': {'position_noise': 1e-4, 'viscous_friction': 0.02}}
+#: The any-arm table's conditions: a 1 kHz interface on physics ten times finer (the truth is
+#: never the replay's own integrator); ``real arm`` is config/real_arm.yaml in lockstep with
+#: one step of delay, and the identifier told the Coulomb friction to expect.
+FINE = {'physics_substeps': 10}
+REAL_ARM = dict(FINE, velocity_source='difference', velocity_cutoff=100.0,
+                encoder_resolution=2e-5, position_noise=5e-5, effort_noise=0.01,
+                viscous_friction=[0.02], coulomb_friction=[0.05], command_delay=1)
+ANY_CONDITIONS = {
+    'clean': {'options': FINE},
+    'noisy': {'options': dict(FINE, position_noise=1e-4, viscous_friction=[0.02])},
+    'real arm': {'options': REAL_ARM, 'coulomb': 0.05}}
 CONDITIONS = {'clean': {}, 'noise': {'position_noise': 1e-4},
               'friction': {'viscous_friction': 0.02},
               'both': {'position_noise': 1e-4, 'viscous_friction': 0.02}}
@@ -126,14 +141,14 @@ def any_arm_rows(truth_name: str, prior_name: str, condition: str, values: dict)
     :param truth_name: The simulated arm file.
     :param prior_name: The controller's and the identifier's arm file.
     :param condition: The condition's name.
-    :param values: Its noise [rad] and viscous friction [N.m.s/rad].
+    :param values: The simulator's ``options`` and the ``coulomb`` friction the identifier
+        is told to expect [N.m].
     :return: Markdown rows: prior, pose strategy, least squares at the same seconds.
     """
-    truth, prior = load_arm(find_config(truth_name)), load_arm(find_config(prior_name))
-    options = WorldOptions(
-        position_noise=values.get('position_noise', 0.0), seed=1,
-        viscous_friction=[values['viscous_friction']] * truth.dof
-        if 'viscous_friction' in values else ())
+    truth = dataclasses.replace(load_arm(find_config(truth_name)), time_step=0.001)
+    prior = dataclasses.replace(load_arm(find_config(prior_name)), time_step=0.001)
+    options = WorldOptions(seed=1, **values['options'])
+    settings = PoseSettings(plan=PlanSettings(coulomb=values.get('coulomb', 0.0)))
     model = build_model(truth)
     true_theta = link_parameters(model)
     prior_model = build_model(prior)
@@ -154,7 +169,7 @@ def any_arm_rows(truth_name: str, prior_name: str, condition: str, values: dict)
     rows.append(row('prior', prior_theta))
     seconds = 24.0
     try:
-        result = identify_poses(truth, prior, options)
+        result = identify_poses(truth, prior, options, settings)
         identification = result['identification']
         fit = identification.fit
         nb = len(base.names)
@@ -197,6 +212,8 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
     parser.add_argument('--out', default=str(HERE.parent / 'results' / 'bench_identify.md'))
     parser.add_argument('--arms', nargs='*', default=[a for a, _ in ARMS + ANY_ARMS])
+    parser.add_argument('--conditions', nargs='*', default=list(ANY_CONDITIONS),
+                        help='conditions of the any-arm table')
     parser.add_argument('--tables', nargs='*', default=['any', 'planar'],
                         help='any: the pose strategy on any arm; planar: the planar bars')
     args = parser.parse_args()
@@ -210,6 +227,8 @@ def main() -> int:
             if truth_name not in args.arms:
                 continue
             for condition, values in ANY_CONDITIONS.items():
+                if condition not in args.conditions:
+                    continue
                 for line in any_arm_rows(truth_name, prior_name, condition, values):
                     print(line, flush=True)
                     any_rows.append(line)
@@ -218,9 +237,16 @@ def main() -> int:
                  'random poses within the joint limits (RMS of the per-pose relative error): '
                  'gravity torque |g~ - g| / |g| and mass matrix |A~ - A|_F / |A|_F. Planar '
                  'arms also give the worst base-parameter errors (MXR relative to max |MZR|). '
-                 'Noisy: 1e-4 rad on positions and viscous friction 0.02 N.m.s/rad per joint. '
-                 'Least squares tracks a Fourier excitation for as many simulated seconds as '
-                 'the pose strategy took and differentiates the measured positions.\n\n'
+                 'Every arm runs a 1 kHz interface on pybullet at 10 substeps (0.1 ms): the '
+                 'truth is finer than the replay. Noisy: 1e-4 rad on positions and viscous '
+                 'friction 0.02 N.m.s/rad per joint. Real arm: config/real_arm.yaml in '
+                 'lockstep (velocities differenced and filtered at 100 Hz, encoder 2e-5 rad, '
+                 'noise 5e-5 rad, torque ripple 0.01 N.m, viscous 0.02 N.m.s/rad and Coulomb '
+                 '0.05 N.m per joint) with one step of command delay; the identifier is told '
+                 'to expect 0.05 N.m of Coulomb friction. Least squares tracks a Fourier '
+                 'excitation for as many simulated seconds as the pose strategy took, pairs '
+                 'the measured positions with the efforts the arm reports and differentiates '
+                 'them (with Coulomb columns where the arm has Coulomb friction).\n\n'
                  + ANY_HEADER + '\n' + '\n'.join(any_rows) + '\n\n')
         out.write_text(text)
     if 'planar' not in args.tables:

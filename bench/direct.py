@@ -60,7 +60,7 @@ class DirectRig:
                                hold_kv=hold_kv, q0=np.array(run.q0), free=run.free,
                                fall_limit=run.fall_limit)
         state = self.world.reset(run.start)
-        t, q, dq = [state.time], [state.position], [state.velocity]
+        t, q, dq, effort = [state.time], [state.position], [state.velocity], [state.effort]
         fell = False
         for _ in range(int(round(run.seconds / self.world.time_step))):
             tau = control_torque(self.model, config, state.position, state.velocity, run.q0,
@@ -69,12 +69,13 @@ class DirectRig:
             t.append(state.time)
             q.append(state.position)
             dq.append(state.velocity)
+            effort.append(state.effort)
             if np.any(np.abs(state.position - run.fall_center)[run.free] > run.fall_limit):
                 fell = True
                 break
         self.simulated += t[-1] - t[0]
         self.experiments += 1
-        return run.record(np.array(t), q, dq, fell)
+        return run.record(np.array(t), q, dq, fell, effort=effort)
 
     def close(self) -> None:
         """Disconnect pybullet."""

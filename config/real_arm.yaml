@@ -20,3 +20,8 @@ sim:
     viscous_friction: [0.02]   # [N.m.s/rad], every joint
     coulomb_friction: [0.05]   # [N.m], every joint
     # command_delay stays 0: in realtime the loop's own latency is the delay.
+# The identifier's side, for the same file: what it cannot measure before the first swing.
+identifier:
+  ros__parameters:
+    strategy: poses
+    poses_coulomb: 0.05        # [N.m]: the friction to size releases and gains for

@@ -179,7 +179,7 @@ class IdentifierNode(Node):
 
     async def _record_seconds(self, seconds: float, label: str, watched: np.ndarray,
                               fall_center: np.ndarray, fall_limit: float):
-        """Record the joint states of a released experiment: (t [s], q [rad], dq [rad/s])."""
+        """Record a released experiment: (t [s], q [rad], dq [rad/s], effort [N.m] or None)."""
         # Recording starts when the controller has confirmed the release, so that no state
         # of the hold is taken for part of the oscillation (the answer can take a while), and
         # lasts `seconds` of the arm's time (its stamps), however many messages that is.
@@ -193,8 +193,11 @@ class IdentifierNode(Node):
         t = np.array([sample[0] for sample in trace])
         q = np.array([sample[1] for sample in trace])
         dq = np.array([sample[2] for sample in trace])
+        effort = None
+        if all(sample[3] is not None for sample in trace):
+            effort = np.array([sample[3] for sample in trace])
         self._last_trace = (t, q, label)
-        return t, q, dq
+        return t, q, dq, effort
 
     async def _in_process(self, function, *args):
         """Run a long computation in the worker process; await it without blocking."""
@@ -243,11 +246,11 @@ class IdentifierNode(Node):
         free = [] if run.free.all() else [
             name for name, on in zip(self.arm.joint_names, run.free) if on]
         await self._release_to(mode=run.mode, q0=run.q0, kp=run.kp, free_joints=free)
-        t, q, dq = await self._record_seconds(run.seconds, run.label, run.free,
-                                              run.fall_center, run.fall_limit)
+        t, q, dq, effort = await self._record_seconds(run.seconds, run.label, run.free,
+                                                      run.fall_center, run.fall_limit)
         self.experiments_done += 1
         self._save_trace(t, q, dq)
-        return run.record(t, q, dq, self.recorder.fell)
+        return run.record(t, q, dq, self.recorder.fell, effort=effort)
 
     async def _drive(self, stage: Stage) -> str:
         """Run a stage: the one loop every strategy's stages go through."""

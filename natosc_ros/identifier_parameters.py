@@ -47,6 +47,10 @@ def declare(node: Node) -> None:
     d('poses_prior_uncertainty', 0.3, describe(
         "poses: relative error the prior's parameters may have [-]", False, 0.01, 0.95))
     d('poses_seed', 0, describe('poses: seed of the candidate poses', False))
+    d('poses_coulomb', 0.0, describe(
+        'poses: Coulomb friction the arm may have on any joint; releases and gains are '
+        'sized so that it does not stop a swing, and the fit starts from it [N.m]', False,
+        0.0, 100.0))
     d('model_gravity_omega', [4.0, 5.7], describe(
         'model: target omega of the two gravity experiments [rad/s]'))
     d('model_inertia_omega', [4.0, 5.7], describe(
@@ -140,6 +144,7 @@ def pose_settings(node: Node) -> PoseSettings:
         omega=p('poses_omega').value, amplitude=p('poses_amplitude').value,
         margin=p('poses_margin').value,
         prior_uncertainty=p('poses_prior_uncertainty').value, seed=p('poses_seed').value,
-        fall_limit=p('fall_limit').value)
+        fall_limit=p('fall_limit').value, coulomb=p('poses_coulomb').value,
+        friction_amplitude=0.25 * p('fall_limit').value)
     return PoseSettings(plan=plan, fit=FitSettings(
         prior_uncertainty=p('poses_prior_uncertainty').value))

@@ -67,7 +67,7 @@ class StateRecorder:
         :param msg: The joint state.
         """
         try:
-            stamp, q, dq, _ = self.reader.read(msg)
+            stamp, q, dq, effort = self.reader.read(msg)
         except NatoscError as err:
             self.logger.error(f'ignoring joint state: {err}', throttle_duration_sec=1.0)
             return
@@ -79,7 +79,10 @@ class StateRecorder:
                     not self._recording or stamp > self._recording[-1][0]):
                 # By stamp: a re-sent state is not a new sample, and a state the controller
                 # answered before the release belongs to the hold.
-                self._recording.append((stamp, q, dq))
+                # The effort is the torque the arm applied, which tells the loop's delay;
+                # an arm that does not report it leaves it out.
+                self._recording.append(
+                    (stamp, q, dq, effort if len(msg.effort) == len(msg.name) else None))
             if not self._recording:
                 self.resolve(None, due_only=True)
                 return
@@ -139,7 +142,8 @@ class StateRecorder:
         """
         End the recording.
 
-        :return: The recorded (stamp [s], q [rad], dq [rad/s]) samples.
+        :return: The recorded (stamp [s], q [rad], dq [rad/s], effort [N.m] or None)
+            samples.
         """
         trace, self._recording = self._recording or [], None
         self._release = self._release_after = None

@@ -74,6 +74,10 @@ class Rig:
         return future.result()
 
 
+#: sim_node as a 1 kHz torque interface on pybullet steps of 0.1 ms.
+FINE_PHYSICS = (Parameter('time_step', value=0.001), Parameter('physics_substeps', value=10))
+
+
 def results_dir(response):
     return response.message.rsplit(' in ', 1)[-1]
 
@@ -244,8 +248,10 @@ def closed_loop(truth, controller, record, q, dq, samples, dt=0.01):
 
 def test_pose_strategy_identifies_an_offaxis_arm_through_the_service(ros, tmp_path):
     """Centres of mass off the links, prior on them: every MZR, MXR and ZZR found."""
+    # A 1 kHz interface on physics ten times finer: the truth is not the replay's integrator.
     rig = Rig(ros, tmp_path, 'arm_2dof_offaxis_prior.yaml', truth='arm_2dof_offaxis.yaml',
-              quick={'settle_updates': 50}, strategy='poses', poses_experiments=4)
+              sim=FINE_PHYSICS, quick={'settle_updates': 50}, strategy='poses',
+              poses_experiments=4)
     response = rig.call('identify')
     assert response.success, response.message
     folder = tmp_path / results_dir(response).split('/')[-1]
@@ -289,7 +295,7 @@ def offaxis_base_parameters(arm_name):
 @pytest.mark.spatial
 def test_pose_strategy_identifies_the_panda_through_the_service(ros, tmp_path):
     """The 7-DOF Panda from a prior 15 % off: gravity 1e-3 and mass matrix 1e-2 (RMS)."""
-    rig = Rig(ros, tmp_path, 'panda_prior.yaml', truth='panda.yaml',
+    rig = Rig(ros, tmp_path, 'panda_prior.yaml', truth='panda.yaml', sim=FINE_PHYSICS,
               quick={'settle_updates': 100}, strategy='poses')
     response = rig.call('identify')
     assert response.success, response.message

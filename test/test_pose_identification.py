@@ -1,5 +1,7 @@
 """The pose strategy's core on a real pybullet arm: replay, planning, fit, consistency."""
 
+import dataclasses
+
 from natosc_ros.core import arm_from_dict, find_config, load_arm
 from natosc_ros.core.control import control_torque
 from natosc_ros.core.identification.consistency import is_physically_consistent
@@ -21,7 +23,7 @@ def run_on(world: ArmWorld, model: ArmModel, experiment: PoseExperiment) -> Reco
     config = experiment.config()
     limits = np.array(world.effort_limits)
     state = world.reset(experiment.start)
-    t, q, dq = [state.time], [state.position], [state.velocity]
+    t, q, dq, effort = [state.time], [state.position], [state.velocity], [state.effort]
     fell = False
     for _ in range(int(round(experiment.duration / world.time_step))):
         tau = control_torque(model, config, state.position, state.velocity, experiment.q0,
@@ -30,16 +32,20 @@ def run_on(world: ArmWorld, model: ArmModel, experiment: PoseExperiment) -> Reco
         t.append(state.time)
         q.append(state.position)
         dq.append(state.velocity)
+        effort.append(state.effort)
         if np.any(np.abs(state.position - experiment.q0) > experiment.fall_limit):
             fell = True
             break
-    return Record(experiment, np.array(t) - t[0], q, dq, fell=fell)
+    return Record(experiment, np.array(t) - t[0], q, dq, fell=fell, effort=effort)
 
 
 def identify(truth_name: str, prior_name: str, options: WorldOptions = WorldOptions(),
              settings: PoseSettings = PoseSettings()):
     """Run the pose strategy's protocol on pybullet; return the strategy and its result."""
-    truth, prior = load_arm(find_config(truth_name)), load_arm(find_config(prior_name))
+    # A 1 kHz interface, as a torque-controlled arm's, and physics ten times finer than it.
+    truth = dataclasses.replace(load_arm(find_config(truth_name)), time_step=0.001)
+    prior = dataclasses.replace(load_arm(find_config(prior_name)), time_step=0.001)
+    options = dataclasses.replace(options, physics_substeps=10)
     strategy = PoseStrategy(prior, settings)
     model = ArmModel(prior)
     with ArmWorld(truth, options=options) as world:
@@ -53,41 +59,51 @@ def planar_truth(arm_name: str) -> dict:
     return planar_bar_base_parameters(yaml.safe_load(find_config(arm_name).read_text())['links'])
 
 
-def test_replay_of_the_truth_reproduces_pybullet():
-    """The closed loop replayed on the truth's base parameters is pybullet's record."""
+def test_replay_of_the_truth_follows_the_continuous_arm():
+    """The closed loop replayed on the truth follows pybullet at 10 us steps within 2e-3 rad."""
     truth = load_arm(find_config('arm_2dof_offaxis.yaml'))
     prior = load_arm(find_config('arm_2dof_offaxis_prior.yaml'))
     strategy = PoseStrategy(prior)
     experiment = PoseExperiment('test', [0.4, -0.9], [0.45, -0.95], 40.0, 3.0)
-    with ArmWorld(truth) as world:
+    # pybullet's semi-implicit Euler is first order: 1000 substeps of the arm's 10 ms step
+    # bring it within about 5e-4 rad of the continuous arm over this 3 s, 0.3 rad swing; at
+    # one substep it is 0.3 rad away, which the replay must not copy.
+    with ArmWorld(truth, options=WorldOptions(physics_substeps=1000)) as world:
         record = run_on(world, ArmModel(prior), experiment)
     loop = strategy.loop
     loop.set_candidate(strategy.base.of(link_parameters(build_model(truth))))
     replayed = loop.run(experiment, record.q[0], record.dq[0], len(record.t) - 1,
                         truth.time_step, np.zeros(2))
     assert np.abs(record.q).max() > 0.3
-    np.testing.assert_allclose(replayed.q, record.q, atol=1e-9)
+    np.testing.assert_allclose(replayed.q, record.q, rtol=0.0, atol=2e-3)
 
 
 def test_sensitivities_equal_finite_differences():
-    """The replay's propagated sensitivities equal finite differences of its positions."""
+    """The replay's sensitivities (parameters, friction, start) equal finite differences."""
     prior = load_arm(find_config('arm_3dof_offaxis_prior.yaml'))
     strategy = PoseStrategy(prior)
     loop = strategy.loop
     experiment = PoseExperiment('test', [0.3, -0.6, 0.8], [0.35, -0.65, 0.85], 40.0, 1.0)
-    x = strategy.x_prior.copy()
-    x[len(strategy.base.names):] = 0.05
     nb = len(strategy.base.names)
-    loop.set_candidate(x[:nb])
-    start = np.array(experiment.start)
-    exact = loop.run(experiment, start, np.zeros(3), 100, 0.01, x[nb:], sensitivity=True)
-    for i in range(len(x)):
-        h = 1e-6 * max(abs(x[i]), 1e-2)
-        shifted = x.copy()
+    x = strategy.x_prior.copy()
+    x[nb:] = 0.05
+    # A moving start keeps the smooth Coulomb model off its steep middle, where finite
+    # differences, not the sensitivities, lose their accuracy; two steps of delay.
+    full = np.concatenate([x, experiment.start, [0.1, -0.2, 0.3]])
+    options = {'delay': 2, 'applied': np.full((2, 3), 0.1)}
+
+    def run(values, sensitivity=False):
+        loop.set_candidate(values[:nb])
+        start = values[len(x):]
+        return loop.run(experiment, start[:3], start[3:], 100, 0.01, values[nb:len(x)],
+                        sensitivity=sensitivity, start_sensitivity=sensitivity, **options)
+
+    exact = run(full, sensitivity=True)
+    for i in range(len(full)):
+        h = 1e-6 * max(abs(full[i]), 1e-2)
+        shifted = full.copy()
         shifted[i] += h
-        loop.set_candidate(shifted[:nb])
-        moved = loop.run(experiment, start, np.zeros(3), 100, 0.01, shifted[nb:])
-        np.testing.assert_allclose((moved.q - exact.q) / h, exact.sensitivity[:, :, i],
+        np.testing.assert_allclose((run(shifted).q - exact.q) / h, exact.sensitivity[:, :, i],
                                    atol=1e-4 * np.abs(exact.sensitivity[:, :, i]).max() + 1e-9)
 
 
@@ -129,6 +145,35 @@ def test_noisy_planar_offaxis_arm_within_the_noisy_goals():
         bound = 5e-3 if name.startswith('ZZR') else 1e-3
         assert abs(values[name] - value) <= bound * scale, name
     np.testing.assert_allclose(result.fit.friction, 0.02, rtol=0.1)
+
+
+def real_arm_options(delay: int) -> WorldOptions:
+    """Read config/real_arm.yaml's simulator preset, in lockstep with ``delay`` steps."""
+    preset = yaml.safe_load(find_config('real_arm.yaml').read_text())['sim']['ros__parameters']
+    fields = {k: v for k, v in preset.items() if k not in ('step_mode', 'time_step')}
+    assert preset['time_step'] == 0.001
+    return WorldOptions(seed=1, command_delay=delay, **fields)
+
+
+@pytest.mark.parametrize('delay', [1, 2])
+def test_real_arm_with_a_delayed_command_within_the_goals(delay):
+    """Real-arm preset, command 1 or 2 steps late: MZR, MXR 1e-3, ZZR 5e-3, delay found."""
+    preset = yaml.safe_load(find_config('real_arm.yaml').read_text())
+    coulomb = preset['identifier']['ros__parameters']['poses_coulomb']
+    strategy, result = identify('arm_2dof_unequal.yaml', 'arm_2dof_unequal_prior.yaml',
+                                real_arm_options(delay),
+                                PoseSettings(plan=PlanSettings(coulomb=coulomb)))
+    assert result.fit.delay == delay
+    values = strategy.base.as_dict(result.fit.theta_b)
+    truth = planar_truth('arm_2dof_unequal.yaml')
+    largest = max(abs(v) for k, v in truth.items() if k.startswith('MZR'))
+    for name, value in truth.items():
+        scale = max(abs(value), largest) if name.startswith('MXR') else abs(value)
+        bound = 5e-3 if name.startswith('ZZR') else 1e-3
+        assert abs(values[name] - value) <= bound * scale, name
+    # The friction the preset puts on every joint: 0.02 N.m.s/rad and 0.05 N.m.
+    np.testing.assert_allclose(result.fit.friction, 0.02, atol=0.01)
+    np.testing.assert_allclose(result.fit.coulomb, 0.05, atol=0.01)
 
 
 def test_panda_pose_errors_within_the_clean_goals():

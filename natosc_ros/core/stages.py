@@ -79,7 +79,8 @@ class Run:
     hold_after_fall: Optional[np.ndarray] = None
     experiment: Any = field(default=None)
 
-    def record(self, t: np.ndarray, q: np.ndarray, dq: np.ndarray, fell: bool) -> Record:
+    def record(self, t: np.ndarray, q: np.ndarray, dq: np.ndarray, fell: bool,
+               effort: Optional[np.ndarray] = None) -> Record:
         """
         Wrap what the arm did in this run as the record its stage is told.
 
@@ -87,11 +88,13 @@ class Run:
         :param q: Joint positions, one row per sample [rad].
         :param dq: Joint velocities, one row per sample [rad/s].
         :param fell: The fall guard ended the run.
+        :param effort: Motor torque of the step that ended at each sample [N.m], if the arm
+            reports it.
         :return: The record; a pose experiment's record carries the pose experiment, the
             pose strategy's own bookkeeping key.
         """
         experiment = self.experiment if isinstance(self.experiment, PoseExperiment) else self
-        return Record(experiment, t, q, dq, fell=fell)
+        return Record(experiment, t, q, dq, fell=fell, effort=effort)
 
 
 class Stage:

@@ -15,7 +15,7 @@ dg~/dq)`` (the mass matrix against the model's); the record carries both.
 """
 
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Optional
 
 import numpy as np
 
@@ -99,6 +99,8 @@ class Record:
     :ivar q: Measured joint positions, one row per sample [rad].
     :ivar dq: Measured joint velocities, one row per sample [rad/s].
     :ivar fell: The fall guard ended it.
+    :ivar effort: Motor torque of the step that ended at each sample, as the arm reports it
+        (``joint_states.effort``) [N.m], or None if it does not.
     """
 
     experiment: Any
@@ -106,6 +108,7 @@ class Record:
     q: np.ndarray
     dq: np.ndarray
     fell: bool = False
+    effort: Optional[np.ndarray] = None
 
     def __post_init__(self):
         """Check the shapes and freeze the arrays."""
@@ -122,6 +125,13 @@ class Record:
             raise NatoscError(f'{label}: a record needs 3 or more samples in increasing time')
         if not (np.all(np.isfinite(q)) and np.all(np.isfinite(dq))):
             raise NatoscError(f'{label}: the record has non-finite states')
-        for name, array in (('t', t), ('q', q), ('dq', dq)):
+        arrays = [('t', t), ('q', q), ('dq', dq)]
+        if self.effort is not None:
+            effort = np.atleast_2d(np.array(self.effort, dtype=float))
+            if effort.shape != q.shape or not np.all(np.isfinite(effort)):
+                raise NatoscError(f'{label}: the efforts must be finite, one row per sample, '
+                                  f'like q {q.shape}; got {effort.shape}')
+            arrays.append(('effort', effort))
+        for name, array in arrays:
             array.setflags(write=False)
             object.__setattr__(self, name, array)

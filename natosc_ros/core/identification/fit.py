@@ -1,19 +1,22 @@
 r"""
-The fit: base parameters and viscous friction that make the replayed records the measured ones.
+The fit: base parameters and friction that make the replayed records the measured ones.
 
-Every record is cut into pieces; each piece is replayed on the candidate from its own first
-measured state (:mod:`.replay`), so that an error early in a record does not pile up along it.
-The unknowns ``x = (theta_b, b)`` minimise
+Every record is cut into pieces; each piece is replayed on the candidate (:mod:`.replay`)
+from a start state of its own, fitted with the rest (multiple shooting): an error early in a
+record does not pile up along it, and no piece relies on a measured velocity, which a real
+arm's driver differences and filters. The unknowns ``x = (theta_b, b, c)`` and the starts
+``s`` minimise
 
 .. math::
 
-    \sum_{pieces} |q_{replay}(x) - q_{measured}|^2 / \sigma^2
+    \sum_{pieces} |q_{replay}(x, s) - q_{measured}|^2 / \sigma^2
     + \sum_i (x_i - x_{prior,i})^2 / \sigma_{prior,i}^2,
 
-by Gauss-Newton on the replay's own sensitivities. The prior term is what keeps a
-combination the records do not see at the prior's value; with it, the posterior covariance
-``C = (J^T J / sigma^2 + diag(sigma_prior^-2))^-1`` says, per base parameter, whether the
-experiments determined it (its standard deviation well below the prior's) or not.
+by Gauss-Newton on the replay's own sensitivities, the starts eliminated piece by piece. The
+prior term is what keeps a combination the records do not see at the prior's value; with
+it, the posterior covariance ``C = (J^T J / sigma^2 + diag(sigma_prior^-2))^-1`` says, per
+base parameter, whether the experiments determined it (its standard deviation well below
+the prior's) or not.
 """
 
 from dataclasses import dataclass
@@ -37,10 +40,15 @@ class FitSettings:
     How the records are fitted.
 
     :ivar segment: Length of a replayed piece [s].
+    :ivar warm_segment: Length of the pieces the fit starts with [s]; 0: none.
     :ivar noise_floor: Smallest position noise the weights assume [rad].
     :ivar prior_uncertainty: Prior standard deviation of a base parameter, relative to its
         scale [-].
     :ivar friction_scale: Prior standard deviation of a viscous friction [N.m.s/rad].
+    :ivar coulomb_scale: Prior standard deviation of a Coulomb friction [N.m].
+    :ivar most_delay: Longest loop delay looked for in the records [steps].
+    :ivar still: A record is fitted up to where no joint moves more than this in 0.1 s: the
+        arm held by stiction [rad].
     :ivar determined_ratio: A parameter is determined when the records shrink its standard
         deviation below this share of the prior's [-].
     :ivar iterations: Most Gauss-Newton iterations.
@@ -48,10 +56,14 @@ class FitSettings:
     :ivar worst_rms: A fit that leaves more than this is refused [rad].
     """
 
-    segment: float = 1.0
+    segment: float = 0.25
+    warm_segment: float = 0.25
     noise_floor: float = 1e-6
     prior_uncertainty: float = 0.3
     friction_scale: float = 0.1
+    coulomb_scale: float = 0.1
+    most_delay: int = 10
+    still: float = 1e-3
     determined_ratio: float = 0.1
     iterations: int = 12
     tolerance: float = 1e-9
@@ -65,22 +77,27 @@ class FitResult:
 
     :ivar theta_b: Base parameters ([kg], [kg.m], [kg.m^2]).
     :ivar friction: Viscous friction per joint [N.m.s/rad].
-    :ivar std: Standard deviation of each unknown (base parameters, then frictions).
+    :ivar coulomb: Coulomb friction per joint [N.m].
+    :ivar std: Standard deviation of each unknown (base parameters, viscous then Coulomb
+        frictions).
     :ivar prior_std: The prior's standard deviation of each unknown.
     :ivar determined: Which unknowns the records determined.
     :ivar rms: Position residual after the fit [rad].
     :ivar iterations: Gauss-Newton iterations taken.
     :ivar samples: Residual samples (joints times samples).
+    :ivar delay: The loop's delay the replay assumed [steps].
     """
 
     theta_b: np.ndarray
     friction: np.ndarray
+    coulomb: np.ndarray
     std: np.ndarray
     prior_std: np.ndarray
     determined: np.ndarray
     rms: float
     iterations: int
     samples: int
+    delay: int = 0
 
 
 def parameter_scales(loop: ClosedLoop, scales: np.ndarray) -> np.ndarray:
@@ -94,100 +111,273 @@ def parameter_scales(loop: ClosedLoop, scales: np.ndarray) -> np.ndarray:
     return np.abs(loop.base.projection) @ np.asarray(scales, dtype=float)
 
 
+@dataclass(frozen=True, eq=False)
+class Piece:
+    """
+    A stretch of a record replayed from a start state of its own.
+
+    :ivar record: Index of its record.
+    :ivar first: Index of its first sample in the record.
+    :ivar last: Index of its last sample.
+    :ivar steps: Time steps it spans.
+    :ivar index: Step of each of its samples, from ``first`` to ``last``.
+    :ivar applied: Motor torques of its first ``delay`` steps, from the record's efforts
+        [N.m], or None (the record has none).
+    """
+
+    record: int
+    first: int
+    last: int
+    steps: int
+    index: np.ndarray
+    applied: Optional[np.ndarray]
+
+
+def moving_until(record: Record, still: float, window: float) -> int:
+    """
+    Find where a record's motion ends.
+
+    Coulomb friction stops a swing and then holds the arm: a smooth friction model would
+    creep where the arm sticks, and a still arm says nothing about its inertia.
+
+    :param record: The record.
+    :param still: A motion smaller than this over ``window`` is standing still [rad].
+    :param window: The span motion is looked for over [s].
+    :return: Index of the last sample of the moving part (the last, if it never stops).
+    """
+    if still <= 0.0:
+        return len(record.t) - 1
+    # For each sample, the widest swing of any joint in the window that starts there.
+    width = max(2, int(np.searchsorted(record.t, record.t[0] + window)))
+    if width >= len(record.t):
+        return len(record.t) - 1
+    views = np.lib.stride_tricks.sliding_window_view(record.q, width, axis=0)
+    swing = np.ptp(views, axis=-1).max(axis=-1)
+    moving = np.flatnonzero(swing > still)
+    if not len(moving):
+        return min(width, len(record.t) - 1)
+    return min(int(moving[-1]) + width, len(record.t) - 1)
+
+
+def cut_pieces(records: Sequence[Record], segment: float, dt: float, delay: int,
+               still: float = 0.0, window: float = 0.1) -> Tuple[Piece, ...]:
+    """
+    Cut records into pieces, each up to where it stops moving.
+
+    :param records: The records.
+    :param segment: Length of a piece [s].
+    :param dt: Time step [s].
+    :param delay: Steps between the state a command answers and the step it acts in.
+    :param still: A motion smaller than this over ``window`` is standing still [rad];
+        0: keep every sample.
+    :param window: The span motion is looked for over [s].
+    :return: The pieces of every record, in order.
+    """
+    pieces = []
+    for r, record in enumerate(records):
+        end = moving_until(record, still, window)
+        for a, b in piece_bounds(record.t[:end + 1], segment, dt):
+            steps = int(round((record.t[b] - record.t[a]) / dt))
+            index = np.clip(np.round((record.t[a:b + 1] - record.t[a]) / dt).astype(int),
+                            0, steps)
+            applied = None
+            effort = getattr(record, 'effort', None)
+            # A state's effort is the torque of the step that ended at it: the piece's k-th
+            # step is told by sample a + 1 + k.
+            if delay and effort is not None and a + 1 + delay <= len(effort):
+                applied = np.array(effort[a + 1:a + 1 + delay])
+            pieces.append(Piece(r, a, b, steps, index, applied))
+    return tuple(pieces)
+
+
+def initial_starts(records: Sequence[Record], pieces: Sequence[Piece]) -> list:
+    """
+    Take each piece's start state from its first measured sample.
+
+    :param records: The records.
+    :param pieces: Their pieces.
+    :return: ``(q [rad], dq [rad/s])`` per piece, concatenated.
+    """
+    return [np.concatenate([records[p.record].q[p.first], records[p.record].dq[p.first]])
+            for p in pieces]
+
+
+@dataclass(frozen=True, eq=False)
+class Normal:
+    r"""
+    The normal equations of the records, the pieces' start states eliminated.
+
+    Each piece starts from a state of its own, an unknown beside the global ones (multiple
+    shooting): a measured velocity is too poor a start (differenced, filtered, late) and a
+    measured position carries the noise. The starts are eliminated piece by piece (the
+    Schur complement), so ``hessian`` is the global unknowns' information with every start
+    free.
+
+    :ivar hessian: ``J^T J`` of the global unknowns, starts eliminated.
+    :ivar gradient: ``J^T r``, starts eliminated.
+    :ivar cost: ``r^T r`` [rad^2].
+    :ivar count: Residual samples.
+    :ivar starts: Each piece's start state the residual was taken at.
+    :ivar local: Per piece ``(H_ll^-1, H_lg, g_l)``, to step the starts.
+    """
+
+    hessian: np.ndarray
+    gradient: np.ndarray
+    cost: float
+    count: int
+    starts: list
+    local: list
+
+    def start_steps(self, step: np.ndarray) -> list:
+        """
+        Step each piece's start state along with a step of the global unknowns.
+
+        :param step: The global step.
+        :return: The best start states for it, per piece.
+        """
+        return [start - inverse @ (g + coupling @ step)
+                for start, (inverse, coupling, g) in zip(self.starts, self.local)]
+
+
 def information(loop: ClosedLoop, records: Sequence[Record], x: np.ndarray,
-                segment: float, dt: float) -> Tuple[np.ndarray, np.ndarray, float, int]:
+                segment: float, dt: float, delay: int = 0,
+                starts: Optional[list] = None, still: float = 0.0) -> Normal:
     """
     Accumulate the normal equations of the records at ``x``.
 
     :param loop: The closed loop.
     :param records: The records (measured, or predicted for planning).
-    :param x: Base parameters then frictions.
+    :param x: Base parameters, viscous then Coulomb frictions.
     :param segment: Length of a replayed piece [s].
     :param dt: Time step [s].
-    :return: (``J^T J``, ``J^T r``, ``r^T r`` [rad^2], residual count).
+    :param delay: Steps between the state a command answers and the step it acts in.
+    :param starts: Start state of each piece (``q [rad], dq [rad/s]``); default: the
+        measured ones.
+    :param still: A record is used up to where it moves less than this in 0.1 s [rad].
+    :return: The normal equations.
     """
     nb = len(loop.base.names)
+    n = loop.dof
     loop.set_candidate(x[:nb])
     p = len(x)
-    hessian, gradient, cost, count = np.zeros((p, p)), np.zeros(p), 0.0, 0
-    for record in records:
-        for a, b in piece_bounds(record.t, segment, dt):
-            steps = int(round((record.t[b] - record.t[a]) / dt))
-            trajectory = loop.run(record.experiment, record.q[a], record.dq[a], steps, dt,
-                                  x[nb:], sensitivity=True)
-            index = np.clip(np.round((record.t[a + 1:b + 1] - record.t[a]) / dt).astype(int),
-                            0, steps)
-            residual = (trajectory.q[index] - record.q[a + 1:b + 1]).reshape(-1)
-            jacobian = trajectory.sensitivity[index].reshape(-1, p)
-            hessian += jacobian.T @ jacobian
-            gradient += jacobian.T @ residual
-            cost += float(residual @ residual)
-            count += residual.size
-    return hessian, gradient, cost, count
+    pieces = cut_pieces(records, segment, dt, delay, still)
+    if starts is None:
+        starts = initial_starts(records, pieces)
+    hessian, gradient, cost, count, local = np.zeros((p, p)), np.zeros(p), 0.0, 0, []
+    for piece, start in zip(pieces, starts):
+        record = records[piece.record]
+        trajectory = loop.run(record.experiment, start[:n], start[n:], piece.steps, dt,
+                              x[nb:], sensitivity=True, delay=delay, applied=piece.applied,
+                              start_sensitivity=True)
+        residual = (trajectory.q[piece.index]
+                    - record.q[piece.first:piece.last + 1]).reshape(-1)
+        jacobian = trajectory.sensitivity[piece.index].reshape(residual.size, -1)
+        j_g, j_l = jacobian[:, :p], jacobian[:, p:]
+        h_ll = j_l.T @ j_l
+        # A start the piece does not see (a joint at rest) is held by a whisker.
+        inverse = np.linalg.inv(h_ll + 1e-12 * (np.trace(h_ll) + 1.0) * np.eye(len(h_ll)))
+        h_lg = j_l.T @ j_g
+        g_l = j_l.T @ residual
+        hessian += j_g.T @ j_g - h_lg.T @ inverse @ h_lg
+        gradient += j_g.T @ residual - h_lg.T @ inverse @ g_l
+        cost += float(residual @ residual)
+        count += residual.size
+        local.append((inverse, h_lg, g_l))
+    return Normal(hessian=hessian, gradient=gradient, cost=cost, count=count,
+                  starts=list(starts), local=local)
 
 
-def fit_records(loop: ClosedLoop, records: Sequence[Record], x_prior: np.ndarray,
-                prior_std: np.ndarray, dt: float, settings: FitSettings = FitSettings(),
-                x_start: Optional[np.ndarray] = None,
-                progress: Optional[Callable[[int, float], None]] = None) -> FitResult:
-    """
-    Fit base parameters and viscous friction to records by Gauss-Newton on the replay.
+def _gauss_newton(loop: ClosedLoop, records: Sequence[Record], x: np.ndarray,
+                  x_prior: np.ndarray, weight: np.ndarray, dt: float, delay: int,
+                  segment: float, settings: FitSettings,
+                  progress: Optional[Callable[[int, float], None]]) -> Tuple[
+                      np.ndarray, Normal, int]:
+    """Minimise the misfit from ``x`` with pieces of ``segment`` seconds (Levenberg steps)."""
+    iterations, damping = 0, 0.0
 
-    :param loop: The closed loop (the controller's law, the candidate arm).
-    :param records: The records to reproduce.
-    :param x_prior: Prior base parameters then frictions.
-    :param prior_std: Prior standard deviation of each unknown.
-    :param dt: Time step of the arm's interface [s].
-    :param settings: The fit's settings.
-    :param x_start: Where to start; default: the prior.
-    :param progress: Called with (iteration, rms [rad]) after each iteration.
-    :return: The fit.
-    :raises FitError: If the records are not reproduced.
-    """
-    if not records:
-        raise FitError('nothing to fit: no record')
-    nb = len(loop.base.names)
-    x_prior = np.asarray(x_prior, dtype=float)
-    weight = 1.0 / np.asarray(prior_std, dtype=float) ** 2
-    x = np.array(x_prior if x_start is None else x_start, dtype=float)
-    sigma2 = None
-    iterations = 0
-    damping = 0.0
-    hessian, gradient, cost, count = information(loop, records, x, settings.segment, dt)
+    def normal_at(point, starts=None):
+        return information(loop, records, point, segment, dt, delay, starts,
+                           settings.still)
+
+    current = normal_at(x)
     for iterations in range(1, settings.iterations + 1):
         # The weights follow the residual: early on the prior's own misfit, at the end the
         # noise (never below the floor, so a clean record does not erase the prior term).
-        sigma2 = max(cost / count, settings.noise_floor ** 2)
-        total = cost / sigma2 + float(weight @ (x - x_prior) ** 2)
-        normal = hessian / sigma2 + np.diag(weight)
-        rhs = -(gradient / sigma2 + weight * (x - x_prior))
+        sigma2 = max(current.cost / current.count, settings.noise_floor ** 2)
+        total = current.cost / sigma2 + float(weight @ (x - x_prior) ** 2)
+        normal = current.hessian / sigma2 + np.diag(weight)
+        rhs = -(current.gradient / sigma2 + weight * (x - x_prior))
         while True:
             step = np.linalg.solve(normal + damping * np.diag(np.diag(normal)), rhs)
             trial = x + step
-            h2, g2, c2, n2 = information(loop, records, trial, settings.segment, dt)
-            trial_total = c2 / sigma2 + float(weight @ (trial - x_prior) ** 2)
+            candidate = normal_at(trial, current.start_steps(step))
+            trial_total = candidate.cost / sigma2 + float(weight @ (trial - x_prior) ** 2)
             if math.isfinite(trial_total) and trial_total <= total * (1.0 + 1e-12):
                 damping = damping / 10.0 if damping > 1e-6 else 0.0
                 break
             damping = max(1e-4, 10.0 * damping)
             if damping > 1e8:
-                raise FitError('the fit does not converge: no step lowers the misfit '
-                               f'({math.sqrt(cost / count):.3g} rad rms)')
-        x, hessian, gradient, cost, count = trial, h2, g2, c2, n2
+                break
+        if damping > 1e8:
+            # No step lowers the misfit: this is as close as the model gets (a record the
+            # model cannot follow exactly, e.g. stiction). The residual judges it.
+            break
+        x, current = trial, candidate
         if progress is not None:
-            progress(iterations, math.sqrt(cost / count))
+            progress(iterations, math.sqrt(current.cost / current.count))
         if np.max(np.abs(step) * np.sqrt(weight)) < settings.tolerance:
             break
-    rms = math.sqrt(cost / count)
+    return x, current, iterations
+
+
+def fit_records(loop: ClosedLoop, records: Sequence[Record], x_prior: np.ndarray,
+                prior_std: np.ndarray, dt: float, settings: FitSettings = FitSettings(),
+                x_start: Optional[np.ndarray] = None,
+                progress: Optional[Callable[[int, float], None]] = None,
+                delay: int = 0) -> FitResult:
+    """
+    Fit base parameters and friction to records by Gauss-Newton on the replay.
+
+    The fit starts with short pieces (``settings.warm_segment``), on which a prior far from
+    the truth still predicts each piece's motion, and ends with the full ``segment``.
+
+    :param loop: The closed loop (the controller's law, the candidate arm).
+    :param records: The records to reproduce.
+    :param x_prior: Prior base parameters, viscous then Coulomb frictions.
+    :param prior_std: Prior standard deviation of each unknown.
+    :param dt: Time step of the arm's interface [s].
+    :param settings: The fit's settings.
+    :param x_start: Where to start; default: the prior.
+    :param progress: Called with (iteration, rms [rad]) after each iteration.
+    :param delay: Steps between the state a command answers and the step it acts in.
+    :return: The fit.
+    :raises FitError: If the records are not reproduced.
+    """
+    if not records:
+        raise FitError('nothing to fit: no record')
+    nb, n = len(loop.base.names), loop.dof
+    x_prior = np.asarray(x_prior, dtype=float)
+    weight = 1.0 / np.asarray(prior_std, dtype=float) ** 2
+    x = np.array(x_prior if x_start is None else x_start, dtype=float)
+    iterations = 0
+    segments = [settings.segment]
+    if 0.0 < settings.warm_segment < settings.segment:
+        segments.insert(0, settings.warm_segment)
+    for segment in segments:
+        x, current, taken = _gauss_newton(loop, records, x, x_prior, weight, dt, delay,
+                                          segment, settings, progress)
+        iterations += taken
+    rms = math.sqrt(current.cost / current.count)
     if not math.isfinite(rms) or rms > settings.worst_rms:
         raise FitError(f'the records are not reproduced: {rms:.3g} rad rms after the fit')
-    sigma2 = max(cost / count, settings.noise_floor ** 2)
-    covariance = np.linalg.inv(hessian / sigma2 + np.diag(weight))
+    sigma2 = max(current.cost / current.count, settings.noise_floor ** 2)
+    covariance = np.linalg.inv(current.hessian / sigma2 + np.diag(weight))
     std = np.sqrt(np.maximum(np.diag(covariance), 0.0))
     prior_std = np.asarray(prior_std, dtype=float)
     determined = std < settings.determined_ratio * prior_std
     for array in (std, determined):
         array.setflags(write=False)
-    return FitResult(theta_b=x[:nb].copy(), friction=x[nb:].copy(), std=std,
-                     prior_std=prior_std, determined=determined, rms=rms,
-                     iterations=iterations, samples=count)
+    return FitResult(theta_b=x[:nb].copy(), friction=x[nb:nb + n].copy(),
+                     coulomb=x[nb + n:].copy(), std=std, prior_std=prior_std,
+                     determined=determined, rms=rms, iterations=iterations,
+                     samples=current.count, delay=delay)

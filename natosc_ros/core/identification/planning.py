@@ -53,6 +53,9 @@ class PlanSettings:
     :ivar segment: Length of a replayed piece, as the fit uses [s].
     :ivar robustness: Arms within the prior's uncertainty each candidate is replayed on; a
         candidate on which one of them falls is not admissible.
+    :ivar coulomb: Coulomb friction the arm may have on any joint [N.m]; releases and
+        gains are sized so that it does not stop a swing (:func:`outlast_friction`).
+    :ivar friction_amplitude: Largest release displacement that sizing may give [rad].
     """
 
     experiments: int = 8
@@ -67,8 +70,10 @@ class PlanSettings:
     seed: int = 0
     fall_limit: float = 1.0
     offset_share: float = 0.2
-    segment: float = 1.0
+    segment: float = 0.25
     robustness: int = 3
+    coulomb: float = 0.0
+    friction_amplitude: float = 0.25
 
     def validated(self) -> 'PlanSettings':
         """
@@ -89,7 +94,9 @@ class PlanSettings:
                   ('fall_limit', self.fall_limit > self.amplitude),
                   ('offset_share', 0.0 < self.offset_share < 1.0),
                   ('segment', self.segment > 0.0),
-                  ('robustness', self.robustness >= 0))
+                  ('robustness', self.robustness >= 0),
+                  ('coulomb', 0.0 <= self.coulomb < 1e3),
+                  ('friction_amplitude', 0.0 < self.friction_amplitude < self.fall_limit))
         for name, ok in checks:
             if not ok:
                 raise NatoscError(f'plan setting {name} is out of range: '
@@ -181,6 +188,51 @@ def offset_gain(loop: ClosedLoop, q: np.ndarray, error: np.ndarray, offset: floa
     """
     shift = np.abs(np.linalg.inv(loop.controller.mass_matrix(q))) @ np.asarray(error)
     return float(shift.max() / offset)
+
+
+def outlast_friction(loop: ClosedLoop, q0: np.ndarray, gain: float,
+                     displacement: np.ndarray, coulomb: float, largest: float,
+                     pulled_at: Optional[float] = None) -> Tuple[float, np.ndarray]:
+    """
+    Size a release and a gain so that Coulomb friction does not stop the swing.
+
+    The law pulls a joint back with the torque ``kp (A~ e)_j`` at a release ``e``; Coulomb
+    friction ``c`` holds a joint whose pull is below ``c``, and takes about ``8 c / tau_j``
+    of a swing's energy per cycle. Each joint's pull is raised to at least
+    :data:`FRICTION_RATIO` ``c`` (the energy-balanced release where it pulls harder), and
+    the release solved for it, ``e = A~^-1 tau / kp``; the gain is raised while a joint would
+    be displaced more than ``largest``. The coupling through ``A~`` is why it is the torques
+    that are sized: a light distal joint's own swing would pull the base joints hard.
+
+    :param loop: The closed loop (its controller model).
+    :param q0: The pose [rad].
+    :param gain: The law's gain so far [1/s^2].
+    :param displacement: The energy-balanced release [rad].
+    :param coulomb: The Coulomb friction expected on any joint [N.m].
+    :param largest: Largest displacement of any joint the sizing may give (never less than
+        the release's own) [rad].
+    :param pulled_at: Gain the energy-balanced release's pull is taken at; default:
+        ``gain`` [1/s^2].
+    :return: (the gain [1/s^2], the displacement [rad]).
+    """
+    if coulomb <= 0.0:
+        return gain, displacement
+    largest = max(largest, float(np.abs(displacement).max()))
+    mass = loop.controller.mass_matrix(q0)
+    pull = (gain if pulled_at is None else pulled_at) * mass @ displacement
+    signs = np.where(pull < 0.0, -1.0, 1.0)
+    pull = signs * np.maximum(np.abs(pull), FRICTION_RATIO * coulomb)
+    release = np.linalg.solve(mass, pull) / gain
+    widest = float(np.abs(release).max())
+    if widest > largest:
+        # The same pull from a stiffer law: a narrower swing.
+        gain *= widest / largest
+        release *= largest / widest
+    return gain, release
+
+
+#: A joint pulled back this many times its Coulomb friction keeps swinging [-].
+FRICTION_RATIO = 25.0
 
 
 def release_displacement(loop: ClosedLoop, q0: np.ndarray, amplitude: float,
@@ -334,13 +386,18 @@ def plan_experiments(loop: ClosedLoop, x_prior: np.ndarray, prior_std: np.ndarra
     rejected = {}
     for k in range(settings.candidates):
         q0 = rng.uniform(lower + settings.amplitude, upper - settings.amplitude)
-        start = q0 + release_displacement(loop, q0, settings.amplitude,
-                                          rng.choice([-1.0, 1.0], n))
+        balanced = release_displacement(loop, q0, settings.amplitude,
+                                        rng.choice([-1.0, 1.0], n))
         gain = max(kp, 2.0 * stiffness_spread(loop, q0, settings.prior_uncertainty),
                    offset_gain(loop, q0, settings.prior_uncertainty
                                * np.abs(loop.controller.gravity(q0)),
                                settings.offset_share * settings.fall_limit))
+        first_gain = gain
         for _ in range(4):
+            # A stiffer law against friction: the same pull, a narrower release.
+            gain, displacement = outlast_friction(loop, q0, gain, balanced, settings.coulomb,
+                                                  settings.friction_amplitude, first_gain)
+            start = q0 + displacement
             experiment = PoseExperiment(f'pose {k + 1}', q0, start, gain, settings.duration,
                                         settings.fall_limit)
             reason, predicted = admissible(loop, experiment, settings, names, dt)
@@ -357,7 +414,7 @@ def plan_experiments(loop: ClosedLoop, x_prior: np.ndarray, prior_std: np.ndarra
             count, first = rejected.get(key, (0, reason))
             rejected[key] = (count + 1, first)
             continue
-        hessian = information(loop, [predicted], x_prior, settings.segment, dt)[0]
+        hessian = information(loop, [predicted], x_prior, settings.segment, dt).hessian
         # information() set the candidate to x_prior again: the next checks see the prior.
         pool.append((experiment, hessian / sigma2))
     reasons = tuple(sorted(((first, count) for count, first in rejected.values()),
@@ -388,7 +445,8 @@ def plan_experiments(loop: ClosedLoop, x_prior: np.ndarray, prior_std: np.ndarra
     predicted_std = np.sqrt(np.diag(np.linalg.inv(total)))
     undetermined = predicted_std >= determined_ratio * scale
     if required is not None and np.any(undetermined & required):
-        missing = [loop.base.names[i] if i < nb else f'friction {names[i - nb]}'
+        missing = [loop.base.names[i] if i < nb
+                   else f'friction {names[(i - nb) % len(names)]}'
                    for i in np.flatnonzero(undetermined & required)]
         raise PlanningError(f'{settings.experiments} experiments leave '
                             + ', '.join(missing) + ' undetermined: plan more experiments '

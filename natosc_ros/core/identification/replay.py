@@ -2,22 +2,32 @@ r"""
 The closed loop of an experiment replayed on a candidate arm, with its sensitivities.
 
 The controller's law is known exactly (its model, mode, gains and effort limits), the arm's
-dynamics only through the candidate base parameters ``theta_b`` and viscous friction ``b``:
+dynamics only through the candidate base parameters ``theta_b`` and its joint friction,
+viscous ``b`` and Coulomb ``c``:
 
 .. math::
 
-    A(q) \ddot q + h(q, \dot q) = \tau_c(q, \dot q) - b \circ \dot q,
+    A(q) \ddot q + h(q, \dot q) = \tau_c(q_{k-d}, \dot q_{k-d}) - b \circ \dot q
+    - c \circ \tanh(\dot q / v_c),
     \qquad Y_b(q, \dot q, \ddot q)\, \theta_b = A \ddot q + h,
 
-stepped as the arm's interface does (a command held over one time step; semi-implicit Euler
-``dq += dt ddq``, ``q += dt dq``). Beside the positions it propagates their sensitivities
-``S = dq / d(theta_b, b)`` through the same steps: with the forward dynamics ``f``,
-``df/dtheta_b = -A^-1 Y_b``, ``df/db_j = -A^-1 e_j dq_j`` and the closed loop's
-``df/dq = dABA/dq + A^-1 dtau_c/dq`` (Pinocchio's ABA and RNEA derivatives), so one pass
-gives the Jacobian a Gauss-Newton fit needs, with no finite differences.
+stepped as the arm's interface does: a command held over one time step (a zero-order hold),
+acting ``d`` steps after the state it answers (the loop's delay), the arm integrated by
+velocity Verlet over the step (or over substeps of it), which is exact for the held torque's
+constant acceleration and second order for the arm's own forces: the continuous arm, not any
+simulator's integrator. The smooth ``tanh`` of width ``v_c`` stands for the sign of Coulomb
+friction, so that its sensitivities exist. Beside the positions the replay propagates their
+sensitivities ``S = dq / d(theta_b, b, c)`` (and, if asked, to the piece's start state)
+through the same steps: with the forward dynamics ``f``, ``df/dtheta_b = -A^-1 Y_b``,
+``df/db_j = -A^-1 e_j dq_j``, ``df/dc_j = -A^-1 e_j tanh(dq_j / v_c)``, the plant's
+``df/dq`` from Pinocchio's ABA derivatives and the command's ``dtau_c/dq`` from its RNEA
+derivatives taken at the state the command answers, so one pass gives the Jacobian a
+Gauss-Newton fit needs, with no finite differences.
 """
 
+from collections import deque
 from dataclasses import dataclass
+import math
 from typing import Optional, Tuple
 
 import numpy as np
@@ -30,6 +40,14 @@ from ..exceptions import NatoscError
 from ..model import ArmModel
 
 
+#: Longest integration step of the replay [s]: 1 ms keeps its error at the arms' oscillations
+#: (1-5 Hz) far below a 1e-4 rad encoder noise.
+MAX_SUBSTEP = 1e-3
+
+#: Velocity over which the model's Coulomb friction reaches 76 % of its level (tanh 1) [rad/s].
+COULOMB_WIDTH = 0.01
+
+
 @dataclass(frozen=True, eq=False)
 class Trajectory:
     """
@@ -37,9 +55,10 @@ class Trajectory:
 
     :ivar q: Joint positions, one row per step, the start included [rad].
     :ivar dq: Joint velocities, one row per step [rad/s].
-    :ivar tau: Commanded torque of each step (the last row repeats) [N.m].
-    :ivar sensitivity: ``dq / d(theta_b, b)`` per step, shape (steps + 1, n, nb + n), or
-        None when not asked for ([rad] per unit of each parameter).
+    :ivar tau: Motor torque acting in each step (the last row repeats) [N.m].
+    :ivar sensitivity: ``dq / d(theta_b, b, c)`` per step, shape (steps + 1, n, nb + 2 n),
+        then ``dq / d(q_start, dq_start)`` (2 n more columns) if asked for, or None
+        ([rad] per unit of each parameter).
     :ivar saturated: True if a command reached an effort limit.
     """
 
@@ -86,9 +105,9 @@ class ClosedLoop:
         """
         Count the replay's parameters.
 
-        :return: Base parameters plus one viscous friction per joint.
+        :return: Base parameters plus a viscous and a Coulomb friction per joint.
         """
-        return len(self.base.names) + self.dof
+        return len(self.base.names) + 2 * self.dof
 
     def link_parameters(self, theta_b: np.ndarray) -> np.ndarray:
         """
@@ -112,8 +131,9 @@ class ClosedLoop:
                 theta[10 * (j - 1):10 * j])
 
     def run(self, experiment: PoseExperiment, q_start: np.ndarray, dq_start: np.ndarray,
-            steps: int, dt: float, friction: np.ndarray,
-            sensitivity: bool = False) -> Trajectory:
+            steps: int, dt: float, friction: np.ndarray, sensitivity: bool = False,
+            delay: int = 0, applied: Optional[np.ndarray] = None,
+            start_sensitivity: bool = False, substeps: Optional[int] = None) -> Trajectory:
         """
         Replay an experiment on the current candidate (:meth:`set_candidate`).
 
@@ -122,8 +142,16 @@ class ClosedLoop:
         :param dq_start: Velocities the piece starts from [rad/s].
         :param steps: Time steps to take.
         :param dt: Time step [s].
-        :param friction: Viscous friction per joint [N.m.s/rad].
-        :param sensitivity: Propagate ``dq/d(theta_b, b)`` too.
+        :param friction: Viscous friction per joint [N.m.s/rad], optionally followed by
+            Coulomb friction per joint [N.m].
+        :param sensitivity: Propagate ``dq/d(theta_b, b, c)`` too.
+        :param delay: Steps between the state a command answers and the step it acts in.
+        :param applied: Motor torques of the first ``delay`` steps, whose commands answered
+            states before the piece, one row per step [N.m]; default: the law at the start.
+        :param start_sensitivity: Propagate ``dq/d(q_start, dq_start)`` too (with
+            ``sensitivity``).
+        :param substeps: Integration steps per time step, the command held over them;
+            default: as many as keep each within :data:`MAX_SUBSTEP`.
         :return: The trajectory.
         """
         if self.controller._scaled:
@@ -132,28 +160,45 @@ class ClosedLoop:
         config = experiment.config()
         kp = experiment.kp
         q, dq = np.array(q_start, dtype=float), np.array(dq_start, dtype=float)
-        b = np.asarray(friction, dtype=float)
+        friction = np.asarray(friction, dtype=float)
+        b = friction[:n]
+        c = friction[n:] if len(friction) > n else np.zeros(n)
         qs, dqs, taus = np.empty((steps + 1, n)), np.empty((steps + 1, n)), \
             np.empty((steps + 1, n))
         qs[0], dqs[0] = q, dq
-        sens = None
+        p = nb + 2 * n
+        width = p + (2 * n if start_sensitivity else 0)
+        sens = s_q = s_v = None
         if sensitivity:
-            sens = np.zeros((steps + 1, n, nb + n))
-            s_q, s_v = np.zeros((n, nb + n)), np.zeros((n, nb + n))
+            sens = np.zeros((steps + 1, n, width))
+            s_q, s_v = np.zeros((n, width)), np.zeros((n, width))
+            if start_sensitivity:
+                s_q[:, p:p + n] = np.eye(n)
+                s_v[:, p + n:] = np.eye(n)
+                sens[0] = s_q
+        head = None
+        if delay:
+            head = np.asarray(applied, dtype=float) if applied is not None else np.tile(
+                control_torque(self.controller, config, q, dq, experiment.q0, self.limits),
+                (delay, 1))
+            if head.shape != (delay, n):
+                raise NatoscError(f'the first {delay} applied torques must be ({delay}, {n}), '
+                                  f'got {head.shape}')
+        # Commands on their way to the motors, oldest first, with their sensitivities.
+        pending = deque()
         saturated = False
         cm, cd = self.controller.model, self.controller.data
-        pm, pd = self.plant, self.data
-        kept = self.base.kept
+        if substeps is None:
+            substeps = math.ceil(dt / MAX_SUBSTEP - 1e-9)
+        substeps = max(1, int(substeps))
+        h = dt / substeps
         for k in range(steps):
-            tau = control_torque(self.controller, config, q, dq, experiment.q0, self.limits)
-            clipped = np.abs(tau) >= self.limits
+            command = control_torque(self.controller, config, q, dq, experiment.q0,
+                                     self.limits)
+            clipped = np.abs(command) >= self.limits
             saturated = saturated or bool(clipped.any())
-            taus[k] = tau
-            applied = tau - b * dq
+            gain = None
             if sensitivity:
-                ddq_dq, ddq_dv, minv = pin.computeABADerivatives(pm, pd, q, dq, applied)
-                ddq = pd.ddq.copy()
-                ddq_dq, ddq_dv, minv = ddq_dq.copy(), ddq_dv.copy(), minv.copy()
                 u = -kp * (q - experiment.q0)
                 dtau_dq, dtau_dv, mass = pin.computeRNEADerivatives(cm, cd, q, dq, u)
                 dtau_dq = dtau_dq - kp * mass
@@ -161,20 +206,57 @@ class ClosedLoop:
                 # A clamped command no longer follows the state.
                 dtau_dq[clipped] = 0.0
                 dtau_dv[clipped] = 0.0
-                y = pin.computeJointTorqueRegressor(pm, pd, q, dq, ddq)[:, kept]
-                f_q = ddq_dq + minv @ dtau_dq
-                f_v = ddq_dv + minv @ (dtau_dv - np.diag(b))
-                f_p = np.hstack([-minv @ y, -minv * dq])
-                s_v = s_v + dt * (f_q @ s_q + f_v @ s_v + f_p)
-                s_q = s_q + dt * s_v
-                sens[k + 1] = s_q
+                gain = dtau_dq @ s_q + dtau_dv @ s_v
+            if delay:
+                pending.append((command, gain))
+                tau, gain = (head[k], None) if k < delay else pending.popleft()
             else:
-                ddq = pin.aba(pm, pd, q, dq, applied)
-            dq = dq + dt * ddq
-            q = q + dt * dq
+                tau = command
+            taus[k] = tau
+            # The motors hold the torque over the step while the arm moves on (a zero-order
+            # hold): velocity Verlet integrates that exactly for a constant acceleration, and
+            # the arm's own forces (gravity, Coriolis, friction) to second order.
+            for _ in range(substeps):
+                acceleration, s_acceleration = self._acceleration(
+                    q, dq, tau, b, c, gain, s_q, s_v, sensitivity)
+                dq = dq + 0.5 * h * acceleration
+                q = q + h * dq
+                if sensitivity:
+                    s_v = s_v + 0.5 * h * s_acceleration
+                    s_q = s_q + h * s_v
+                acceleration, s_acceleration = self._acceleration(
+                    q, dq, tau, b, c, gain, s_q, s_v, sensitivity)
+                dq = dq + 0.5 * h * acceleration
+                if sensitivity:
+                    s_v = s_v + 0.5 * h * s_acceleration
+            if sensitivity:
+                sens[k + 1] = s_q
             qs[k + 1], dqs[k + 1] = q, dq
         taus[steps] = taus[steps - 1] if steps else 0.0
         return Trajectory(q=qs, dq=dqs, tau=taus, sensitivity=sens, saturated=saturated)
+
+    def _acceleration(self, q: np.ndarray, dq: np.ndarray, tau: np.ndarray, b: np.ndarray,
+                      c: np.ndarray, gain: Optional[np.ndarray], s_q: Optional[np.ndarray],
+                      s_v: Optional[np.ndarray], sensitivity: bool):
+        """Give the candidate's ``ddq`` [rad/s^2] under ``tau``, and its sensitivity."""
+        pm, pd = self.plant, self.data
+        n, nb = self.dof, len(self.base.names)
+        slip = np.tanh(dq / COULOMB_WIDTH)
+        torque = tau - b * dq - c * slip
+        if not sensitivity:
+            return pin.aba(pm, pd, q, dq, torque), None
+        ddq_dq, ddq_dv, minv = pin.computeABADerivatives(pm, pd, q, dq, torque)
+        ddq = pd.ddq.copy()
+        y = pin.computeJointTorqueRegressor(pm, pd, q, dq, ddq)[:, self.base.kept]
+        # The friction torque follows the velocity the plant moves at.
+        f_v = ddq_dv - minv * (b + c * (1.0 - slip ** 2) / COULOMB_WIDTH)
+        s_acceleration = ddq_dq @ s_q + f_v @ s_v
+        s_acceleration[:, :nb] -= minv @ y
+        s_acceleration[:, nb:nb + n] -= minv * dq
+        s_acceleration[:, nb + n:nb + 2 * n] -= minv * slip
+        if gain is not None:
+            s_acceleration += minv @ gain
+        return ddq, s_acceleration
 
 
 def piece_bounds(t: np.ndarray, segment: float, dt: float) -> Tuple[Tuple[int, int], ...]:

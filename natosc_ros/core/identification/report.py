@@ -78,8 +78,8 @@ def report_dict(arm: ArmDescription, identification: Identification,
     :param truth: The true base parameters, where known (a simulated arm's benchmark).
     :return: ``base_parameters`` (name to value), ``identified`` and ``from_prior`` (names),
         ``report`` (per name: prior, estimate, std, unit, determined, gravity), the viscous
-        friction per joint [N.m.s/rad], the fit's residual [rad] and the plan's rank and
-        condition number.
+        [N.m.s/rad] and Coulomb [N.m] friction per joint, the loop's delay [steps], the
+        fit's residual [rad] and the plan's rank and condition number.
     """
     rows = report_rows(identification)
     fit, plan = identification.fit, identification.plan
@@ -91,16 +91,21 @@ def report_dict(arm: ArmDescription, identification: Identification,
         if truth is not None:
             entry['true'] = float(truth[k])
         report[row.name] = entry
-    friction = {name: {'estimate': float(fit.friction[j]), 'std': float(fit.std[nb + j]),
-                       'determined': bool(fit.determined[nb + j])}
+    n = len(arm.joint_names)
+
+    def friction(values, offset):
+        return {name: {'estimate': float(values[j]), 'std': float(fit.std[offset + j]),
+                       'determined': bool(fit.determined[offset + j])}
                 for j, name in enumerate(arm.joint_names)}
     return {
         'base_parameters': {row.name: row.estimate for row in rows},
         'identified': [row.name for row in rows if row.determined],
         'from_prior': [row.name for row in rows if not row.determined],
         'report': report,
-        'viscous_friction': friction,
+        'viscous_friction': friction(fit.friction, nb),
+        'coulomb_friction': friction(fit.coulomb, nb + n),
         'fit': {'rms_rad': fit.rms, 'iterations': fit.iterations, 'samples': fit.samples,
+                'delay_steps': fit.delay,
                 'experiments': len(identification.records),
                 'simulated_seconds': identification.simulated_seconds},
         'plan': {'rank': plan.rank, 'unknowns': int(len(fit.std)),

@@ -11,9 +11,9 @@ One protocol drives it, the same for the identifier node and the benchmark::
 ``propose`` plans every experiment on the first call (:mod:`.planning`; an arm that cannot be
 planned is refused there, before anything moves) and hands them out one by one; a fall is
 replaced by the next admissible candidate. ``result`` fits every base parameter and the
-viscous frictions to all records (:mod:`.fit`), says which the records determined, and maps
-the estimate to the physically consistent link set nearest to the prior
-(:mod:`.consistency`).
+joint frictions to all records (:mod:`.fit`), with the loop's period and delay the records
+show (:mod:`.timing`), says which the records determined, and maps the estimate to the
+physically consistent link set nearest to the prior (:mod:`.consistency`).
 """
 
 from dataclasses import dataclass, field
@@ -23,9 +23,10 @@ import numpy as np
 
 from .consistency import ConsistencyReport, physically_consistent
 from .experiments import PoseExperiment, Record
-from .fit import fit_records, FitResult, FitSettings, parameter_scales
+from .fit import fit_records, FitError, FitResult, FitSettings, parameter_scales
 from .planning import Plan, plan_experiments, PlanSettings
 from .replay import ClosedLoop
+from .timing import estimate_delay, sample_interval
 from ..arm import ArmDescription
 from ..base import base_parameters, BaseParameters, link_scales
 from ..exceptions import NatoscError
@@ -108,13 +109,15 @@ class PoseStrategy:
         self.loop = ClosedLoop(self.controller, self.base, arm.effort_limits,
                                self.prior_theta, self.scales)
         n = arm.dof
-        self.x_prior = np.concatenate([self.base.of(self.prior_theta), np.zeros(n)])
+        # The expected Coulomb friction is the prior's: the plan was sized for it.
+        self.x_prior = np.concatenate([self.base.of(self.prior_theta), np.zeros(n),
+                                       np.full(n, settings.plan.coulomb)])
         self.prior_std = np.concatenate([
             settings.plan.prior_uncertainty * parameter_scales(self.loop, self.scales),
-            np.full(n, settings.fit.friction_scale)])
+            np.full(n, settings.fit.friction_scale), np.full(n, settings.fit.coulomb_scale)])
         # Every base parameter that acts in gravity must be determined: gravity errors are
         # what a gain never compensates (paper section V).
-        self.required = np.concatenate([self.base.gravity, np.zeros(n, dtype=bool)])
+        self.required = np.concatenate([self.base.gravity, np.zeros(2 * n, dtype=bool)])
         self.plan: Optional[Plan] = None
         self.records: List[Record] = []
         self.falls = 0
@@ -196,8 +199,14 @@ class PoseStrategy:
         :raises FitError: If the records are not reproduced.
         """
         plan = self.planned()
-        fit = fit_records(self.loop, self.records, self.x_prior, self.prior_std,
-                          self.arm.time_step, self.settings.fit, progress=progress)
+        if not self.records:
+            raise FitError('nothing to fit: no record')
+        # The records, not the arm file, say how the loop ran: its period and its delay.
+        dt = sample_interval(self.records)
+        delay, _ = estimate_delay(self.controller, self.loop.limits, self.records,
+                                  self.settings.fit.most_delay)
+        fit = fit_records(self.loop, self.records, self.x_prior, self.prior_std, dt,
+                          self.settings.fit, progress=progress, delay=delay or 0)
         nb = len(self.base.names)
         consistency = physically_consistent(self.base, fit.theta_b, self.prior_theta,
                                             determined=fit.determined[:nb],
