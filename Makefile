@@ -6,7 +6,7 @@ SOURCES := $(shell find natosc_ros sim_node config scripts -type f -not -name '*
            setup.py setup.cfg package.xml
 STAMP := $(VENV)/.natosc_installed
 
-.PHONY: install test test-fast test-spatial lint faults identify identify-panda reproduce demo \
+.PHONY: install test test-fast test-spatial lint faults identify identify-panda identify-real-arm reproduce demo \
         bench bench-identify bench-figaroh clean
 
 install: $(STAMP)
@@ -44,6 +44,9 @@ identify: install
 
 identify-panda: install
 	$(PY) scripts/identify.py --arm panda
+
+identify-real-arm: install
+	$(PY) scripts/identify.py --real-arm
 
 reproduce: install
 	$(PY) scripts/reproduce.py

@@ -9,6 +9,7 @@ blocks the executor: every wait is an ``await`` in a coroutine callback.
 """
 
 from concurrent.futures import ProcessPoolExecutor
+import dataclasses
 import math
 import multiprocessing
 from pathlib import Path
@@ -298,6 +299,18 @@ class IdentifierNode(Node):
                 f'{stage.name}: {len(plan.experiments)} experiments planned, information rank '
                 f'{plan.rank}, condition number {plan.condition:.3g}')
 
+    def _interface_arm(self):
+        """Give the arm with the time step its joint states come at, which plans are for."""
+        period = self.recorder.period()
+        if period is None or math.isclose(period, self.arm.time_step, rel_tol=1e-3):
+            return self.arm
+        # A sampled law's lag grows with its period: a plan for 10 ms would misjudge a 1 kHz
+        # arm's swings (and the reverse).
+        self.get_logger().info(
+            f'joint states come every {period * 1e3:.4g} ms, not the arm file time_step '
+            f'{self.arm.time_step * 1e3:.4g} ms: planning for {period * 1e3:.4g} ms')
+        return dataclasses.replace(self.arm, time_step=period)
+
     def _stages(self, name: str) -> List[Stage]:
         """Build the stages of a call from the parameters and what earlier calls found."""
         p = self.get_parameter
@@ -308,7 +321,7 @@ class IdentifierNode(Node):
                                       name=f'sweep_{stage}')]
         if strategy == 'poses':
             # One run identifies every base parameter: gravity and inertia are not stages.
-            return [PoseStage(self.arm, identifier_parameters.pose_settings(self))]
+            return [PoseStage(self._interface_arm(), identifier_parameters.pose_settings(self))]
         wanted = {'identify_gravity': ['gravity'], 'identify_inertia': ['inertia'],
                   'identify': ['gravity', 'inertia']}[name]
         if strategy == 'model':
@@ -361,6 +374,10 @@ class IdentifierNode(Node):
         summary = []
         try:
             self._run_dir = new_run_directory(self.get_parameter('results_dir').value, name)
+            if self.get_parameter('strategy').value == 'poses' and name != 'sweep' and \
+                    self.recorder.period() is None:
+                # The plan is for the period the arm's states come at: wait for a few.
+                await self._wait_states(21)
             stages = self._stages(name)
             if not isinstance(stages[0], PoseStage):
                 # The pose strategy places every release itself (from the joint limits).

@@ -9,6 +9,7 @@ is, and ends early when a watched joint leaves the fall limit. Waiters (``wait``
 by state counts, so that the node's coroutines never block the executor.
 """
 
+from collections import deque
 import json
 import math
 import time
@@ -50,6 +51,19 @@ class StateRecorder:
         self._configured: List[tuple] = []
         self._release: Optional[tuple] = None
         self._release_after: Optional[float] = None
+        self._stamps: deque = deque(maxlen=201)
+
+    def period(self) -> Optional[float]:
+        """
+        Give the interval of the latest joint states: the arm's interface period.
+
+        :return: The median interval of the last 200 stamps [s], or None before 20 states.
+        """
+        if len(self._stamps) < 21:
+            return None
+        steps = np.diff(np.array(self._stamps))
+        steps = steps[steps > 0.0]
+        return float(np.median(steps)) if len(steps) else None
 
     @property
     def waiting(self) -> bool:
@@ -73,6 +87,7 @@ class StateRecorder:
             return
         self.count += 1
         self.last_state_wall = time.monotonic()
+        self._stamps.append(stamp)
         if self._recording is not None:
             after = self._released_after()
             if after is not None and stamp > after and (

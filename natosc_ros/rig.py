@@ -10,7 +10,7 @@ import signal
 import subprocess
 import sys
 import time
-from typing import List
+from typing import List, Sequence
 
 import rclpy
 from rclpy.executors import SingleThreadedExecutor
@@ -24,7 +24,7 @@ class Rig:
     """sim_node, controller and identifier processes, and a client node in this one."""
 
     def __init__(self, arm: str, identifier_args: List[str], log_level: str = 'info',
-                 truth: str = ''):
+                 truth: str = '', sim_args: Sequence[str] = ()):
         """
         Start the processes.
 
@@ -32,6 +32,7 @@ class Rig:
         :param identifier_args: Extra ROS arguments of the identifier.
         :param log_level: The identifier's log level.
         :param truth: Arm file sim_node simulates; default: ``arm``.
+        :param sim_args: Extra ROS arguments of sim_node.
         """
         os.environ['PATH'] = f'{BIN}{os.pathsep}{os.environ["PATH"]}'
         os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
@@ -41,7 +42,8 @@ class Rig:
         self.executor = SingleThreadedExecutor()
         self.executor.add_node(self.node)
         prior = ['-p', f'arm:={arm}']
-        for name, extra in (('sim_node', ['-p', f'arm:={truth or arm}', '--log-level', 'warn']),
+        for name, extra in (('sim_node', [*sim_args, '-p', f'arm:={truth or arm}',
+                                          '--log-level', 'warn']),
                             ('controller', prior + ['-p', 'mode:=hold', '--log-level', 'warn']),
                             ('identifier', prior + identifier_args
                              + ['--log-level', log_level])):

@@ -63,16 +63,29 @@ def main() -> int:
                              '(model strategy) for the default arm, config/identifier_poses.yaml '
                              '(pose strategy) for every other arm')
     parser.add_argument('--results', default=str(ROOT / 'results'), help='results folder')
+    parser.add_argument('--real-arm', action='store_true',
+                        help='sim_node as config/real_arm.yaml (in lockstep, the command one '
+                             'step late) and the identifier told its Coulomb friction')
     args = parser.parse_args()
     prior_file, truth_file = resolve(args.arm, args.truth)
     arm = load_arm(find_config(truth_file))
     prior_arm = load_arm(find_config(prior_file))
     default = parser.get_default('arm')
+    poses = prior_file != default or args.real_arm
     params = args.params or str(find_config(
-        'identifier.yaml' if prior_file == default else 'identifier_poses.yaml'))
+        'identifier_poses.yaml' if poses else 'identifier.yaml'))
+    identifier_args = ['--params-file', params, '-p', f'results_dir:={args.results}']
+    # The pose strategy replays the continuous arm: the truth must be finer than its model,
+    # a 1 kHz interface on 0.1 ms physics (pybullet at one step of 10 ms is 0.3 rad off the
+    # continuous arm in 3 s). The model strategy was built against the plain simulator.
+    sim_args = ['-p', 'time_step:=0.001', '-p', 'physics_substeps:=10'] if poses else []
+    if args.real_arm:
+        preset = str(find_config('real_arm.yaml'))
+        sim_args = ['--params-file', preset, '-p', 'step_mode:=lockstep', '-p',
+                    'command_delay:=1']
+        identifier_args[2:2] = ['--params-file', preset]
     start = time.monotonic()
-    rig = Rig(prior_file, ['--params-file', params, '-p', f'results_dir:={args.results}'],
-              truth=truth_file)
+    rig = Rig(prior_file, identifier_args, truth=truth_file, sim_args=sim_args)
     try:
         response = rig.call('/identifier/identify')
     finally:
