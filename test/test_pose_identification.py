@@ -9,6 +9,7 @@ from natosc_ros.core.identification.experiments import PoseExperiment, Record
 from natosc_ros.core.identification.metrics import pose_errors
 from natosc_ros.core.identification.planning import PlanningError, PlanSettings
 from natosc_ros.core.identification.strategy import PoseSettings, PoseStrategy
+from natosc_ros.core.identification.timing import estimate_delay
 from natosc_ros.core.model import ArmModel, build_model, Factors, link_parameters
 import numpy as np
 from physics import planar_bar_base_parameters
@@ -174,6 +175,28 @@ def test_real_arm_with_a_delayed_command_within_the_goals(delay):
     # The friction the preset puts on every joint: 0.02 N.m.s/rad and 0.05 N.m.
     np.testing.assert_allclose(result.fit.friction, 0.02, atol=0.01)
     np.testing.assert_allclose(result.fit.coulomb, 0.05, atol=0.01)
+
+
+def test_planned_releases_pull_every_joint_well_past_its_coulomb_friction():
+    """With poses_coulomb c, each joint's pull kp (A~ e)_j at the release is 25 c or more."""
+    prior = dataclasses.replace(load_arm(find_config('arm_2dof_unequal_prior.yaml')),
+                                time_step=0.001)
+    strategy = PoseStrategy(prior, PoseSettings(plan=PlanSettings(coulomb=0.05)))
+    for experiment in strategy.planned().experiments:
+        mass = strategy.controller.mass_matrix(experiment.q0)
+        pull = experiment.kp * mass @ (experiment.start - experiment.q0)
+        assert np.all(np.abs(pull) >= 25 * 0.05 * (1 - 1e-9)), experiment.label
+
+
+def test_records_without_efforts_leave_the_delay_unknown():
+    """A record without joint_states.effort says nothing about the delay."""
+    prior = load_arm(find_config('arm_2dof_offaxis_prior.yaml'))
+    strategy = PoseStrategy(prior)
+    experiment = PoseExperiment('test', [0.4, -0.9], [0.45, -0.95], 40.0, 0.1)
+    record = Record(experiment, np.arange(11) * 0.01, np.tile(experiment.start, (11, 1)),
+                    np.zeros((11, 2)))
+    delay, mismatch = estimate_delay(strategy.controller, strategy.loop.limits, [record], 3)
+    assert delay is None and np.isnan(mismatch)
 
 
 def test_panda_pose_errors_within_the_clean_goals():

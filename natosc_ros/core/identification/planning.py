@@ -56,6 +56,8 @@ class PlanSettings:
     :ivar coulomb: Coulomb friction the arm may have on any joint [N.m]; releases and
         gains are sized so that it does not stop a swing (:func:`outlast_friction`).
     :ivar friction_amplitude: Largest release displacement that sizing may give [rad].
+    :ivar friction_ratio: Least pull of any joint at a release, in Coulomb frictions: the
+        more, the longer a swing lasts, and the more torque it takes [-].
     """
 
     experiments: int = 8
@@ -74,6 +76,7 @@ class PlanSettings:
     robustness: int = 3
     coulomb: float = 0.0
     friction_amplitude: float = 0.25
+    friction_ratio: float = 25.0
 
     def validated(self) -> 'PlanSettings':
         """
@@ -96,7 +99,8 @@ class PlanSettings:
                   ('segment', self.segment > 0.0),
                   ('robustness', self.robustness >= 0),
                   ('coulomb', 0.0 <= self.coulomb < 1e3),
-                  ('friction_amplitude', 0.0 < self.friction_amplitude < self.fall_limit))
+                  ('friction_amplitude', 0.0 < self.friction_amplitude < self.fall_limit),
+                  ('friction_ratio', self.friction_ratio >= 1.0))
         for name, ok in checks:
             if not ok:
                 raise NatoscError(f'plan setting {name} is out of range: '
@@ -192,14 +196,15 @@ def offset_gain(loop: ClosedLoop, q: np.ndarray, error: np.ndarray, offset: floa
 
 def outlast_friction(loop: ClosedLoop, q0: np.ndarray, gain: float,
                      displacement: np.ndarray, coulomb: float, largest: float,
-                     pulled_at: Optional[float] = None) -> Tuple[float, np.ndarray]:
+                     pulled_at: Optional[float] = None,
+                     ratio: float = 25.0) -> Tuple[float, np.ndarray]:
     """
     Size a release and a gain so that Coulomb friction does not stop the swing.
 
     The law pulls a joint back with the torque ``kp (A~ e)_j`` at a release ``e``; Coulomb
     friction ``c`` holds a joint whose pull is below ``c``, and takes about ``8 c / tau_j``
-    of a swing's energy per cycle. Each joint's pull is raised to at least
-    :data:`FRICTION_RATIO` ``c`` (the energy-balanced release where it pulls harder), and
+    of a swing's energy per cycle. Each joint's pull is raised to at least ``ratio c``
+    (the energy-balanced release where it pulls harder), and
     the release solved for it, ``e = A~^-1 tau / kp``; the gain is raised while a joint would
     be displaced more than ``largest``. The coupling through ``A~`` is why it is the torques
     that are sized: a light distal joint's own swing would pull the base joints hard.
@@ -213,6 +218,7 @@ def outlast_friction(loop: ClosedLoop, q0: np.ndarray, gain: float,
         the release's own) [rad].
     :param pulled_at: Gain the energy-balanced release's pull is taken at; default:
         ``gain`` [1/s^2].
+    :param ratio: Least pull of any joint, in Coulomb frictions [-].
     :return: (the gain [1/s^2], the displacement [rad]).
     """
     if coulomb <= 0.0:
@@ -221,7 +227,7 @@ def outlast_friction(loop: ClosedLoop, q0: np.ndarray, gain: float,
     mass = loop.controller.mass_matrix(q0)
     pull = (gain if pulled_at is None else pulled_at) * mass @ displacement
     signs = np.where(pull < 0.0, -1.0, 1.0)
-    pull = signs * np.maximum(np.abs(pull), FRICTION_RATIO * coulomb)
+    pull = signs * np.maximum(np.abs(pull), ratio * coulomb)
     release = np.linalg.solve(mass, pull) / gain
     widest = float(np.abs(release).max())
     if widest > largest:
@@ -231,8 +237,8 @@ def outlast_friction(loop: ClosedLoop, q0: np.ndarray, gain: float,
     return gain, release
 
 
-#: A joint pulled back this many times its Coulomb friction keeps swinging [-].
-FRICTION_RATIO = 25.0
+#: Candidates drawn at most, in multiples of ``candidates``, while too few are admissible.
+EXTRA_DRAWS = 3
 
 
 def release_displacement(loop: ClosedLoop, q0: np.ndarray, amplitude: float,
@@ -384,7 +390,13 @@ def plan_experiments(loop: ClosedLoop, x_prior: np.ndarray, prior_std: np.ndarra
         perturbed.append(np.concatenate([loop.base.of(theta), np.zeros(n)]))
     pool: List[Tuple[PoseExperiment, np.ndarray]] = []
     rejected = {}
-    for k in range(settings.candidates):
+    drawn = 0
+    for k in range(EXTRA_DRAWS * settings.candidates):
+        if k >= settings.candidates and len(pool) >= settings.experiments:
+            break
+        # Past the first draws only while too few are admissible: a heavy arm near its
+        # effort limits may need more poses tried.
+        drawn = k + 1
         q0 = rng.uniform(lower + settings.amplitude, upper - settings.amplitude)
         balanced = release_displacement(loop, q0, settings.amplitude,
                                         rng.choice([-1.0, 1.0], n))
@@ -396,7 +408,8 @@ def plan_experiments(loop: ClosedLoop, x_prior: np.ndarray, prior_std: np.ndarra
         for _ in range(4):
             # A stiffer law against friction: the same pull, a narrower release.
             gain, displacement = outlast_friction(loop, q0, gain, balanced, settings.coulomb,
-                                                  settings.friction_amplitude, first_gain)
+                                                  settings.friction_amplitude, first_gain,
+                                                  settings.friction_ratio)
             start = q0 + displacement
             experiment = PoseExperiment(f'pose {k + 1}', q0, start, gain, settings.duration,
                                         settings.fall_limit)
@@ -422,7 +435,7 @@ def plan_experiments(loop: ClosedLoop, x_prior: np.ndarray, prior_std: np.ndarra
     if len(pool) < settings.experiments:
         detail = '; '.join(f'{count} x {reason}' + (' (the first of them)' if count > 1 else '')
                            for reason, count in reasons)
-        raise PlanningError(f'only {len(pool)} of {settings.candidates} candidate poses are '
+        raise PlanningError(f'only {len(pool)} of {drawn} candidate poses are '
                             f'admissible, {settings.experiments} needed: {detail}')
     chosen: List[int] = []
     total = prior_information.copy()

@@ -16,7 +16,7 @@ show (:mod:`.timing`), says which the records determined, and maps the estimate 
 physically consistent link set nearest to the prior (:mod:`.consistency`).
 """
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Callable, List, Optional, Sequence, Tuple
 
 import numpy as np
@@ -24,13 +24,17 @@ import numpy as np
 from .consistency import ConsistencyReport, physically_consistent
 from .experiments import PoseExperiment, Record
 from .fit import fit_records, FitError, FitResult, FitSettings, parameter_scales
-from .planning import Plan, plan_experiments, PlanSettings
+from .planning import Plan, plan_experiments, PlanningError, PlanSettings
 from .replay import ClosedLoop
 from .timing import estimate_delay, sample_interval
 from ..arm import ArmDescription
 from ..base import base_parameters, BaseParameters, link_scales
 from ..exceptions import NatoscError
 from ..model import ArmModel
+
+
+#: The pull, in Coulomb frictions, a plan falls back to when the settings' cannot be planned.
+FALLBACK_RATIO = 15.0
 
 
 @dataclass(frozen=True)
@@ -132,13 +136,24 @@ class PoseStrategy:
         :raises PlanningError: If the arm cannot be planned for, with the reason.
         """
         if self.plan is None:
-            self.plan = plan_experiments(
-                self.loop, self.x_prior, self.prior_std, self.arm.joint_names,
-                self.arm.time_step, self.settings.plan, required=self.required,
-                determined_ratio=self.settings.fit.determined_ratio)
+            settings = self.settings.plan
+            try:
+                self.plan = self._plan(settings)
+            except PlanningError:
+                if settings.coulomb <= 0.0 or settings.friction_ratio <= FALLBACK_RATIO:
+                    raise
+                # An arm near its effort limits may not give every joint the pull that
+                # keeps a swing long against friction: a shorter swing still identifies.
+                self.plan = self._plan(replace(settings, friction_ratio=FALLBACK_RATIO))
             self._queue = list(self.plan.experiments)
             self._reserve = list(self.plan.reserve)
         return self.plan
+
+    def _plan(self, settings: PlanSettings) -> Plan:
+        return plan_experiments(
+            self.loop, self.x_prior, self.prior_std, self.arm.joint_names, self.arm.time_step,
+            settings, required=self.required,
+            determined_ratio=self.settings.fit.determined_ratio)
 
     def adopt(self, plan: Plan) -> None:
         """
