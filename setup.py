@@ -26,6 +26,7 @@ setup(
     entry_points={
         'console_scripts': [
             'sim_node = sim_node.node:main',
+            'sim_with_controller = sim_node.with_controller:main',
             'controller = natosc_ros.controller:main',
             'identifier = natosc_ros.identifier:main',
         ],

@@ -86,6 +86,7 @@ class IdentifierNode(Node):
         self._stage_count = 0
         self.recorder = StateRecorder(self.arm.joint_names, self.get_logger())
         self._last_trace = None
+        self._record_wall = 0.0
         self._strategy: Optional[ModelIdentification] = None
         self._identification: Optional[Identification] = None
         self._worker: Optional[ProcessPoolExecutor] = None
@@ -185,10 +186,14 @@ class IdentifierNode(Node):
         # of the hold is taken for part of the oscillation (the answer can take a while), and
         # lasts `seconds` of the arm's time (its stamps), however many messages that is.
         self.recorder.start(seconds, watched, fall_center, fall_limit)
+        started = time.monotonic()
         try:
             await self._wait_states(math.inf)
         finally:
             trace = self.recorder.stop()
+            # The recording's own wall time: beside its simulated seconds it says whether the
+            # loop kept the arm's clock (wall_seconds adds placement and analysis).
+            self._record_wall = time.monotonic() - started
         if len(trace) < 10:
             raise StageError(f'only {len(trace)} joint states recorded')
         t = np.array([sample[0] for sample in trace])
@@ -271,11 +276,14 @@ class IdentifierNode(Node):
             # A model stage solves a joint when its pair is complete: seconds, in a thread.
             entry, line = await self._in_thread(stage.tell, run, record)
             t = record.t
+            # The arm's own steps (its stamps), whatever the arm file's time_step says.
+            period = float(np.median(np.diff(t)))
             entry = {'experiment': self.experiments_done, 'stage': run.stage,
                      'label': run.label, **entry,
-                     'updates': int(round((t[-1] - t[0]) / self.arm.time_step)),
+                     'updates': int(round((t[-1] - t[0]) / period)),
                      'samples': len(t), 'fell': record.fell,
                      'simulated_seconds': float(t[-1] - t[0]),
+                     'record_wall_seconds': self._record_wall,
                      'wall_seconds': time.monotonic() - wall}
             append_jsonl(self._run_dir / 'experiments.jsonl', entry)
             self.experiment_publisher.publish(String(data=to_json(entry)))

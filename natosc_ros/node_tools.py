@@ -3,12 +3,12 @@
 import difflib
 import sys
 import time
-from typing import Callable, List, Optional
+from typing import Callable, List, Optional, Sequence
 
 from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor, ParameterType
 import rclpy
 from rclpy.exceptions import ParameterException
-from rclpy.executors import ExternalShutdownException
+from rclpy.executors import Executor, ExternalShutdownException, SingleThreadedExecutor
 from rclpy.impl.implementation_singleton import rclpy_implementation
 import rclpy.logging
 from rclpy.node import Node
@@ -71,37 +71,62 @@ def run_node(make_node: Callable[[], Node], name: str, args=None) -> int:
     :param args: Command line arguments for rclpy.
     :return: Process exit code: 0, or 1 if the node could not start.
     """
+    return run_nodes([make_node], name, args)
+
+
+def run_nodes(makers: Sequence[Callable[[], Node]], name: str, args=None,
+              make_executor: Optional[Callable[[], Executor]] = None) -> int:
+    """
+    Run nodes in this process on one executor until interrupted (the Jazzy pattern).
+
+    :param makers: Build the nodes (after ``rclpy.init``), in order.
+    :param name: Logger name for a start-up failure.
+    :param args: Command line arguments for rclpy (a parameter file may hold every node's).
+    :param make_executor: Builds the executor; default: rclpy's single-threaded one.
+    :return: Process exit code: 0, or 1 if a node could not start.
+    """
     try:
         rclpy.init(args=args)
     except RCLError as err:
         # A parameter file that does not parse, or a malformed --ros-args.
         print(f'[{name}] cannot start: {str(err).split(", at ")[0]}', file=sys.stderr)
         return 1
+    nodes: List[Node] = []
     try:
-        node = make_node()
+        for make_node in makers:
+            nodes.append(make_node())
     except (NatoscError, ParameterException) as err:
         # A bad arm file, or a parameter override outside its range or of the wrong type.
         rclpy.logging.get_logger(name).fatal(f'cannot start: {err}')
-        rclpy.try_shutdown()
+        _destroy(nodes)
         return 1
     except (KeyboardInterrupt, ExternalShutdownException):
-        # Ctrl-C while the node was still being built (its first message may already be
-        # out): a clean stop, as during spin. The node destroys itself on a failed setup.
-        rclpy.try_shutdown()
+        # Ctrl-C while a node was still being built (its first message may already be out):
+        # a clean stop, as during spin. A node destroys itself on a failed setup.
+        _destroy(nodes)
         return 0
+    executor = make_executor() if make_executor is not None else SingleThreadedExecutor()
     try:
-        rclpy.spin(node)
+        for node in nodes:
+            executor.add_node(node)
+        executor.spin()
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except Exception:
-        if not _shut_down_soon(node.context):
+        if not _shut_down_soon(nodes[0].context):
             raise
         # Ctrl-C shut the context down while a callback was publishing or taking a message:
         # that callback's error is the shutdown itself, not a fault.
     finally:
-        node.destroy_node()
-        rclpy.try_shutdown()
+        executor.shutdown()
+        _destroy(nodes)
     return 0
+
+
+def _destroy(nodes: Sequence[Node]) -> None:
+    for node in reversed(nodes):
+        node.destroy_node()
+    rclpy.try_shutdown()
 
 
 def _shut_down_soon(context, wait: float = 1.0) -> bool:

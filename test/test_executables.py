@@ -32,7 +32,7 @@ def test_ament_index_and_lib_executables_are_installed():
     prefix = installed_prefix()
     assert (prefix / 'share' / 'natosc_ros' / 'package.xml').is_file()
     assert (prefix / 'share' / 'natosc_ros' / 'config' / 'arm_2dof.yaml').is_file()
-    for name in ('sim_node', 'controller', 'identifier'):
+    for name in ('sim_node', 'controller', 'identifier', 'sim_with_controller'):
         assert os.access(prefix / 'lib' / 'natosc_ros' / name, os.X_OK), name
 
 
@@ -56,7 +56,8 @@ def test_sim_node_executable_publishes_and_exits_cleanly_on_sigint(ros):
     assert 'Traceback' not in output
 
 
-@pytest.mark.parametrize('script', ['sim_node', 'controller', 'identifier'])
+@pytest.mark.parametrize('script', ['sim_node', 'controller', 'identifier',
+                                    'sim_with_controller'])
 def test_console_script_with_a_bad_arm_exits_1_with_the_reason(tmp_path, script):
     """Each console script refuses a bad arm file: exit 1, file and key named."""
     bad = tmp_path / 'broken.yaml'
