@@ -270,6 +270,7 @@ class IdentifierNode(Node):
                 raise StageFailed(f'no experiment plan: {err}') from None
             self._log_plan(stage)
         entries = []
+        last = None
         while (run := stage.propose()) is not None:
             wall = time.monotonic()
             record = await self._execute(run)
@@ -290,10 +291,16 @@ class IdentifierNode(Node):
             entries.append(entry)
             self.get_logger().info(f'{run.stage} experiment {self.experiments_done} '
                                    f'({run.label}): {line}')
+            last = (run, record.fell)
             if record.fell and run.hold_after_fall is not None:
                 # The fall guard holds the arm where it caught it; this stage wants it back.
                 await self._set_controller(mode='hold', q0=run.hold_after_fall)
         job = stage.result_job()
+        if job is not None and last is not None and not last[1]:
+            # The fit takes up to minutes: the arm waits held at the last pose, not swinging
+            # undamped under the last experiment's law (the Panda's wrist drifted into the
+            # fall guard that way).
+            await self._set_controller(mode='hold', q0=last[0].q0)
         summary = (stage.finished(await self._in_process(job[0], *job[1])) if job is not None
                    else await self._in_thread(stage.result))
         if stage.plots:
