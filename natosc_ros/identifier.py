@@ -33,6 +33,7 @@ from .arm_client import Aborted, ArmClient, DISCOVERY_TIMEOUT, StageError
 from .core import default_initial_positions, find_config, load_arm, NatoscError
 from .core.identification.experiments import Record
 from .core.identification.strategy import Identification
+from .core.identification.timing import sample_interval
 from .core.model import Factors
 from .core.model_strategy import ModelIdentification
 from .core.results import (append_jsonl, new_run_directory, plot_sweep, plot_trace, to_json,
@@ -270,7 +271,7 @@ class IdentifierNode(Node):
                 raise StageFailed(f'no experiment plan: {err}') from None
             self._log_plan(stage)
         entries = []
-        last = None
+        held_at = None
         while (run := stage.propose()) is not None:
             wall = time.monotonic()
             record = await self._execute(run)
@@ -278,7 +279,7 @@ class IdentifierNode(Node):
             entry, line = await self._in_thread(stage.tell, run, record)
             t = record.t
             # The arm's own steps (its stamps), whatever the arm file's time_step says.
-            period = float(np.median(np.diff(t)))
+            period = sample_interval([record])
             entry = {'experiment': self.experiments_done, 'stage': run.stage,
                      'label': run.label, **entry,
                      'updates': int(round((t[-1] - t[0]) / period)),
@@ -291,16 +292,16 @@ class IdentifierNode(Node):
             entries.append(entry)
             self.get_logger().info(f'{run.stage} experiment {self.experiments_done} '
                                    f'({run.label}): {line}')
-            last = (run, record.fell)
+            held_at = None if record.fell else run.q0
             if record.fell and run.hold_after_fall is not None:
                 # The fall guard holds the arm where it caught it; this stage wants it back.
                 await self._set_controller(mode='hold', q0=run.hold_after_fall)
         job = stage.result_job()
-        if job is not None and last is not None and not last[1]:
+        if job is not None and held_at is not None:
             # The fit takes up to minutes: the arm waits held at the last pose, not swinging
             # undamped under the last experiment's law (the Panda's wrist drifted into the
             # fall guard that way).
-            await self._set_controller(mode='hold', q0=last[0].q0)
+            await self._set_controller(mode='hold', q0=held_at)
         summary = (stage.finished(await self._in_process(job[0], *job[1])) if job is not None
                    else await self._in_thread(stage.result))
         if stage.plots:

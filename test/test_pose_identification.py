@@ -60,6 +60,15 @@ def planar_truth(arm_name: str) -> dict:
     return planar_bar_base_parameters(yaml.safe_load(find_config(arm_name).read_text())['links'])
 
 
+def assert_planar_goals(values: dict, truth: dict, first: float, second: float) -> None:
+    """Assert MZR, MXR within ``first`` (MXR of max |MZR|) and ZZR within ``second``."""
+    largest = max(abs(v) for k, v in truth.items() if k.startswith('MZR'))
+    for name, value in truth.items():
+        scale = max(abs(value), largest) if name.startswith('MXR') else abs(value)
+        bound = second if name.startswith('ZZR') else first
+        assert abs(values[name] - value) <= bound * scale, name
+
+
 def test_replay_of_the_truth_follows_the_continuous_arm():
     """The closed loop replayed on the truth follows pybullet at 10 us steps within 2e-3 rad."""
     truth = load_arm(find_config('arm_2dof_offaxis.yaml'))
@@ -115,11 +124,7 @@ def test_planar_offaxis_arm_is_identified_within_the_clean_goals():
     values = strategy.base.as_dict(result.fit.theta_b)
     truth = planar_truth('arm_2dof_offaxis.yaml')
     assert set(values) == set(truth)
-    largest = max(abs(v) for k, v in truth.items() if k.startswith('MZR'))
-    for name, value in truth.items():
-        scale = max(abs(value), largest) if name.startswith('MXR') else abs(value)
-        bound = 1e-3 if name.startswith('ZZR') else 1e-4
-        assert abs(values[name] - value) <= bound * scale, name
+    assert_planar_goals(values, truth, first=1e-4, second=1e-3)
     assert result.fit.determined.all()
     assert result.simulated_seconds <= 4 * 3.0 + 1e-9
 
@@ -139,12 +144,7 @@ def test_noisy_planar_offaxis_arm_within_the_noisy_goals():
     strategy, result = identify('arm_2dof_offaxis.yaml', 'arm_2dof_offaxis_prior.yaml',
                                 options, PoseSettings(plan=PlanSettings(experiments=4)))
     values = strategy.base.as_dict(result.fit.theta_b)
-    truth = planar_truth('arm_2dof_offaxis.yaml')
-    largest = max(abs(v) for k, v in truth.items() if k.startswith('MZR'))
-    for name, value in truth.items():
-        scale = max(abs(value), largest) if name.startswith('MXR') else abs(value)
-        bound = 5e-3 if name.startswith('ZZR') else 1e-3
-        assert abs(values[name] - value) <= bound * scale, name
+    assert_planar_goals(values, planar_truth('arm_2dof_offaxis.yaml'), first=1e-3, second=5e-3)
     np.testing.assert_allclose(result.fit.friction, 0.02, rtol=0.1)
 
 
@@ -166,12 +166,7 @@ def test_real_arm_with_a_delayed_command_within_the_goals(delay):
                                 PoseSettings(plan=PlanSettings(coulomb=coulomb)))
     assert result.fit.delay == delay
     values = strategy.base.as_dict(result.fit.theta_b)
-    truth = planar_truth('arm_2dof_unequal.yaml')
-    largest = max(abs(v) for k, v in truth.items() if k.startswith('MZR'))
-    for name, value in truth.items():
-        scale = max(abs(value), largest) if name.startswith('MXR') else abs(value)
-        bound = 5e-3 if name.startswith('ZZR') else 1e-3
-        assert abs(values[name] - value) <= bound * scale, name
+    assert_planar_goals(values, planar_truth('arm_2dof_unequal.yaml'), first=1e-3, second=5e-3)
     # The friction the preset puts on every joint: 0.02 N.m.s/rad and 0.05 N.m.
     np.testing.assert_allclose(result.fit.friction, 0.02, atol=0.01)
     np.testing.assert_allclose(result.fit.coulomb, 0.05, atol=0.01)

@@ -181,11 +181,10 @@ def cut_pieces(records: Sequence[Record], segment: float, dt: float, delay: int,
             index = np.clip(np.round((record.t[a:b + 1] - record.t[a]) / dt).astype(int),
                             0, steps)
             applied = None
-            effort = getattr(record, 'effort', None)
             # A state's effort is the torque of the step that ended at it: the piece's k-th
             # step is told by sample a + 1 + k.
-            if delay and effort is not None and a + 1 + delay <= len(effort):
-                applied = np.array(effort[a + 1:a + 1 + delay])
+            if delay and record.effort is not None and a + 1 + delay <= len(record.effort):
+                applied = np.array(record.effort[a + 1:a + 1 + delay])
             pieces.append(Piece(r, a, b, steps, index, applied))
     return tuple(pieces)
 
