@@ -7,6 +7,7 @@ keeps running while it waits; a request that does not come back in time is cance
 a real arm there is no simulator: the controller's ``hold`` alone places the arm.
 """
 
+import re
 import time
 from typing import Callable, List, Optional, Sequence
 
@@ -155,19 +156,24 @@ class ArmClient:
         await self.call(self.sim_parameters, request, 'the simulator')
         self._sim_start = start
 
-    async def reset_arm(self) -> bool:
+    async def reset_arm(self) -> Optional[float]:
         """
         Put the simulated arm at rest at its initial positions.
 
-        :return: True if a simulator did; False on a real arm.
-        :raises StageError: If the reset fails.
+        :return: The stamp of the reset's state [s] if a simulator did; None on a real arm.
+        :raises StageError: If the reset fails or does not say its stamp.
         """
         if self.reset is None or not self.reset.service_is_ready():
-            return False
+            return None
         response = await self.call(self.reset, Trigger.Request(), 'the reset')
         if not response.success:
-            raise StageError(f'{self.reset.srv_name} failed: {response.message}')
-        return True
+            raise StageError(f'{self.reset.srv_name}: {response.message}')
+        # sim_node ends its answer with the stamp of the state it published at rest.
+        found = re.search(r'stamp (\d+)\.(\d{9})$', response.message)
+        if found is None:
+            raise StageError(f'{self.reset.srv_name} did not say the stamp of its state: '
+                             f'{response.message!r}')
+        return int(found.group(1)) + int(found.group(2)) * 1e-9
 
 
 def controller_parameter(name: str, value) -> Parameter:

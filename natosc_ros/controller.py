@@ -3,8 +3,11 @@ The controller node: torques from the estimated parameters, one command per join
 
 Reads ``/joint_states``, computes ``tau = A~(q) u + c~(q, dq) + g~(q)`` with Pinocchio and the
 estimated parameters, and publishes it on ``/effort_controller/commands``. Safety as on a
-real arm: effort limits on every command, a watchdog that stops commanding on stale states,
-and a fall guard that switches to ``hold`` and reports it on ``~/events``.
+real arm: effort limits on every command; a watchdog on the joint states: commands only answer
+states, so none goes out while they are stale, and when they resume after the arm ran on
+unanswered the controller holds it where it is instead of resuming the law; and a fall guard
+that switches to ``hold``. Both report on ``~/events``. Stopping the arm while no command
+comes is its driver's part (sim_node's ``command_timeout``).
 """
 
 import json
@@ -61,7 +64,10 @@ class ControllerNode(Node):
         self._reader = JointStateReader(self.arm.joint_names)
         self._last_state_wall = None
         self._answered = None
+        self._last_stamp = None
+        self._interval = None
         self._stale = False
+        self._following = False
         self.add_on_set_parameters_callback(self._on_set_parameters)
 
         events_qos = QoSProfile(depth=20, durability=DurabilityPolicy.TRANSIENT_LOCAL)
@@ -103,7 +109,8 @@ class ControllerNode(Node):
         self.declare_parameter('fall_limit', 0.5, describe(
             'Fall guard: largest excursion of a free joint from q0 [rad]', False, 1e-3, 10.0))
         self.declare_parameter('state_timeout', 1.0, describe(
-            'Watchdog: joint states older than this stop the commands [s]', True, 1e-3, 60.0))
+            'Watchdog: no joint state for this long is stale; if the arm ran on meanwhile, '
+            'the controller holds it where the states resume [s]', True, 1e-3, 60.0))
 
     def _values(self) -> dict:
         # free_joints is typed without a default (an empty list would type as bytes).
@@ -134,6 +141,10 @@ class ControllerNode(Node):
         return config
 
     def _on_set_parameters(self, parameters: List[Parameter]) -> SetParametersResult:
+        if self._following:
+            # The parameter follows a hold the controller already made (_hold_here): nothing
+            # to validate, and no estimates_file to re-read from disk in the state callback.
+            return SetParametersResult(successful=True)
         values = self._values()
         for parameter in parameters:
             if parameter.name in DYNAMIC:
@@ -161,10 +172,18 @@ class ControllerNode(Node):
         except NatoscError as err:
             self.get_logger().error(f'ignoring joint state: {err}', throttle_duration_sec=1.0)
             return
-        self._last_state_wall = time.monotonic()
+        now = time.monotonic()
+        if not self._stale and self._last_state_wall is not None:
+            # Also here, not only in the timer: after a stall of this node's own executor,
+            # whether the queued state or the timer is served first is the executor's choice.
+            self._check_stale(now)
+        self._last_state_wall = now
         if self._stale:
             self._stale = False
-            self._event('states_resumed', stamp)
+            self._resume(stamp, q)
+        if self._last_stamp is not None and stamp > self._last_stamp:
+            self._interval = stamp - self._last_stamp
+        self._last_stamp = stamp
         joint = fallen_joint(self.config, q)
         if joint is not None:
             self._trip(joint, stamp, q)
@@ -172,27 +191,67 @@ class ControllerNode(Node):
         self.command_publisher.publish(effort_command_message(tau, msg.header.stamp))
         self._answered = stamp
 
+    def _hold_here(self, q: np.ndarray) -> None:
+        """Switch to ``hold`` at q from this state on; the mode parameter follows."""
+        if self.config.mode != 'hold':
+            self._event('configured', self._answered, mode='hold', changed=['mode'])
+        self.hold_target = q.copy()
+        self.config = self.config.holding()
+        if self.get_parameter('mode').value != 'hold':
+            self._following = True
+            try:
+                self.set_parameters([Parameter('mode', value='hold')])
+            finally:
+                self._following = False
+
     def _trip(self, joint: int, stamp: float, q: np.ndarray) -> None:
         name = self.arm.joint_names[joint]
         mode = self.config.mode
         # Hold where it was caught: driving it back to q0 from a fall would be violent.
-        self.hold_target = q.copy()
-        self.config = self.config.holding()
-        self.set_parameters([Parameter('mode', value='hold')])
+        self._hold_here(q)
         self.get_logger().warning(
             f'fall guard: {name} at {q[joint]:.3f} rad is more than {self.config.fall_limit} '
             f'rad from q0 = {self.config.q0[joint]:.3f} in {mode}; holding the arm')
         self._event('fall', stamp, joint=name, mode=mode, positions=q.tolist())
 
+    def _resume(self, stamp: float, q: np.ndarray) -> None:
+        mode = self.config.mode
+        gap = None if self._answered is None else stamp - self._answered
+        # In lockstep (or when the arm stalled with this node) the arm's clock waited for the
+        # command: the loop is whole in the arm's time and the law goes on. Otherwise the arm
+        # ran on the last command, or on its driver's brake, or restarted (its clock went
+        # back), and the law's loop is broken.
+        waited = (gap is not None and self._interval is not None
+                  and 0.0 <= gap <= 1.5 * self._interval)
+        holding = mode != 'off' and not waited
+        if holding:
+            # Where the arm is now: driving it back to where the law left it would be violent.
+            self._hold_here(q)
+            ran = 'an unknown time' if gap is None else f'{gap:.3f} s'
+            self.get_logger().warning(
+                f'joint states resumed after the arm ran {ran} unanswered: holding it at '
+                f'{np.round(q, 4).tolist()} rad instead of resuming {mode}')
+        elif mode == 'off':
+            self.get_logger().warning('joint states resumed; mode off: nothing to hold')
+        else:
+            self.get_logger().warning(
+                f'joint states resumed; the arm waited for the commands: {mode} goes on')
+        self._event('states_resumed', stamp, holding=holding, mode=mode, gap=gap,
+                    positions=q.tolist())
+
     def _on_watchdog_timer(self) -> None:
         if self._last_state_wall is None or self._stale:
             return
-        age = time.monotonic() - self._last_state_wall
+        self._check_stale(time.monotonic())
+
+    def _check_stale(self, now: float) -> None:
+        age = now - self._last_state_wall
         if age > self.get_parameter('state_timeout').value:
             self._stale = True
-            self.get_logger().error(f'joint states stale for {age:.2f} s: no more commands '
-                                    'until they resume')
-            self._event('stale', None, age=age)
+            self.get_logger().error(f'joint states stale for {age:.2f} s: no command can go '
+                                    'out until they resume')
+            # The stamp is the last state answered: the loop's last whole sample.
+            self._event('stale', self._answered, age=age)
 
     def _event(self, kind: str, stamp, **fields) -> None:
         self.event_publisher.publish(String(data=json.dumps(

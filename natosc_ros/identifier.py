@@ -17,9 +17,10 @@ import signal
 import threading
 import time
 import traceback
-from typing import List, Optional
+from typing import Dict, List, Optional
 
 import numpy as np
+from rcl_interfaces.msg import SetParametersResult
 from rclpy.callback_groups import ReentrantCallbackGroup
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile
@@ -36,11 +37,12 @@ from .core.identification.strategy import Identification
 from .core.identification.timing import sample_interval
 from .core.model import Factors
 from .core.model_strategy import ModelIdentification
-from .core.results import (append_jsonl, new_run_directory, plot_sweep, plot_trace, to_json,
-                           write_trace)
+from .core.progress import Progress
+from .core.results import append_jsonl, new_run_directory, to_json, write_trace
 from .core.stages import (ModelStage, paper_search, PaperStage, PoseStage, Run, Stage,
                           StageFailed)
-from .identified_files import write_model_results, write_paper_results, write_pose_results
+from .identified_files import (uniform_bars_warning, write_model_results,
+                               write_paper_results, write_plots, write_pose_results)
 from .node_tools import run_node, warn_unknown_parameters
 from .recorder import StateRecorder
 
@@ -87,22 +89,22 @@ class IdentifierNode(Node):
         self._stage_count = 0
         self.recorder = StateRecorder(self.arm.joint_names, self.get_logger())
         self._last_trace = None
+        self._run_dir: Optional[Path] = None
+        self._progress = Progress('', 0)
+        self._numbers: Dict[str, int] = {}
         self._record_wall = 0.0
         self._strategy: Optional[ModelIdentification] = None
         self._identification: Optional[Identification] = None
         self._worker: Optional[ProcessPoolExecutor] = None
-        strategies = identifier_parameters.STRATEGIES
-        if self.get_parameter('strategy').value not in strategies:
-            raise NatoscError(f'strategy must be one of {strategies}, got '
-                              f'{self.get_parameter("strategy").value!r}')
-        identifier_parameters.model_settings(self).validated()
-        identifier_parameters.pose_settings(self).plan.validated()
+        identifier_parameters.validate(self)
+        self.add_on_set_parameters_callback(self._on_set_parameters)
 
         group = self._group = ReentrantCallbackGroup()
         controller = p('controller').value
         sim = p('sim_node').value
         self.client = ArmClient(self, controller, sim, group, lambda: self._abort)
         self.experiment_publisher = self.create_publisher(String, '~/experiments', 100)
+        self.progress_publisher = self.create_publisher(String, '~/progress', 10)
         self.event_subscription = self.create_subscription(
             String, f'/{controller}/events', self.recorder.on_controller_event,
             QoSProfile(depth=20, durability=DurabilityPolicy.TRANSIENT_LOCAL),
@@ -132,6 +134,15 @@ class IdentifierNode(Node):
         if array.shape != (self.arm.dof,) or not np.all(np.isfinite(array)):
             raise NatoscError(f'{name} must be {self.arm.dof} finite values, got {list(value)}')
         return array
+
+    def _on_set_parameters(self, parameters) -> SetParametersResult:
+        # Settings are built per call, so a change applies from the next call on; one that
+        # would make the next call fail is refused now, with the reason.
+        try:
+            identifier_parameters.validate(self, {p.name: p.value for p in parameters})
+        except NatoscError as err:
+            return SetParametersResult(successful=False, reason=str(err))
+        return SetParametersResult(successful=True)
 
     # --- joint states, waiting ------------------------------------------------------------
 
@@ -165,13 +176,15 @@ class IdentifierNode(Node):
 
     async def _place(self, gravity, inertia, kp, start: np.ndarray, **extra) -> None:
         # Hold the arm at the release with this experiment's model; the hold's steady
-        # error (the model error over the hold gain) is what the reset then removes.
+        # error (the model error over the hold gain) is what a simulator's reset removes.
         await self._set_controller(mode='hold', q0=start, gravity_factors=gravity,
                                    inertia_factors=inertia, kp=kp, free_joints=[],
                                    fall_limit=self.get_parameter('fall_limit').value, **extra)
         await self._wait_states(self.get_parameter('settle_updates').value)
         await self.client.set_initial_positions(start)
-        if await self.client.reset_arm():
+        # At rest at the start under the hold: what the arm does until the reset after the
+        # release is then the experiment's own first swing, which was planned not to fall.
+        if await self.client.reset_arm() is not None:
             await self._wait_states(2)
 
     def _save_trace(self, t: np.ndarray, q: np.ndarray, dq: np.ndarray) -> None:
@@ -181,12 +194,13 @@ class IdentifierNode(Node):
                     self.arm.joint_names)
 
     async def _record_seconds(self, seconds: float, label: str, watched: np.ndarray,
-                              fall_center: np.ndarray, fall_limit: float):
+                              fall_center: np.ndarray, fall_limit: float,
+                              first: Optional[float] = None):
         """Record a released experiment: (t [s], q [rad], dq [rad/s], effort [N.m] or None)."""
         # Recording starts when the controller has confirmed the release, so that no state
         # of the hold is taken for part of the oscillation (the answer can take a while), and
         # lasts `seconds` of the arm's time (its stamps), however many messages that is.
-        self.recorder.start(seconds, watched, fall_center, fall_limit)
+        self.recorder.start(seconds, watched, fall_center, fall_limit, first)
         started = time.monotonic()
         try:
             await self._wait_states(math.inf)
@@ -253,16 +267,23 @@ class IdentifierNode(Node):
         free = [] if run.free.all() else [
             name for name, on in zip(self.arm.joint_names, run.free) if on]
         await self._release_to(mode=run.mode, q0=run.q0, kp=run.kp, free_joints=free)
+        # A simulator resets the arm again now, at rest at the start: the controller answers
+        # the reset's state with the experiment's law, and the record starts at that state,
+        # the same in every run (the wall time the release took no longer shifts it).
+        first = await self.client.reset_arm()
         t, q, dq, effort = await self._record_seconds(run.seconds, run.label, run.free,
-                                                      run.fall_center, run.fall_limit)
+                                                      run.fall_center, run.fall_limit, first)
         self.experiments_done += 1
         self._save_trace(t, q, dq)
         return run.record(t, q, dq, self.recorder.fell, effort=effort)
 
     async def _drive(self, stage: Stage) -> str:
         """Run a stage: the one loop every strategy's stages go through."""
+        progress = self._progress
+        progress.enter(stage.name)
         job = stage.prepare_job()
         if job is not None:
+            self._report('planning')
             # Heavy numerics in the worker process: a thread would share the interpreter
             # lock with this node's 1 kHz state loop.
             try:
@@ -270,28 +291,37 @@ class IdentifierNode(Node):
             except NatoscError as err:
                 raise StageFailed(f'no experiment plan: {err}') from None
             self._log_plan(stage)
+        progress.plan(stage.planned)
         entries = []
         held_at = None
         while (run := stage.propose()) is not None:
             wall = time.monotonic()
+            self._report('experiment')
             record = await self._execute(run)
             # A model stage solves a joint when its pair is complete: seconds, in a thread.
             entry, line = await self._in_thread(stage.tell, run, record)
             t = record.t
             # The arm's own steps (its stamps), whatever the arm file's time_step says.
             period = sample_interval([record])
-            entry = {'experiment': self.experiments_done, 'stage': run.stage,
-                     'label': run.label, **entry,
-                     'updates': int(round((t[-1] - t[0]) / period)),
+            # To the nanosecond of a stamp: the same in every lockstep run.
+            span = float(np.round(t[-1] - t[0], 9))
+            progress.experiment_done(span, time.monotonic() - wall)
+            entry = {'experiment': self.experiments_done, 'planned': progress.planned,
+                     'stage': run.stage, 'label': run.label, **entry,
+                     'updates': int(round(span / period)),
                      'samples': len(t), 'fell': record.fell,
-                     'simulated_seconds': float(t[-1] - t[0]),
+                     'simulated_seconds': span,
                      'record_wall_seconds': self._record_wall,
                      'wall_seconds': time.monotonic() - wall}
             append_jsonl(self._run_dir / 'experiments.jsonl', entry)
             self.experiment_publisher.publish(String(data=to_json(entry)))
             entries.append(entry)
-            self.get_logger().info(f'{run.stage} experiment {self.experiments_done} '
-                                   f'({run.label}): {line}')
+            of = f' of {progress.planned}' if progress.planned else ''
+            left = progress.seconds_left()
+            self.get_logger().info(
+                f'{run.stage} experiment {self.experiments_done}{of} ({run.label}): {line}; '
+                f'{progress.simulated:.1f} s recorded'
+                + (f', about {left:.0f} s of experiments left' if left else ''))
             held_at = None if record.fell else run.q0
             if record.fell and run.hold_after_fall is not None:
                 # The fall guard holds the arm where it caught it; this stage wants it back.
@@ -302,11 +332,16 @@ class IdentifierNode(Node):
             # undamped under the last experiment's law (the Panda's wrist drifted into the
             # fall guard that way).
             await self._set_controller(mode='hold', q0=held_at)
+        self._report('fitting')
         summary = (stage.finished(await self._in_process(job[0], *job[1])) if job is not None
                    else await self._in_thread(stage.result))
-        if stage.plots:
-            self._plots(stage.name, entries)
+        await self._plots(stage, entries)
         return summary
+
+    def _report(self, phase: str) -> None:
+        """Say where the run is, on ~/progress (the log says it per experiment)."""
+        self._progress.phase = phase
+        self.progress_publisher.publish(String(data=to_json(self._progress.as_dict())))
 
     def _log_plan(self, stage: Stage) -> None:
         plan = getattr(stage, 'plan', None)
@@ -388,6 +423,9 @@ class IdentifierNode(Node):
         self._stage_count = self.recorder.count
         self.recorder.last_state_wall = time.monotonic()
         summary = []
+        self._run_dir = None
+        self._progress = Progress(name, 1)
+        self._numbers = {}
         try:
             self._run_dir = new_run_directory(self.get_parameter('results_dir').value, name)
             if self.get_parameter('strategy').value == 'poses' and name != 'sweep' and \
@@ -395,6 +433,7 @@ class IdentifierNode(Node):
                 # The plan is for the period the arm's states come at: wait for a few.
                 await self._wait_states(21)
             stages = self._stages(name)
+            self._progress.stages = len(stages)
             if not isinstance(stages[0], PoseStage):
                 # The pose strategy places every release itself (from the joint limits).
                 await self.client.set_initial_positions(self.displacement)
@@ -404,7 +443,13 @@ class IdentifierNode(Node):
                 except StageFailed as err:
                     raise StageError(str(err)) from None
                 self._adopt(stage)
+            if self._strategy is not None and name != 'sweep':
+                # One line of values for the run: each stage's line says what it fitted.
+                summary.append(self._strategy.summary())
             path = self._write_identified(summary)
+            warning = uniform_bars_warning(path)
+            if warning:
+                self.get_logger().warning(warning)
             if (self._strategy is not None or self._identification is not None) and \
                     name != 'sweep':
                 # The controller now runs on the identified link parameters.
@@ -419,8 +464,9 @@ class IdentifierNode(Node):
                                            inertia_factors=self.inertia_factors)
             response.success = True
             response.message = f'{"; ".join(summary)}; results in {self._run_dir}'
+            self._report('done')
         except Exception as err:  # noqa: B902 (a failed run must not take the node down)
-            kept = f'{self.experiments_done} experiments kept in {self._run_dir}'
+            kept = self._kept()
             if not isinstance(err, (StageError, NatoscError)):
                 # A bug or a numerical failure: say where, keep serving.
                 self.get_logger().error(f'{name}: unexpected error\n{traceback.format_exc()}')
@@ -430,12 +476,26 @@ class IdentifierNode(Node):
                 response.message = f'aborted after {self.experiments_done} experiments; {kept}'
             else:
                 self.get_logger().error(f'{name} failed: {err}')
-                response.message = f'failed: {err}; {kept}'
+                # No prefix: success is false, and a client adds its own ("failed: ...").
+                response.message = f'{err}; {kept}'
             response.success = False
+            self._report('failed')
             await self._hold_where_it_is()
         finally:
             self.stage = None
         return response
+
+    def _kept(self) -> str:
+        """Say what a failed call kept; remove its folder if it holds nothing."""
+        folder = self._run_dir
+        if folder is None:
+            return 'nothing kept (no results folder)'
+        try:
+            # Nothing ran: an empty folder would only be one more to look through.
+            folder.rmdir()
+            return 'nothing kept'
+        except OSError:
+            return f'{self.experiments_done} experiments kept in {folder}'
 
     async def _hold_where_it_is(self) -> None:
         self._abort = False
@@ -461,16 +521,20 @@ class IdentifierNode(Node):
                                                             self.inertia_factors), summary)
         return write_model_results(folder, arm, self._strategy, summary)
 
-    def _plots(self, stage: str, records: List[dict]) -> None:
-        if not self.get_parameter('plots').value or not records:
+    async def _plots(self, stage: Stage, entries: List[dict]) -> None:
+        if not self.get_parameter('plots').value or not entries:
             return
+        # A stage may refit an earlier stage's records: number them by the run's log (a
+        # retry after a fall has its fallen namesake's label and a later number).
+        self._numbers.update({entry['label']: entry['experiment'] for entry in entries})
+        fitted = [(self._numbers.get(r.label, 0), r) for r in await self._in_thread(
+            stage.fitted_records)]
         try:
-            plot_sweep(self._run_dir / f'{stage}_periods.png', records,
-                       f'{self.arm.name}: {stage} stage')
-            if self._last_trace is not None:
-                t, q, label = self._last_trace
-                plot_trace(self._run_dir / f'{stage}_last_trace.png', t, q,
-                           self.arm.joint_names, f'{self.arm.name}: {label}')
+            # Drawing takes seconds on 7 joints: in the worker, beside the state loop.
+            await self._in_process(write_plots, self._run_dir, self.arm.name,
+                                   tuple(self.arm.joint_names), stage.name,
+                                   entries if stage.plots else [], fitted,
+                                   stage.parameter_values())
         except (OSError, ValueError) as err:
             self.get_logger().warning(f'no plots: {err}')
 

@@ -7,10 +7,12 @@ a ROS parameter itself.
 """
 
 import math
+from typing import Any, Callable, Mapping, Optional
 
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 
+from .core import NatoscError
 from .core.identification.fit import FitSettings
 from .core.identification.planning import PlanSettings
 from .core.identification.strategy import PoseSettings
@@ -102,49 +104,77 @@ def declare(node: Node) -> None:
     d('plots', True, describe('Write PNG plots at the end of a stage', False))
 
 
-def array(node: Node, name: str) -> list:
+def array(node: Node, name: str, overrides: Optional[Mapping[str, Any]] = None) -> list:
     """
     Read an array parameter declared without a default.
 
     :param node: The node.
     :param name: The parameter.
+    :param overrides: Values about to be set, which win over the node's.
     :return: Its values; empty when unset.
     """
+    if overrides and name in overrides:
+        return list(overrides[name] or [])
     # Arrays are declared typed without a default (an empty list would type as bytes).
     return list(node.get_parameter_or(name, Parameter(name, value=None)).value or [])
 
 
-def model_settings(node: Node) -> ModelSettings:
+def _reader(node: Node, overrides: Optional[Mapping[str, Any]]) -> Callable[[str], Any]:
+    def value(name: str) -> Any:
+        if overrides and name in overrides:
+            return overrides[name]
+        return node.get_parameter(name).value
+    return value
+
+
+def model_settings(node: Node, overrides: Optional[Mapping[str, Any]] = None
+                   ) -> ModelSettings:
     """
     Build the model strategy's settings from the node's parameters.
 
     :param node: The identifier node.
+    :param overrides: Values about to be set, which win over the node's.
     :return: The settings (not yet validated).
     """
-    p = node.get_parameter
+    p = _reader(node, overrides)
     return ModelSettings(
-        gravity_omega=tuple(array(node, 'model_gravity_omega')),
-        inertia_omega=tuple(array(node, 'model_inertia_omega')),
-        periods=p('model_periods').value, layout=p('model_layout').value,
-        prior_uncertainty=p('model_prior_uncertainty').value,
-        hold_kp=p('model_hold_kp').value, hold_kv=p('model_hold_kv').value,
-        still_tolerance=p('still_tolerance').value)
+        gravity_omega=tuple(array(node, 'model_gravity_omega', overrides)),
+        inertia_omega=tuple(array(node, 'model_inertia_omega', overrides)),
+        periods=p('model_periods'), layout=p('model_layout'),
+        prior_uncertainty=p('model_prior_uncertainty'),
+        hold_kp=p('model_hold_kp'), hold_kv=p('model_hold_kv'),
+        still_tolerance=p('still_tolerance'))
 
 
-def pose_settings(node: Node) -> PoseSettings:
+def pose_settings(node: Node, overrides: Optional[Mapping[str, Any]] = None) -> PoseSettings:
     """
     Build the pose strategy's settings from the node's parameters.
 
     :param node: The identifier node.
+    :param overrides: Values about to be set, which win over the node's.
     :return: The settings (not yet validated).
     """
-    p = node.get_parameter
+    p = _reader(node, overrides)
     plan = PlanSettings(
-        experiments=p('poses_experiments').value, duration=p('poses_duration').value,
-        omega=p('poses_omega').value, amplitude=p('poses_amplitude').value,
-        margin=p('poses_margin').value,
-        prior_uncertainty=p('poses_prior_uncertainty').value, seed=p('poses_seed').value,
-        fall_limit=p('fall_limit').value, coulomb=p('poses_coulomb').value,
-        friction_amplitude=0.25 * p('fall_limit').value)
+        experiments=p('poses_experiments'), duration=p('poses_duration'),
+        omega=p('poses_omega'), amplitude=p('poses_amplitude'), margin=p('poses_margin'),
+        prior_uncertainty=p('poses_prior_uncertainty'), seed=p('poses_seed'),
+        fall_limit=p('fall_limit'), coulomb=p('poses_coulomb'),
+        friction_amplitude=0.25 * p('fall_limit'))
     return PoseSettings(plan=plan, fit=FitSettings(
-        prior_uncertainty=p('poses_prior_uncertainty').value))
+        prior_uncertainty=p('poses_prior_uncertainty')))
+
+
+def validate(node: Node, overrides: Optional[Mapping[str, Any]] = None) -> None:
+    """
+    Check the parameters a call builds its settings from.
+
+    :param node: The identifier node.
+    :param overrides: Values about to be set, which win over the node's.
+    :raises NatoscError: Naming the first setting that is wrong and why.
+    """
+    strategy = _reader(node, overrides)('strategy')
+    if strategy not in STRATEGIES:
+        raise NatoscError(f'strategy must be one of {STRATEGIES}, got {strategy!r}')
+    model_settings(node, overrides).validated()
+    pose_settings(node, overrides).plan.validated()

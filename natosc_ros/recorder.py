@@ -4,7 +4,10 @@ The identifier's recorder: the joint states of one experiment, from its release 
 A record starts at the release, by stamp: the controller answers every parameter change with a
 ``configured`` event on ``/controller/events`` naming the last state it answered before the
 change, and only later states are kept (the identifier may read them a second or more after the
-loop made them). It lasts a span of the arm's own time (its stamps), however many messages that
+loop made them). On a simulator the identifier resets the arm after the release and the record
+starts at the reset's own state instead, the same in every run. The latest states are kept in
+a history, so that the states between the release and the start of the recording are not
+lost. It lasts a span of the arm's own time (its stamps), however many messages that
 is, and ends early when a watched joint leaves the fall limit. Waiters (``wait``) are resolved
 by state counts, so that the node's coroutines never block the executor.
 """
@@ -25,6 +28,9 @@ from .core import NatoscError
 
 #: How long a release may go unconfirmed by the controller's ``configured`` event [s].
 RELEASE_TIMEOUT = 2.0
+
+#: States kept for a recording that starts after its first state came [-].
+HISTORY = 20000
 
 
 class StateRecorder:
@@ -52,6 +58,8 @@ class StateRecorder:
         self._release: Optional[tuple] = None
         self._release_after: Optional[float] = None
         self._stamps: deque = deque(maxlen=201)
+        self._history: deque = deque(maxlen=HISTORY)
+        self._seeded = False
 
     def period(self) -> Optional[float]:
         """
@@ -87,17 +95,22 @@ class StateRecorder:
             return
         self.count += 1
         self.last_state_wall = time.monotonic()
+        if self._history and stamp < self._history[-1][0]:
+            # The arm's clock went back: a restarted arm. Its old states are no longer it.
+            self._history.clear()
+            self._stamps.clear()
         self._stamps.append(stamp)
+        # The effort is the torque the arm applied, which tells the loop's delay; an arm
+        # that does not report it leaves it out.
+        sample = (stamp, q, dq, effort if len(msg.effort) == len(msg.name) else None)
+        self._history.append(sample)
         if self._recording is not None:
             after = self._released_after()
-            if after is not None and stamp > after and (
-                    not self._recording or stamp > self._recording[-1][0]):
-                # By stamp: a re-sent state is not a new sample, and a state the controller
-                # answered before the release belongs to the hold.
-                # The effort is the torque the arm applied, which tells the loop's delay;
-                # an arm that does not report it leaves it out.
-                self._recording.append(
-                    (stamp, q, dq, effort if len(msg.effort) == len(msg.name) else None))
+            if after is not None:
+                # The states that came before the recording started are in the history.
+                for past in (self._history if not self._seeded else (sample,)):
+                    self._take(past, after)
+                self._seeded = True
             if not self._recording:
                 self.resolve(None, due_only=True)
                 return
@@ -111,6 +124,12 @@ class StateRecorder:
                 return
         self.resolve(None, due_only=True)
 
+    def _take(self, sample: tuple, after: float) -> None:
+        # By stamp: a re-sent state is not a new sample, and a state the controller
+        # answered before the release belongs to the hold.
+        if sample[0] > after and (not self._recording or sample[0] > self._recording[-1][0]):
+            self._recording.append(sample)
+
     def on_controller_event(self, msg: String) -> None:
         """
         Note the controller's ``configured`` events (when a release took effect).
@@ -121,7 +140,16 @@ class StateRecorder:
             event = json.loads(msg.data)
         except ValueError:
             return
-        if isinstance(event, dict) and event.get('event') == 'configured':
+        if not isinstance(event, dict):
+            return
+        if event.get('event') == 'states_resumed' and event.get('holding') and \
+                self._recording is not None:
+            # The loop stopped mid-record and the controller now holds the arm: the rest of
+            # the record would be the hold, not the experiment.
+            self.resolve(f'the joint states stopped for {event.get("gap", math.nan):.3g} s of '
+                         "the arm's time during the record; the controller now holds the arm")
+            return
+        if event.get('event') == 'configured':
             self._configured.append((event.get('stamp'), event.get('mode')))
             # Only the events since the last release matter; a user's changes between
             # experiments must not pile up.
@@ -138,7 +166,7 @@ class StateRecorder:
         self._release_after = None
 
     def start(self, seconds: float, watched: np.ndarray, fall_center: np.ndarray,
-              fall_limit: float) -> None:
+              fall_limit: float, first: Optional[float] = None) -> None:
         """
         Start recording the states after the release.
 
@@ -146,8 +174,15 @@ class StateRecorder:
         :param watched: The joints watched for a fall (a mask).
         :param fall_center: The pose a fall is measured from [rad].
         :param fall_limit: Excursion from it that is a fall [rad].
+        :param first: Stamp of the first state to record (a reset's) [s]; default: the first
+            state after the release.
         """
-        self._recording, self.fell = [], False
+        self._recording, self.fell, self._seeded = [], False, False
+        if first is not None:
+            # Half a nanosecond below: the stamp came as text, the states as sec + nanosec.
+            self._release_after = first - 0.5e-9
+        elif self._release is None:
+            self._release_after = self._latest()
         self._watched = np.asarray(watched, dtype=bool)
         self._fall_center = np.asarray(fall_center, dtype=float)
         self._fall_limit = float(fall_limit)
@@ -192,19 +227,24 @@ class StateRecorder:
 
     def _released_after(self) -> Optional[float]:
         """Give the stamp after which the states are the experiment's; None: not known yet."""
+        if self._release_after is not None:
+            return self._release_after
         if self._release is None:
-            return -math.inf
-        if self._release_after is None:
-            mode, sent = self._release
-            for stamp, event_mode in self._configured:
-                if event_mode == mode:
-                    self._release_after = -math.inf if stamp is None else float(stamp)
-                    break
-            else:
-                if time.monotonic() - sent > RELEASE_TIMEOUT:
-                    # A controller without the event: the first samples may be the hold's.
-                    self.logger.warning(
-                        'the controller did not say when the release took effect; '
-                        'recording from now', throttle_duration_sec=10.0)
-                    self._release_after = -math.inf
+            # No release to wait for: from now on.
+            self._release_after = self._latest()
+            return self._release_after
+        mode, sent = self._release
+        for stamp, event_mode in self._configured:
+            if event_mode == mode:
+                self._release_after = self._latest() if stamp is None else float(stamp)
+                return self._release_after
+        if time.monotonic() - sent > RELEASE_TIMEOUT:
+            # A controller without the event: the first samples may be the hold's.
+            self.logger.warning(
+                'the controller did not say when the release took effect; recording from '
+                'now', throttle_duration_sec=10.0)
+            self._release_after = self._latest()
         return self._release_after
+
+    def _latest(self) -> float:
+        return self._history[-1][0] if self._history else -math.inf

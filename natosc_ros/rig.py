@@ -10,11 +10,12 @@ import signal
 import subprocess
 import sys
 import time
-from typing import List, Sequence
+from typing import Callable, List, Sequence
 
 import rclpy
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
+from std_msgs.msg import String
 from std_srvs.srv import Trigger
 
 BIN = os.path.dirname(sys.executable)
@@ -49,6 +50,15 @@ class Rig:
                              + ['--log-level', log_level])):
             self.processes.append(subprocess.Popen(
                 [os.path.join(BIN, name), '--ros-args', *extra], start_new_session=True))
+
+    def watch(self, topic: str, callback: Callable[[str], None]) -> None:
+        """
+        Hand each message of a ``std_msgs/String`` topic to a callback while a call waits.
+
+        :param topic: The topic (e.g. ``/identifier/progress``).
+        :param callback: Gets each message's text.
+        """
+        self.node.create_subscription(String, topic, lambda msg: callback(msg.data), 10)
 
     def call(self, service: str, timeout: float = 7200.0) -> Trigger.Response:
         """Call a Trigger service and wait for its answer, spinning this process's node."""

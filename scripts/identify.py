@@ -13,7 +13,10 @@ random poses within the joint limits.
 """
 
 import argparse
+import json
+import math
 from pathlib import Path
+import shutil
 import sys
 import time
 
@@ -23,6 +26,9 @@ from natosc_ros.core.identification.metrics import pose_errors
 from natosc_ros.core.identification.report import errors_line
 from natosc_ros.core.model import build_model, link_parameters, load_estimates
 from natosc_ros.core.model import planar_base_parameters
+from natosc_ros.core.progress import describe
+from natosc_ros.core.stages import ParameterValues
+from natosc_ros.identified_files import write_plots
 from natosc_ros.rig import Rig
 from rclpy.executors import ExternalShutdownException
 import yaml
@@ -85,10 +91,16 @@ def main() -> int:
                     'command_delay:=1']
         identifier_args[2:2] = ['--params-file', preset]
     start = time.monotonic()
-    rig = Rig(prior_file, identifier_args, truth=truth_file, sim_args=sim_args)
+    # The progress line replaces the identifier's log on the terminal (the log of every
+    # experiment is in experiments.jsonl); warnings and errors still show.
+    rig = Rig(prior_file, identifier_args, truth=truth_file, sim_args=sim_args,
+              log_level='warn')
+    progress = ProgressLine(sys.stdout)
+    rig.watch('/identifier/progress', progress.show)
     try:
         response = rig.call('/identifier/identify')
     finally:
+        progress.end()
         rig.close()
     wall = time.monotonic() - start
     print(f'\n/identifier/identify: {"ok" if response.success else "FAILED"}: '
@@ -102,27 +114,95 @@ def main() -> int:
     if 'report' in identified:
         print_report(identified, arm, prior_arm, folder)
     else:
-        print_planar(identified, arm)
+        print_planar(identified, arm, prior_arm)
+    plot_with_truth(identified, arm, prior_arm, folder)
     print(f'\ntrue values from {truth_file} (sim_node); prior {prior_file}')
-    print(f'results: {folder} (experiments.jsonl, identified.yaml, identified.urdf, traces)')
+    print(f'results: {folder} (experiments.jsonl, identified.yaml, identified.urdf, traces, '
+          'plots)')
     print(f'use them: controller --ros-args -p arm:={prior_file} '
           f'-p estimates_file:={folder / "identified.yaml"}')
     return 0
 
 
-def print_planar(identified: dict, arm) -> None:
-    """Print the model strategy's base parameters beside the planar truth."""
-    truth = planar_base_parameters(arm) if arm.is_planar else {}
-    print(f'{"parameter":<10} {"identified":>12} {"true":>12} {"error":>10}')
-    for name, value in identified['base_parameters'].items():
-        true = truth.get(name)
-        if true is None:
-            print(f'{name:<10} {value:12.6f}')
-        elif abs(true) < 1e-12:
-            print(f'{name:<10} {value:12.6f} {true:12.6f} {value - true:+10.2e}')
+class ProgressLine:
+    """The identifier's progress: one line updated in place on a terminal, lines otherwise."""
+
+    def __init__(self, stream):
+        """
+        Show progress on a stream.
+
+        :param stream: Where (``sys.stdout``).
+        """
+        self.stream, self.tty, self.shown = stream, stream.isatty(), ''
+
+    def show(self, text: str) -> None:
+        """
+        Show one ``/identifier/progress`` message.
+
+        :param text: The message (JSON).
+        """
+        line = describe(json.loads(text))
+        if line == self.shown:
+            return
+        if self.tty:
+            width = shutil.get_terminal_size().columns - 1
+            self.stream.write('\r' + line[:width].ljust(min(width, len(self.shown))))
         else:
-            print(f'{name:<10} {value:12.6f} {true:12.6f} {(value - true) / true:+10.4%}')
-    print('\nunits: MZR, MXR [kg.m], ZZR [kg.m^2]')
+            self.stream.write(line + '\n')
+        self.stream.flush()
+        self.shown = line
+
+    def end(self) -> None:
+        """End the line (on a terminal)."""
+        if self.tty and self.shown:
+            self.stream.write('\n')
+            self.stream.flush()
+
+
+def relative(value: float, true: float) -> str:
+    """Give an error relative to the truth, or absolute where the truth is zero."""
+    if abs(true) < 1e-12:
+        return f'{value - true:+.1e} abs'
+    return f'{(value - true) / abs(true):+.1e}'
+
+
+def print_planar(identified: dict, arm, prior_arm) -> None:
+    """Print the model strategy's base parameters beside the prior and the planar truth."""
+    truth = planar_base_parameters(arm) if arm.is_planar else {}
+    prior = planar_base_parameters(prior_arm) if prior_arm.is_planar else {}
+    solved = set(identified.get('identified', identified['base_parameters']))
+    print(f'{"parameter":<10} {"unit":<7} {"prior":>10} {"identified":>10} {"true":>10} '
+          f'{"rel. error":>12}  source')
+    for name, value in identified['base_parameters'].items():
+        unit = 'kg.m^2' if name.startswith('ZZR') else 'kg.m'
+        true = truth.get(name, math.nan)
+        error = relative(value, true) if math.isfinite(true) else ''
+        source = 'identified' if name in solved else 'prior (not identified)'
+        print(f'{name:<10} {unit:<7} {prior.get(name, math.nan) + 0.0:10.6f} '
+              f'{value + 0.0:10.6f} {true + 0.0:10.6f} {error:>12}  {source}')
+
+
+def plot_with_truth(identified: dict, arm, prior_arm, folder: Path) -> None:
+    """Redraw plots/parameters.png with the true values, which only a simulation knows."""
+    names = list(identified['base_parameters'])
+    if 'report' in identified:
+        rows = identified['report']
+        model = build_model(arm)
+        base = base_parameters(build_model(prior_arm), planar=prior_arm.is_planar)
+        truth = base.as_dict(base.of(link_parameters(model)))
+        units = [rows[n]['unit'] for n in names]
+        prior = [rows[n]['prior'] for n in names]
+        std = [rows[n]['std'] for n in names]
+    else:
+        truth = planar_base_parameters(arm)
+        units = ['kg.m^2' if n.startswith('ZZR') else 'kg.m' for n in names]
+        prior = [planar_base_parameters(prior_arm)[n] for n in names]
+        std = None
+    values = ParameterValues(tuple(names), tuple(units), prior,
+                             [identified['base_parameters'][n] for n in names],
+                             std, tuple(identified.get('from_prior', [])))
+    write_plots(folder, arm.name, tuple(arm.joint_names), 'truth', [], [], values,
+                true=[truth[n] for n in names], caption='with the true values (sim_node)')
 
 
 def print_report(identified: dict, arm, prior_arm, folder: Path) -> None:
@@ -132,13 +212,12 @@ def print_report(identified: dict, arm, prior_arm, folder: Path) -> None:
     base = base_parameters(build_model(prior_arm), planar=prior_arm.is_planar)
     true_base = base.as_dict(base.of(truth))
     print(f'{"parameter":<10} {"unit":<7} {"prior":>11} {"identified":>11} {"std":>8} '
-          f'{"true":>11} {"error":>9}  source')
+          f'{"true":>11} {"rel. error":>12}  source')
     for name, row in identified['report'].items():
-        error = row['estimate'] - true_base[name]
         source = 'identified' if row['determined'] else 'prior (undetermined)'
         print(f'{name:<10} {row["unit"]:<7} {row["prior"] + 0.0:11.5g} '
               f'{row["estimate"] + 0.0:11.5g} {row["std"]:8.2g} {true_base[name] + 0.0:11.5g} '
-              f'{error:+9.1e}  {source}')
+              f'{relative(row["estimate"], true_base[name]):>12}  {source}')
     count = len(identified['identified'])
     print(f'\n{count} of {len(identified["report"])} base parameters determined; fit '
           f'{identified["fit"]["rms_rad"]:.2g} rad rms over {identified["fit"]["experiments"]} '

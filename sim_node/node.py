@@ -4,8 +4,9 @@ The simulated arm as a ROS 2 node: what a real arm's driver would offer.
 Publishes ``/joint_states`` (and ``/clock`` when asked), applies the torques received on
 ``/effort_controller/commands`` (ros2_control's JointGroupEffortController convention) and
 offers ``~/reset`` (``/sim/reset``) to put the arm at rest at ``initial_positions``. In
-``realtime`` it also publishes how well the wall-clock timer keeps its period on
-``/diagnostics``, once a second.
+``realtime`` it brakes the joints when no valid command came for ``command_timeout``, as a
+real arm's driver stops on a communication loss, and publishes how well the wall-clock timer
+keeps its period on ``/diagnostics``, once a second.
 """
 
 import time
@@ -146,6 +147,17 @@ class SimulatorNode(Node):
         # then be applied one step late. Commands without a stamp are taken as they come.
         self._sent_stamp = None
         self.stale_commands = 0
+        # realtime: the last command acts for at most this many steps of the arm, then the
+        # brakes hold the joints until a valid command comes; 0: no limit. Counted in steps,
+        # not wall time: a stall of the whole process stops the arm's clock too, and then
+        # the arm does not run on the stale command.
+        timeout = get('command_timeout').value
+        self._timeout_steps = (max(1, round(timeout / self.world.time_step))
+                               if timeout > 0.0 else 0)
+        self._steps_uncommanded = 0
+        self._commanded = False
+        self._braked_at = None
+        self.command_timeouts = 0
         self.add_on_set_parameters_callback(self._on_set_parameters)
         warn_unknown_parameters(self)
 
@@ -160,6 +172,9 @@ class SimulatorNode(Node):
         if self.step_mode == 'realtime':
             self.diagnostics_publisher = self.create_publisher(
                 DiagnosticArray, '/diagnostics', 10)
+            if self._timeout_steps:
+                # Like a real arm's, the brakes are on until its controller commands it.
+                self.world.set_brake(True)
             self.timing = StepTiming(self.world.time_step, time.monotonic())
             self.timer = self.create_timer(self.world.time_step, self._on_step_timer)
             self.diagnostics_timer = self.create_timer(DIAGNOSTICS_PERIOD,
@@ -183,7 +198,11 @@ class SimulatorNode(Node):
             "Physics and control time step [s]; 0 takes the arm file's", low=0.0, high=0.1))
         self.declare_parameter('step_mode', 'lockstep', describe(
             'lockstep: one physics step per command received; realtime: a wall-clock timer '
-            'at 1/time_step holding the last command'))
+            'at 1/time_step holding the last command (up to command_timeout)'))
+        self.declare_parameter('command_timeout', 0.05, describe(
+            'realtime: after this long (in steps of the arm) without a valid command the '
+            'joints are braked until one comes [s]; 0: never, the last command stays',
+            low=0.0, high=10.0))
         self.declare_parameter('initial_positions', Parameter.Type.DOUBLE_ARRAY, describe(
             'Joint positions [rad] that ~/reset puts the arm at, at rest; unset: +-15 deg '
             "alternating (the paper's initial displacement)", read_only=False))
@@ -269,24 +288,56 @@ class SimulatorNode(Node):
             return
         self._command = tau
         self._last_command_wall = time.monotonic()
+        self._steps_uncommanded = 0
+        self._commanded = True
         if self.step_mode == 'lockstep':
             self._state = self.world.step(tau)
             self._publish_state()
 
     def _on_step_timer(self) -> None:
         self.timing.tick(time.monotonic())
+        if self._timeout_steps:
+            self._watch_commands()
         self._state = self.world.step(self._command)
+        self._steps_uncommanded += 1
         self._publish_state()
+
+    def _watch_commands(self) -> None:
+        # ros2_control would keep applying the last command of a controller that died: on a
+        # torque-controlled arm that is a constant torque on a moving arm. A real driver
+        # stops (Franka: a communication violation) and its brakes hold the arm.
+        timed_out = self._steps_uncommanded >= self._timeout_steps
+        if timed_out and not self.world.braked:
+            self.world.set_brake(True)
+            self.command_timeouts += 1
+            self._braked_at = self.world.state().time
+            self.get_logger().warning(
+                f'no valid command for {self._steps_uncommanded} steps '
+                f'({self._steps_uncommanded * self.world.time_step:.3f} s): braking the joints '
+                f'until commands resume ({self.command_timeouts} times so far)',
+                throttle_duration_sec=5.0)
+        elif not timed_out and self.world.braked and self._commanded:
+            self.world.set_brake(False)
+            if self._braked_at is not None:
+                self.get_logger().info(
+                    f'commands resumed after {self.world.state().time - self._braked_at:.3f} '
+                    's braked: brakes released', throttle_duration_sec=5.0)
 
     def _publish_diagnostics(self) -> None:
         figures = self.timing.report()
         window_late = figures['late'] - self._reported_late
         self._reported_late = figures['late']
+        figures.update(command_timeouts=self.command_timeouts,
+                       braked=int(self.world.braked))
+        problems = []
+        if window_late:
+            problems.append(f'{window_late} late steps in the last {DIAGNOSTICS_PERIOD:g} s')
+        if self.world.braked:
+            problems.append('braked: no valid command')
         status = DiagnosticStatus(
-            level=DiagnosticStatus.WARN if window_late else DiagnosticStatus.OK,
+            level=DiagnosticStatus.WARN if problems else DiagnosticStatus.OK,
             name=f'{self.get_name()}: realtime step timing', hardware_id=self.arm.name,
-            message=(f'{window_late} late steps in the last {DIAGNOSTICS_PERIOD:g} s'
-                     if window_late else f'period {self.world.time_step:g} s kept'),
+            message='; '.join(problems) or f'period {self.world.time_step:g} s kept',
             values=[KeyValue(key=key, value=repr(value)) for key, value in figures.items()])
         self.diagnostics_publisher.publish(DiagnosticArray(
             header=Header(stamp=self.get_clock().now().to_msg()), status=[status]))
@@ -309,8 +360,10 @@ class SimulatorNode(Node):
         self._command = np.zeros(self.arm.dof)
         self._publish_state()
         response.success = True
+        # The stamp, exact, last: the identifier records from this state on.
+        sec, nanosec = self._sent_stamp
         response.message = (f'arm at rest at {np.round(self._initial_positions, 6).tolist()} '
-                            f'rad, t = {self._state.time:.3f} s')
+                            f'rad, t = {self._state.time:.3f} s, stamp {sec}.{nanosec:09d}')
         return response
 
     def destroy_node(self) -> None:

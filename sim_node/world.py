@@ -6,7 +6,8 @@ applies the commanded joint torques, clamped to the effort limits, plus the fric
 arm has, and advances one fixed time step. Optionally (:class:`WorldOptions`, all off by
 default) it also behaves as a real arm's driver does: the physics runs finer than the command
 rate, the command acts some steps late and with torque ripple, and the positions are
-quantised by the encoder, noisy, and differentiated into velocities.
+quantised by the encoder, noisy, and differentiated into velocities. Its joints also have
+brakes (:meth:`ArmWorld.set_brake`), which a driver applies when the commands stop.
 """
 
 from collections import deque
@@ -133,6 +134,7 @@ class ArmWorld:
         self._velocity_estimate = np.zeros(n)
         self._state = None
         self._steps = -1
+        self._braked = False
         self.reset(default_initial_positions(n))
 
     def _load(self, arm: ArmDescription):
@@ -198,6 +200,33 @@ class ArmWorld:
         """
         return self._limits.copy()
 
+    @property
+    def braked(self) -> bool:
+        """
+        Tell whether the brakes hold the joints.
+
+        :return: True between :meth:`set_brake` (True) and :meth:`set_brake` (False).
+        """
+        return self._braked
+
+    def set_brake(self, engaged: bool) -> None:
+        """
+        Engage or release the joint brakes.
+
+        While engaged the motors are off (the commands given to :meth:`step` do nothing and
+        ``effort`` reads zero) and each joint's brake resists its motion with up to its
+        effort limit: within that it brings the joint to rest in one substep and holds it
+        there, against gravity; beyond it the joint slips. The friction acts as always.
+        Engaging drops the commands queued by ``command_delay``, as a driver that stops its
+        motors does; after the release the delay starts again with zero torque.
+
+        :param engaged: True to brake, False to release.
+        """
+        engaged = bool(engaged)
+        if engaged and not self._braked:
+            self._pending = deque(np.zeros(self.dof) for _ in range(self._delay))
+        self._braked = engaged
+
     def reset(self, positions: Sequence[float]) -> ArmState:
         """
         Put the arm at rest at the given joint positions.
@@ -242,7 +271,8 @@ class ArmWorld:
         and viscous friction ``-b dq`` (explicit, from the velocity at the start of each
         substep) and Coulomb friction (implicit, in pybullet's joint motor) act on top. The
         torque is held over the ``physics_substeps`` pybullet steps of ``time_step /
-        physics_substeps`` each.
+        physics_substeps`` each. While the brakes are engaged (:meth:`set_brake`) the command
+        is checked but not applied.
 
         :param effort: Commanded joint torques [N.m].
         :return: The state after the step.
@@ -250,16 +280,21 @@ class ArmWorld:
             arm does not move then, and the command is not queued.
         """
         tau = self.clamp(effort)
-        if self._delay:
+        if self._braked:
+            tau = np.zeros(self.dof)
+        elif self._delay:
             self._pending.append(tau)
             tau = self._pending.popleft()
         applied = tau
-        if self._effort_noise > 0.0:
+        if self._effort_noise > 0.0 and not self._braked:
             applied = tau + self._effort_rng.normal(0.0, self._effort_noise, size=tau.shape)
         for _ in range(self._substeps):
             total = applied
-            if self._viscous.any():
-                total = applied - self._viscous * self._velocity()
+            if self._viscous.any() or self._braked:
+                velocity = self._velocity()
+                total = applied - self._viscous * velocity
+            if self._braked:
+                total = total + self._brake_torque(velocity, total)
             # Set on every substep: pybullet forgets a TORQUE_CONTROL torque after each step.
             pybullet.setJointMotorControlArray(self._body, self._joints,
                                                pybullet.TORQUE_CONTROL, forces=total.tolist(),
@@ -269,6 +304,20 @@ class ArmWorld:
         self._effort = tau
         self._steps += 1
         return self._sample()
+
+    def _brake_torque(self, velocity: np.ndarray, acting: np.ndarray) -> np.ndarray:
+        # The torque that, with the others acting, leaves the joints at rest after this
+        # substep (pybullet integrates semi-implicitly: v' = v + h A^-1 (tau - c - g)), as a
+        # friction brake does up to its capacity. Explicit, not pybullet's velocity motor:
+        # on a 2-DOF arm that motor, solved with one non-contact iteration, lets the joints
+        # creep at about 1e-3 rad/s.
+        h = self.time_step / self._substeps
+        states = pybullet.getJointStates(self._body, self._joints, physicsClientId=self._client)
+        q = [s[0] for s in states]
+        stop = pybullet.calculateInverseDynamics(
+            self._body, q, velocity.tolist(), (-velocity / h).tolist(),
+            physicsClientId=self._client)
+        return np.clip(np.array(stop) - acting, -self._limits, self._limits)
 
     def _sample(self) -> ArmState:
         # One read-out per time step, as a driver samples its encoders once per cycle.

@@ -2,11 +2,15 @@
 
 import json
 import math
+import time
 
 from natosc_ros.controller import ControllerNode
-from natosc_ros.conversions import command_stamp, from_time
+from natosc_ros.conversions import command_stamp, from_time, joint_state_message, stamp_key
+from natosc_ros.core import find_config, load_arm
+from natosc_ros.core.model import Factors
+from natosc_ros.core.results import identified_parameters, write_identified
 import numpy as np
-from physics import bar_inertia_about_joint, measured_period
+from physics import bar_inertia_about_joint, measured_period, planar_holding_torque
 import pytest
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, QoSProfile
@@ -184,3 +188,107 @@ def test_stale_joint_states_are_reported(ros):
     assert ros.spin_until(lambda: publisher.get_subscription_count() > 0)
     publisher.publish(JointState(name=['joint_1'], position=[0.1], velocity=[0.0]))
     assert ros.spin_until(lambda: any(e['event'] == 'stale' for e in events), timeout=5.0)
+
+
+class StateSource:
+    """The test as the arm: joint states of the 1-DOF bar out, the controller's answers in."""
+
+    def __init__(self, ros, **controller_params):
+        self.ros = ros
+        self.controller = ros.add(ControllerNode(context=ros.context, parameter_overrides=[
+            Parameter('arm', value='arm_1dof.yaml')] + [
+                Parameter(name, value=value) for name, value in controller_params.items()]))
+        helper = ros.node('arm')
+        self.events, self.answers = [], {}
+        helper.create_subscription(
+            String, '/controller/events', lambda msg: self.events.append(json.loads(msg.data)),
+            QoSProfile(depth=20, durability=DurabilityPolicy.TRANSIENT_LOCAL))
+        helper.create_subscription(
+            Float64MultiArray, '/effort_controller/commands',
+            lambda msg: self.answers.update({command_stamp(msg): list(msg.data)}), 100)
+        self.publisher = helper.create_publisher(JointState, '/joint_states', 10)
+        assert ros.spin_until(lambda: self.publisher.get_subscription_count() > 0)
+
+    def state(self, t, q, dq=0.0):
+        """Send the state at time t [s] and return the torque [N.m] that answers it."""
+        self.publisher.publish(joint_state_message(['joint_1'], t, *np.array([[q], [dq], [0.0]])))
+        assert self.ros.spin_until(lambda: stamp_key(t) in self.answers), f'no answer at {t}'
+        return self.answers[stamp_key(t)][0]
+
+    def stall(self):
+        """Send nothing until the controller reports the states stale."""
+        assert self.ros.spin_until(lambda: self.kinds().count('stale') == 1, timeout=10.0)
+
+    def kinds(self):
+        return [e['event'] for e in self.events]
+
+    def resumed(self):
+        assert self.ros.spin_until(lambda: 'states_resumed' in self.kinds())
+        return next(e for e in self.events if e['event'] == 'states_resumed')
+
+
+def bar_gravity(q):
+    """Give the holding torque [N.m] of the 1-DOF bar (1 kg, 0.25 m) at q [rad]."""
+    return planar_holding_torque([q], [0.25], [1.0], [(0.125, 0.0)])[0]
+
+
+def test_states_resuming_after_the_arm_ran_on_hold_it_where_they_resume(ros):
+    """States back after a gap in which the arm's clock ran: hold at the resumed pose."""
+    source = StateSource(ros, mode='proportional', kp=1.25, state_timeout=0.2)
+    for k in range(3):
+        source.state(0.01 * k, 0.1)
+    source.stall()
+    # The arm ran on for a second, and was stopped at 0.3 rad meanwhile.
+    tau = source.state(1.02, 0.3)
+    event = source.resumed()
+    assert event['holding'] is True and event['mode'] == 'proportional'
+    assert event['positions'] == [0.3] and event['gap'] == pytest.approx(1.0)
+    assert source.controller.get_parameter('mode').value == 'hold'
+    # Held at rest where it is: u = 0, the torque is gravity's alone, not the law's pull to q0.
+    assert tau == pytest.approx(bar_gravity(0.3), rel=1e-9)
+    assert source.state(1.03, 0.3) == pytest.approx(bar_gravity(0.3), rel=1e-9)
+
+
+def test_states_resuming_where_the_arm_waited_resume_the_law(ros):
+    """States back with the arm's next step (lockstep waits for commands): the law goes on."""
+    source = StateSource(ros, mode='proportional', kp=1.25, state_timeout=0.2)
+    for k in range(3):
+        source.state(0.01 * k, 0.1)
+    source.stall()
+    tau = source.state(0.03, 0.3)
+    event = source.resumed()
+    assert event['holding'] is False and event['gap'] == pytest.approx(0.01)
+    assert source.controller.get_parameter('mode').value == 'proportional'
+    inertia = bar_inertia_about_joint(1.0, 0.25)
+    assert tau == pytest.approx(inertia * -1.25 * 0.3 + bar_gravity(0.3), rel=1e-9)
+
+
+def test_states_resuming_after_a_stall_of_the_controller_itself_are_caught(ros):
+    """A stall of the controller's own executor, states queued meanwhile, ends in a hold too."""
+    source = StateSource(ros, mode='proportional', kp=1.25, state_timeout=0.2)
+    for k in range(3):
+        source.state(0.01 * k, 0.1)
+    # The controller's timer gets no turn: the state waits in the queue until it is served.
+    source.publisher.publish(
+        joint_state_message(['joint_1'], 1.0, *np.array([[0.3], [0.0], [0.0]])))
+    stalled_until = time.monotonic() + 0.5
+    while time.monotonic() < stalled_until:
+        time.sleep(0.05)
+    assert ros.spin_until(lambda: 'states_resumed' in source.kinds())
+    assert source.kinds()[-3:] == ['stale', 'configured', 'states_resumed']
+    assert source.controller.get_parameter('mode').value == 'hold'
+
+
+def test_fall_guard_holds_without_reading_the_estimates_file_again(ros, tmp_path):
+    """The estimates file gone after loading: the fall guard still holds and mode reads hold."""
+    path = tmp_path / 'identified.yaml'
+    arm = load_arm(find_config('arm_1dof.yaml'))
+    write_identified(path, identified_parameters(arm, Factors.ones(1)))
+    loop = Loop(ros, 'arm_1dof.yaml', mode='gravity', estimates_file=str(path),
+                gravity_factors=[0.99], fall_limit=0.5)
+    path.unlink()
+    _, q = loop.run(3000)
+    assert [e['event'] for e in loop.events].count('fall') == 1
+    assert loop.controller.get_parameter('mode').value == 'hold'
+    assert np.max(np.abs(q[:, 0])) < 0.5 + 0.1
+    assert abs(loop.states[-1].velocity[0]) < 1e-3

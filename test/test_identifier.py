@@ -324,7 +324,7 @@ def test_pose_strategy_identifies_the_panda_through_the_service(ros, tmp_path):
 
 
 def test_an_unplannable_arm_is_refused_before_any_experiment(ros, tmp_path):
-    """Effort limits below what a release needs: the call fails with the reason, no run."""
+    """Effort limits below what a release needs: the call fails with the reason, no folder."""
     links = ''.join(
         f'<link name="l{k}"><inertial><origin xyz="0.02 0.01 0.15"/><mass value="1.5"/>'
         '<inertia ixx="0.012" ixy="0" ixz="0" iyy="0.011" iyz="0" izz="0.002"/></inertial>'
@@ -342,8 +342,8 @@ def test_an_unplannable_arm_is_refused_before_any_experiment(ros, tmp_path):
     response = rig.call('identify')
     assert not response.success
     assert 'no experiment plan' in response.message and 'release needs' in response.message
-    assert '0 experiments kept' in response.message
-    assert not list(tmp_path.glob('identify-*/experiments.jsonl'))
+    assert response.message.endswith('nothing kept')
+    assert not list(tmp_path.glob('identify-*'))
 
 
 def test_an_unknown_parameter_name_is_named_with_the_closest_known_ones(ros, tmp_path):

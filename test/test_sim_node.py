@@ -181,7 +181,7 @@ def test_watchdog_resends_the_state_when_no_command_comes(ros):
 
 
 def test_realtime_mode_steps_on_a_timer_holding_the_last_command(ros):
-    """In realtime the arm advances without commands, stamps one time step apart."""
+    """In realtime the arm's clock advances without commands, stamps one time step apart."""
     sim, arm = start_sim(ros, step_mode='realtime')
     count = len(arm.states)
     assert arm.ros.spin_until(lambda: len(arm.states) >= count + 20)
@@ -269,7 +269,50 @@ def test_realtime_mode_reports_step_timing_on_diagnostics(ros):
     assert ros.spin_until(lambda: reports, timeout=5.0), 'no diagnostics'
     status = reports[0].status[0]
     values = {kv.key: float(kv.value) for kv in status.values}
-    assert set(values) == {'steps', 'late', 'missed', 'mean_period', 'p99_period'}
+    assert set(values) == {'steps', 'late', 'missed', 'mean_period', 'p99_period',
+                           'command_timeouts', 'braked'}
     assert values['steps'] >= 10 and values['missed'] >= 0
     assert values['mean_period'] == pytest.approx(DT, rel=0.5)
     assert values['p99_period'] >= values['mean_period']
+
+
+def command_until(arm, values, done, timeout=10.0):
+    """Keep sending a command (realtime applies it between them) until done() is true."""
+    return arm.ros.spin_until(lambda: arm.send(values) or done(), timeout)
+
+
+def test_realtime_arm_without_commands_is_braked_against_gravity(ros):
+    """Commands stop for longer than command_timeout: the falling arm stops and stays."""
+    sim, arm = start_sim(ros, arm='arm_2dof.yaml', step_mode='realtime', command_timeout=0.2)
+    # Zero torque: the arm released at +-15 deg falls, on this command, until the brake.
+    assert command_until(arm, [0.0, 0.0], lambda: not sim.world.braked)
+    assert ros.spin_until(lambda: sim.command_timeouts >= 1)
+    steps = sim.world.state().steps
+    # The brake stops it within its torque (the effort limit), then holds it.
+    assert ros.spin_until(lambda: sim.world.state().steps >= steps + 10)
+    held = sim.world.true_positions()
+    steps = sim.world.state().steps
+    assert ros.spin_until(lambda: sim.world.state().steps >= steps + 100)
+    np.testing.assert_allclose(sim.world.true_positions(), held, rtol=0.0, atol=1e-9)
+    np.testing.assert_allclose(sim.world.true_velocities(), [0.0, 0.0], rtol=0.0, atol=1e-9)
+    assert np.max(np.abs(held - np.radians([15.0, -15.0]))) > 0.01, 'it did not fall first'
+    gravity = planar_holding_torque(held, [0.25] * 2, [1.0] * 2, [(0.125, 0.0)] * 2)
+    assert np.max(np.abs(gravity)) > 0.5, 'gravity pulls where it is held'
+    assert list(arm.states[-1].effort) == [0.0, 0.0]
+
+
+def test_realtime_command_after_a_brake_releases_it_and_acts(ros):
+    """The first command after a timeout releases the brake; joint_states report its effort."""
+    sim, arm = start_sim(ros, arm='arm_2dof.yaml', step_mode='realtime', command_timeout=0.2)
+    assert command_until(arm, [0.0, 0.0], lambda: not sim.world.braked)
+    assert ros.spin_until(lambda: sim.command_timeouts >= 1)
+    assert command_until(arm, [0.5, -0.3], lambda: list(arm.states[-1].effort) == [0.5, -0.3])
+    assert np.max(np.abs(arm.states[-1].velocity)) > 0.0
+
+
+def test_realtime_with_no_command_timeout_keeps_the_last_command(ros):
+    """command_timeout 0: the arm runs on the last command (zero torque: it falls)."""
+    sim, arm = start_sim(ros, step_mode='realtime', command_timeout=0.0)
+    assert ros.spin_until(lambda: sim.world.state().steps >= 50)
+    assert not sim.world.braked and sim.command_timeouts == 0
+    assert abs(sim.world.true_positions()[0] - math.radians(15.0)) > 0.01

@@ -276,3 +276,63 @@ def test_crossing_helper_is_exact_on_a_sine():
     t = np.arange(0.0, 20.0, 0.01)
     assert np.diff(crossing_times(t, np.sin(1.3 * t + 0.2))).mean() == pytest.approx(
         math.pi / 1.3, rel=1e-6)
+
+
+def test_brake_stops_a_falling_arm_and_holds_it_against_gravity():
+    """Engaged, the brake brings the falling 2-DOF arm to rest and holds it there exactly."""
+    arm = paper_arm('arm_2dof')
+    with ArmWorld(arm, options=WorldOptions(physics_substeps=10)) as world:
+        run(world, 30, lambda s: [0.0, 0.0])
+        assert np.max(np.abs(world.true_velocities())) > 1.0
+        world.set_brake(True)
+        run(world, 10, lambda s: [5.0, -5.0])
+        held = world.true_positions()
+        _, q = run(world, 1000, lambda s: [5.0, -5.0])
+        velocity = world.true_velocities()
+        effort = world.state().effort
+    gravity = planar_holding_torque(held, *bar_truth(arm))
+    assert np.max(np.abs(gravity)) > 0.5
+    assert np.max(np.abs(q - held)) < 1e-12
+    np.testing.assert_allclose(velocity, [0.0, 0.0], rtol=0.0, atol=1e-12)
+    np.testing.assert_array_equal(effort, [0.0, 0.0])
+
+
+def test_brake_slips_where_gravity_exceeds_its_torque():
+    """A bar whose gravity torque exceeds the effort limit slips at (m g c - limit) / I."""
+    limit = 0.5
+    bar = arm_from_dict({'links': [{'length': 0.25, 'mass': 1.0, 'effort_limit': limit}]})
+    with ArmWorld(bar) as world:
+        world.reset([math.pi / 2.0])
+        world.set_brake(True)
+        velocity = world.step([0.0]).velocity[0]
+    acceleration = (1.0 * G * 0.125 - limit) / bar_inertia_about_joint(1.0, 0.25)
+    assert velocity == pytest.approx(acceleration * 0.01, rel=1e-9)
+
+
+def test_released_brake_leaves_the_coulomb_friction_as_it_was():
+    """After a brake and its release, Coulomb friction still holds below f and slips above."""
+    f = 0.05
+    with ArmWorld(weightless_bar(), options=WorldOptions(coulomb_friction=[f])) as world:
+        world.reset([0.0])
+        world.set_brake(True)
+        run(world, 5, lambda s: [1.0])
+        world.set_brake(False)
+        held = [world.step([0.8 * f]).position[0] for _ in range(50)]
+        assert max(abs(p) for p in held) < 1e-9
+        t, q = run(world, 20, lambda s: [1.5 * f])
+    acceleration = 0.5 * f / bar_inertia_about_joint(1.0, 0.25)
+    assert q[-1, 0] == pytest.approx(acceleration * 0.01 ** 2 * 20 * 21 / 2.0, rel=1e-3)
+
+
+def test_brake_drops_the_delayed_commands():
+    """Commands queued by command_delay before the brake never act after its release."""
+    delay = 3
+    with ArmWorld(weightless_bar(), options=WorldOptions(command_delay=delay)) as world:
+        world.reset([0.0])
+        for _ in range(delay):
+            world.step([1.0])
+        world.set_brake(True)
+        world.step([1.0])
+        world.set_brake(False)
+        efforts = [world.step([0.2]).effort[0] for _ in range(delay + 1)]
+    assert efforts == [0.0] * delay + [0.2]

@@ -39,7 +39,7 @@ from .base import base_parameters, BaseParameters
 from .control import control_torque, ControlConfig
 from .exceptions import NatoscError
 from .model import ArmModel, Factors
-from .oscillation import analyse, Oscillation
+from .oscillation import analyse, Oscillation, since_first
 
 STAGES = ('gravity', 'inertia')
 #: all_free: every joint free in each experiment, the whole records fitted; one_free: one
@@ -299,7 +299,7 @@ class ModelIdentification:
             boost = 1.5 if len(done) > len(standing) else 1.0
             if stage == 'gravity':
                 return self._plan_gravity(joint, index, boost)
-            return self._plan_inertia(joint, index)
+            return self._plan_inertia(joint, index, boost)
         return None
 
     def _propose_all_free(self, stage: str) -> Optional[Experiment]:
@@ -332,8 +332,9 @@ class ModelIdentification:
             low = 1.0 + self.settings.prior_uncertainty
             wanted = low * (1.0, 1.3)[index] * boost
         else:
+            # A fall here is gravity the law's gain did not beat: a stiffer law beats it.
             low = 1e-3
-            wanted = self.settings.inertia_omega[index] ** 2
+            wanted = self.settings.inertia_omega[index] ** 2 * boost ** 2
         cap = self._torque_cap(make, low, max(wanted, low))
         experiment = make(min(wanted, cap))
         if index == 1 and stage == 'gravity' and cap < low * 1.15:
@@ -491,7 +492,7 @@ class ModelIdentification:
         return float(brentq(lambda x: self._torque_ratio(make(x)) - 0.99, low, high,
                             xtol=1e-6 * high))
 
-    def _plan_inertia(self, joint: int, index: int) -> Experiment:
+    def _plan_inertia(self, joint: int, index: int, boost: float = 1.0) -> Experiment:
         gravity = self.gravity_factors()
         label = f'inertia {self.arm.joint_names[joint]} {index + 1}'
 
@@ -519,6 +520,9 @@ class ModelIdentification:
             if highest < kp * 1.2:
                 self._check_torque(make(kp * 1.2))
             kp = max(targets[1], kp * 1.2)
+        if boost > 1.0:
+            # A retry after a fall: a stiffer law beats the gravity the first one did not.
+            kp = min(kp * boost ** 2, max(highest, kp))
         # omega^2 of the full gravity stiffness over the inertia, scaled by the share left.
         if math.isfinite(full) and first_kp <= 3.0 * share * full * full:
             raise StrategyError(
@@ -593,7 +597,7 @@ class ModelIdentification:
         :param fell: The fall guard stopped it.
         :return: The observation, with the free joint's measured oscillation.
         """
-        t, q, dq = (np.asarray(a, dtype=float) for a in (t, q, dq))
+        t, q, dq = since_first(t), np.asarray(q, dtype=float), np.asarray(dq, dtype=float)
         j = experiment.joint
         oscillation = analyse(t, q[:, j], experiment.center[j], 10.0,
                               self.settings.still_tolerance, fell=fell)
@@ -701,11 +705,48 @@ class ModelIdentification:
         # all_free: tell() fitted every record so far when the stage's pair was complete.
         if self.settings.layout == 'one_free' and len(self.unknowns) > 2:
             self.theta = self._fit(self.unknowns, standing)
-        values = self.base_values()
-        shown = [n for n in self.base.names if n in self.solved[stage]]
         count = sum(1 for o in self.observations if o.experiment.stage == stage)
-        return (f'{stage}: ' + ', '.join(f'{n} {values[n]:.6g}' for n in shown)
-                + f' ({count} experiments)')
+        # The values go in one line for the whole run (summary()): a later stage refits
+        # them, so a stage's own values would be stale by the end.
+        fitted = [n for n in self.base.names if n in self.solved[stage]]
+        return f'{stage}: {count} experiments, fitted ' + ', '.join(fitted)
+
+    def summary(self) -> str:
+        """
+        Give the identified base parameters in one line.
+
+        :return: ``identified MZR_1 ..., ...; from the prior MXR_1, ...`` ([kg.m], [kg.m^2]).
+        """
+        values = self.base_values()
+        solved = set().union(*self.solved.values())
+        line = 'identified ' + ', '.join(f'{n} {values[n]:.6g}' for n in self.base.names
+                                         if n in solved)
+        prior = [n for n in self.base.names if n not in solved]
+        return line + ('; from the prior ' + ', '.join(prior) if prior else '')
+
+    def fitted(self, observation: Observation) -> Tuple[np.ndarray, np.ndarray]:
+        """
+        Replay a record on the current estimate, the way the fit compared it.
+
+        :param observation: An observation of this strategy.
+        :return: (times [s], positions [rad]); with every joint free, one piece per
+            ``segment`` seconds, each from its measured start, NaN rows between them.
+        """
+        o = observation
+        if o.experiment.free is None:
+            return simulate(self.plant, self.plant_data, self.theta, self.controller,
+                            o.experiment, o.q[0], o.dq[0], o.t, self.limits, self.friction)
+        length = max(int(round(self.settings.segment / self.arm.time_step)), 2)
+        times, positions = [], []
+        gap = np.full((1, self.dof), np.nan)
+        for a in range(0, len(o.t) - 1, length):
+            b = min(a + length + 1, len(o.t))
+            t, q = simulate(self.plant, self.plant_data, self.theta, self.controller,
+                            o.experiment, o.q[a], o.dq[a], o.t[a:b], self.limits,
+                            self.friction)
+            times += [t, [np.nan]]
+            positions += [q, gap]
+        return np.concatenate(times), np.concatenate(positions)
 
     def _values(self) -> Dict[str, float]:
         values = self.base_values()

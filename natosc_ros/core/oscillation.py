@@ -139,6 +139,21 @@ def fit_damped_sinusoid(t: np.ndarray, x: np.ndarray, omega0: float):
     return abs(float(omega)), omega_std, float(zeta), float(a), float(c)
 
 
+def since_first(t: np.ndarray) -> np.ndarray:
+    """
+    Give sample times from the first sample on, to the nanosecond of a ROS stamp.
+
+    The arm's clock at the release depends on how long everything before it took; a
+    measurement from the times since the release does not, so that a lockstep run repeats
+    to the last bit.
+
+    :param t: Sample times [s].
+    :return: ``t - t[0]``, rounded to 1 ns [s].
+    """
+    t = np.asarray(t, dtype=float)
+    return np.round(t - t[0], 9) if t.size else t
+
+
 def analyse(t: np.ndarray, x: np.ndarray, center: float = 0.0, fall_limit: float = 0.5,
             still_tolerance: float = 1e-5, fell: Optional[bool] = None) -> Oscillation:
     """
@@ -153,7 +168,7 @@ def analyse(t: np.ndarray, x: np.ndarray, center: float = 0.0, fall_limit: float
     :param fell: Whether the controller reported a fall; None: judge from the record.
     :return: The measured oscillation.
     """
-    t = np.asarray(t, dtype=float)
+    t = since_first(t)
     x = np.asarray(x, dtype=float)
     duration = float(t[-1] - t[0]) if t.size > 1 else 0.0
     nan = math.nan

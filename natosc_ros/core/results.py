@@ -1,9 +1,10 @@
 """
-Result files: the experiments log, the identified parameters, the plots.
+Result files: the experiments log, the identified parameters, the traces.
 
 The log gets one JSON line per finished experiment, written whole and flushed to disk before
 the next one starts, so a crash loses at most the experiment under way. Every other file is
 written to a temporary file and renamed, so it is either the old or the new one, never half.
+The plots are in :mod:`natosc_ros.core.plots`.
 """
 
 import datetime
@@ -12,9 +13,8 @@ import math
 import os
 from pathlib import Path
 import tempfile
-from typing import Iterable, List, Mapping, Optional, Sequence
+from typing import List, Mapping, Sequence
 
-from matplotlib.figure import Figure
 import numpy as np
 import pinocchio as pin
 import yaml
@@ -196,71 +196,3 @@ def write_identified(path: str | Path, parameters: Mapping, header: str = '') ->
     """
     comment = ''.join(f'# {line}\n' for line in header.splitlines())
     write_atomic(path, comment + yaml.safe_dump(_clean(parameters), sort_keys=False))
-
-
-def plot_sweep(path: str | Path, records: Sequence[Mapping], title: str,
-               paper: Optional[Mapping] = None) -> None:
-    """
-    Plot periods per record against the factor, with the paper's points beside ours.
-
-    :param path: PNG file to write.
-    :param records: Experiment records (``factor``, ``periods``, ``periods_crude``, ``fell``).
-    :param title: Plot title.
-    :param paper: The paper's table (``factor``, ``periods``; None = fell), if any.
-    """
-    # Figure without pyplot: no GUI backend, no global state, safe in a node.
-    figure = Figure(figsize=(6.4, 4.0))
-    axes = figure.subplots()
-    standing = [r for r in records if not r['fell']]
-    axes.plot([r['factor'] for r in standing], [_zero(r['periods']) for r in standing], 'o-',
-              label='ours: duration / period')
-    axes.plot([r['factor'] for r in standing], [_zero(r['periods_crude']) for r in standing],
-              'x', label='ours: crossings / 2 (paper metric)')
-    fallen = [r['factor'] for r in records if r['fell']]
-    if fallen:
-        axes.plot(fallen, [0.0] * len(fallen), 'v', color='red', label='ours: fell')
-    if paper:
-        points = [(f, p) for f, p in zip(paper['factor'], paper['periods']) if p is not None]
-        axes.plot(*zip(*points), 's--', mfc='none', label='paper')
-    axes.set_xlabel('factor [-]')
-    axes.set_ylabel('periods in the record [-]')
-    axes.set_title(title)
-    axes.grid(True, alpha=0.3)
-    axes.legend(fontsize=8)
-    figure.tight_layout()
-    _save(figure, path)
-
-
-def plot_trace(path: str | Path, t: np.ndarray, q: np.ndarray, names: Iterable[str],
-               title: str) -> None:
-    """
-    Plot the joint trajectories of one experiment.
-
-    :param path: PNG file to write.
-    :param t: Times [s].
-    :param q: Positions, one column per joint [rad].
-    :param names: Joint names.
-    :param title: Plot title.
-    """
-    figure = Figure(figsize=(6.4, 3.6))
-    axes = figure.subplots()
-    for column, name in zip(np.atleast_2d(np.asarray(q).T), names):
-        axes.plot(t, column, label=name)
-    axes.set_xlabel('t [s]')
-    axes.set_ylabel('q [rad]')
-    axes.set_title(title)
-    axes.grid(True, alpha=0.3)
-    axes.legend(fontsize=8)
-    figure.tight_layout()
-    _save(figure, path)
-
-
-def _zero(value):
-    return 0.0 if value is None else value
-
-
-def _save(figure: Figure, path) -> None:
-    path = Path(path)
-    temporary = path.with_name(f'.{path.stem}.tmp{path.suffix}')
-    figure.savefig(temporary, dpi=100)
-    os.replace(temporary, path)

@@ -25,7 +25,7 @@ import numpy as np
 from .arm import ArmDescription
 from .exceptions import NatoscError
 from .identification.experiments import PoseExperiment, Record
-from .identification.report import summary_table
+from .identification.report import report_rows, summary_table
 from .identification.strategy import (Identification, identify_records, Plan, plan_for,
                                       PoseSettings, PoseStrategy)
 from .model_strategy import Experiment, ModelIdentification, StrategyError
@@ -34,6 +34,46 @@ from .strategy import PaperGravitySearch, PaperInertiaSearch, Trial
 
 #: A job for a worker process: a module-level function and its arguments.
 Job = Tuple[Callable, tuple]
+
+
+@dataclass(frozen=True, eq=False)
+class FittedRecord:
+    """
+    A record with the fitted model's replay of it, for the plots.
+
+    :ivar label: The run's label.
+    :ivar t: Sample times [s].
+    :ivar q: Measured positions, one row per sample [rad].
+    :ivar fitted_t: Times of the replay [s], NaN between its pieces.
+    :ivar fitted_q: The replay's positions [rad], NaN rows between its pieces.
+    """
+
+    label: str
+    t: np.ndarray
+    q: np.ndarray
+    fitted_t: np.ndarray
+    fitted_q: np.ndarray
+
+
+@dataclass(frozen=True, eq=False)
+class ParameterValues:
+    """
+    The base parameters a stage ended with, for the plots.
+
+    :ivar names: Base parameter names.
+    :ivar units: Their units.
+    :ivar prior: The prior's values ([kg], [kg.m], [kg.m^2]).
+    :ivar identified: The values the stage ended with.
+    :ivar std: Their standard deviations, where the strategy gives them.
+    :ivar from_prior: The names the experiments did not determine.
+    """
+
+    names: Tuple[str, ...]
+    units: Tuple[str, ...]
+    prior: np.ndarray
+    identified: np.ndarray
+    std: Optional[np.ndarray]
+    from_prior: Tuple[str, ...]
 
 
 class StageFailed(NatoscError):
@@ -102,8 +142,33 @@ class Stage:
 
     #: The stage's name, for the log and the plots.
     name = 'stage'
-    #: Whether the node plots the stage's periods and last trace.
+    #: Whether the node plots the stage's periods against its factors (a paper search).
     plots = False
+
+    @property
+    def planned(self) -> Optional[int]:
+        """
+        Give how many experiments the stage plans, for the progress report.
+
+        :return: The count, or None where the stage searches until it knows.
+        """
+        return None
+
+    def fitted_records(self) -> Tuple[FittedRecord, ...]:
+        """
+        Give each record with the fitted model's replay of it (after the result).
+
+        :return: The records a fit was made on; none for a stage without a fit.
+        """
+        return ()
+
+    def parameter_values(self) -> Optional[ParameterValues]:
+        """
+        Give the base parameters the stage ended with (after the result).
+
+        :return: The values, or None for a stage of factors.
+        """
+        return None
 
     def prepare_job(self) -> Optional[Job]:
         """
@@ -340,8 +405,6 @@ def paper_search(stage: str, kp: float, start: float, coarse: float, fine: float
 class ModelStage(Stage):
     """One stage of the model strategy (planar arms, per-link base parameters)."""
 
-    plots = True
-
     def __init__(self, strategy: ModelIdentification, stage: str, center: np.ndarray,
                  fall_limit: float = 1.0):
         """
@@ -420,6 +483,42 @@ class ModelStage(Stage):
             return self.strategy.finish(self.stage)
         except StrategyError as err:
             raise StageFailed(str(err)) from None
+
+    @property
+    def planned(self) -> int:
+        """
+        Give the stage's experiments: two, or two per joint with one joint free at a time.
+
+        :return: The count (a fall adds one).
+        """
+        return 2 if self.strategy.settings.layout == 'all_free' else 2 * self.strategy.dof
+
+    def fitted_records(self) -> Tuple[FittedRecord, ...]:
+        """
+        Replay every standing record so far on the estimate, as the fit compared them.
+
+        :return: One per record that did not fall, in every stage so far (a later stage
+            refits the earlier stages' records too).
+        """
+        fitted = []
+        for o in self.strategy.observations:
+            if not o.oscillation.fell:
+                t, q = self.strategy.fitted(o)
+                fitted.append(FittedRecord(o.experiment.label, o.t, o.q, t, q))
+        return tuple(fitted)
+
+    def parameter_values(self) -> ParameterValues:
+        """
+        Give the base parameters so far; those no stage fitted are the prior's.
+
+        :return: The values (no standard deviations: the model strategy gives none).
+        """
+        strategy = self.strategy
+        solved = set().union(*strategy.solved.values())
+        return ParameterValues(
+            names=tuple(strategy.base.names), units=tuple(strategy.base.units),
+            prior=strategy.base.of(strategy.prior), identified=strategy.base.of(strategy.theta),
+            std=None, from_prior=tuple(n for n in strategy.base.names if n not in solved))
 
 
 class PoseStage(Stage):
@@ -529,3 +628,40 @@ class PoseStage(Stage):
         :return: One line per base parameter.
         """
         return summary_table(self.identification) if self.identification else ''
+
+    @property
+    def planned(self) -> Optional[int]:
+        """
+        Give the plan's experiments, once planned.
+
+        :return: The count (a fall adds a replacement), or None before the plan.
+        """
+        plan = self.strategy.plan
+        return None if plan is None else len(plan.experiments)
+
+    def fitted_records(self) -> Tuple[FittedRecord, ...]:
+        """
+        Give each fitted record with the fit's replay of its pieces.
+
+        :return: One per record fitted.
+        """
+        if self.identification is None:
+            return ()
+        return tuple(FittedRecord(r.experiment.label, r.t, r.q, t, q) for r, (t, q)
+                     in zip(self.identification.records, self.identification.fitted))
+
+    def parameter_values(self) -> Optional[ParameterValues]:
+        """
+        Give the report's base parameters with their standard deviations.
+
+        :return: The values, or None before the fit.
+        """
+        if self.identification is None:
+            return None
+        rows = report_rows(self.identification)
+        return ParameterValues(
+            names=tuple(r.name for r in rows), units=tuple(r.unit for r in rows),
+            prior=np.array([r.prior for r in rows]),
+            identified=np.array([r.estimate for r in rows]),
+            std=np.array([r.std for r in rows]),
+            from_prior=tuple(r.name for r in rows if not r.determined))

@@ -86,6 +86,9 @@ class FitResult:
     :ivar iterations: Gauss-Newton iterations taken.
     :ivar samples: Residual samples (joints times samples).
     :ivar delay: The loop's delay the replay assumed [steps].
+    :ivar starts: Each piece's fitted start state (``q [rad], dq [rad/s]``), in the order of
+        :func:`cut_pieces` with ``segment``.
+    :ivar segment: Length of the pieces of the last pass [s].
     """
 
     theta_b: np.ndarray
@@ -98,6 +101,8 @@ class FitResult:
     iterations: int
     samples: int
     delay: int = 0
+    starts: Tuple[np.ndarray, ...] = ()
+    segment: float = 0.0
 
 
 def parameter_scales(loop: ClosedLoop, scales: np.ndarray) -> np.ndarray:
@@ -379,4 +384,34 @@ def fit_records(loop: ClosedLoop, records: Sequence[Record], x_prior: np.ndarray
     return FitResult(theta_b=x[:nb].copy(), friction=x[nb:nb + n].copy(),
                      coulomb=x[nb + n:].copy(), std=std, prior_std=prior_std,
                      determined=determined, rms=rms, iterations=iterations,
-                     samples=current.count, delay=delay)
+                     samples=current.count, delay=delay, starts=tuple(current.starts),
+                     segment=segments[-1])
+
+
+def fitted_traces(loop: ClosedLoop, records: Sequence[Record], fit: FitResult, dt: float,
+                  still: float) -> Tuple[Tuple[np.ndarray, np.ndarray], ...]:
+    """
+    Replay each record's pieces on the fit, each from its fitted start.
+
+    :param loop: The closed loop.
+    :param records: The records the fit was made on.
+    :param fit: The fit.
+    :param dt: Time step [s].
+    :param still: As the fit's ``still`` [rad].
+    :return: Per record, (times [s], positions [rad]) with NaN rows between pieces.
+    """
+    n = loop.dof
+    loop.set_candidate(fit.theta_b)
+    frictions = np.concatenate([fit.friction, fit.coulomb])
+    pieces = cut_pieces(records, fit.segment, dt, fit.delay, still)
+    times = [[] for _ in records]
+    positions = [[] for _ in records]
+    for piece, start in zip(pieces, fit.starts):
+        record = records[piece.record]
+        trajectory = loop.run(record.experiment, start[:n], start[n:], piece.steps, dt,
+                              frictions, delay=fit.delay, applied=piece.applied)
+        times[piece.record] += [record.t[piece.first] + dt * np.arange(piece.steps + 1),
+                                [np.nan]]
+        positions[piece.record] += [trajectory.q, np.full((1, n), np.nan)]
+    return tuple((np.concatenate(t), np.concatenate(q)) if t else
+                 (np.empty(0), np.empty((0, n))) for t, q in zip(times, positions))

@@ -23,7 +23,8 @@ import numpy as np
 
 from .consistency import ConsistencyReport, physically_consistent
 from .experiments import PoseExperiment, Record
-from .fit import fit_records, FitError, FitResult, FitSettings, parameter_scales
+from .fit import (fit_records, FitError, FitResult, FitSettings, fitted_traces,
+                  parameter_scales)
 from .planning import Plan, plan_experiments, PlanningError, PlanSettings
 from .replay import ClosedLoop
 from .timing import estimate_delay, sample_interval
@@ -63,6 +64,8 @@ class Identification:
     :ivar consistency: The physically consistent link set and how it was found.
     :ivar plan: The plan that ran (rank, condition number).
     :ivar records: The records fitted.
+    :ivar fitted: Per record, the fit's replay of its pieces: (times [s], positions [rad]),
+        NaN rows between pieces.
     """
 
     base: BaseParameters
@@ -71,6 +74,7 @@ class Identification:
     consistency: ConsistencyReport
     plan: Plan
     records: Tuple[Record, ...]
+    fitted: Tuple[Tuple[np.ndarray, np.ndarray], ...] = ()
 
     @property
     def theta(self) -> np.ndarray:
@@ -226,9 +230,10 @@ class PoseStrategy:
         consistency = physically_consistent(self.base, fit.theta_b, self.prior_theta,
                                             determined=fit.determined[:nb],
                                             scales=self.scales)
+        fitted = fitted_traces(self.loop, self.records, fit, dt, self.settings.fit.still)
         return Identification(base=self.base, prior=self.x_prior[:nb].copy(), fit=fit,
                               consistency=consistency, plan=plan,
-                              records=tuple(self.records))
+                              records=tuple(self.records), fitted=fitted)
 
 
 def plan_for(arm: ArmDescription, settings: PoseSettings) -> Plan:

@@ -24,7 +24,8 @@ def sample_interval(records: Sequence[Record]) -> float:
     :param records: The records.
     :return: The median interval between consecutive samples [s].
     """
-    return float(np.median(np.concatenate([np.diff(r.t) for r in records])))
+    # To the nanosecond of a stamp: the float noise of the arm's clock is no information.
+    return float(np.round(np.median(np.concatenate([np.diff(r.t) for r in records])), 9))
 
 
 def estimate_delay(controller: ArmModel, limits: np.ndarray, records: Sequence[Record],
