@@ -6,7 +6,7 @@ SOURCES := $(shell find natosc_ros sim_node config scripts -type f -not -name '*
            setup.py setup.cfg package.xml
 STAMP := $(VENV)/.natosc_installed
 
-.PHONY: install test test-fast test-spatial lint faults identify identify-panda identify-real-arm reproduce demo \
+.PHONY: install test test-fast test-spatial lint faults identify identify-panda identify-real-arm identify-realtime reproduce demo \
         bench bench-identify bench-figaroh clean
 
 install: $(STAMP)
@@ -47,6 +47,9 @@ identify-panda: install
 
 identify-real-arm: install
 	$(PY) scripts/identify.py --real-arm
+
+identify-realtime: install
+	$(PY) scripts/identify.py --realtime
 
 reproduce: install
 	$(PY) scripts/reproduce.py

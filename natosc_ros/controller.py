@@ -10,9 +10,10 @@ that switches to ``hold``. Both report on ``~/events``. Stopping the arm while n
 comes is its driver's part (sim_node's ``command_timeout``).
 """
 
+import contextlib
 import json
 import time
-from typing import List
+from typing import Callable, List
 
 import numpy as np
 from rcl_interfaces.msg import SetParametersResult
@@ -68,6 +69,9 @@ class ControllerNode(Node):
         self._interval = None
         self._stale = False
         self._following = False
+        # A driver that calls answer() from its own cycle thread shares its lock here, so
+        # that a parameter change never lands in the middle of a command.
+        self.lock = contextlib.nullcontext()
         self.add_on_set_parameters_callback(self._on_set_parameters)
 
         events_qos = QoSProfile(depth=20, durability=DurabilityPolicy.TRANSIENT_LOCAL)
@@ -141,6 +145,10 @@ class ControllerNode(Node):
         return config
 
     def _on_set_parameters(self, parameters: List[Parameter]) -> SetParametersResult:
+        with self.lock:
+            return self._set(parameters)
+
+    def _set(self, parameters: List[Parameter]) -> SetParametersResult:
         if self._following:
             # The parameter follows a hold the controller already made (_hold_here): nothing
             # to validate, and no estimates_file to re-read from disk in the state callback.
@@ -172,6 +180,18 @@ class ControllerNode(Node):
         except NatoscError as err:
             self.get_logger().error(f'ignoring joint state: {err}', throttle_duration_sec=1.0)
             return
+        tau = self.answer(stamp, q, dq)
+        self.command_publisher.publish(effort_command_message(tau, msg.header.stamp))
+
+    def answer(self, stamp: float, q: np.ndarray, dq: np.ndarray) -> np.ndarray:
+        """
+        Compute the command answering one joint state, with the watchdog and the fall guard.
+
+        :param stamp: The state's stamp [s].
+        :param q: Joint positions [rad].
+        :param dq: Joint velocities [rad/s].
+        :return: The joint torques, within the effort limits [N.m].
+        """
         now = time.monotonic()
         if not self._stale and self._last_state_wall is not None:
             # Also here, not only in the timer: after a stall of this node's own executor,
@@ -188,8 +208,26 @@ class ControllerNode(Node):
         if joint is not None:
             self._trip(joint, stamp, q)
         tau = control_torque(self.model, self.config, q, dq, self.hold_target, self.limits)
-        self.command_publisher.publish(effort_command_message(tau, msg.header.stamp))
         self._answered = stamp
+        return tau
+
+    def answer_in_process(self, lock) -> Callable[[float, np.ndarray, np.ndarray],
+                                                  np.ndarray]:
+        """
+        Stop listening on ``/joint_states``: the arm's driver, in this process, asks instead.
+
+        As ros2_control's controller manager calls its controllers in the driver's cycle:
+        no message, no second wake-up per cycle, at 1 kHz on a small machine.
+
+        :param lock: The driver's cycle lock (re-entrant), held while it calls; parameter
+            changes take it too.
+        :return: :meth:`answer`, for the driver to call with each state it reads.
+        """
+        self.lock = lock
+        if self._subscription is not None:
+            self.destroy_subscription(self._subscription)
+            self._subscription = None
+        return self.answer
 
     def _hold_here(self, q: np.ndarray) -> None:
         """Switch to ``hold`` at q from this state on; the mode parameter follows."""

@@ -529,12 +529,16 @@ class IdentifierNode(Node):
         self._numbers.update({entry['label']: entry['experiment'] for entry in entries})
         fitted = [(self._numbers.get(r.label, 0), r) for r in await self._in_thread(
             stage.fitted_records)]
+        job = (write_plots, self._run_dir, self.arm.name, tuple(self.arm.joint_names),
+               stage.name, entries if stage.plots else [], fitted, stage.parameter_values())
         try:
-            # Drawing takes seconds on 7 joints: in the worker, beside the state loop.
-            await self._in_process(write_plots, self._run_dir, self.arm.name,
-                                   tuple(self.arm.joint_names), stage.name,
-                                   entries if stage.plots else [], fitted,
-                                   stage.parameter_values())
+            # Drawing takes seconds on 7 joints: in the worker where the strategy has one
+            # (beside a 1 kHz state loop); a planar arm's few panels take a thread less time
+            # than starting a worker.
+            if self._worker is not None:
+                await self._in_process(*job)
+            else:
+                await self._in_thread(*job)
         except (OSError, ValueError) as err:
             self.get_logger().warning(f'no plots: {err}')
 

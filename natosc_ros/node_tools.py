@@ -75,7 +75,8 @@ def run_node(make_node: Callable[[], Node], name: str, args=None) -> int:
 
 
 def run_nodes(makers: Sequence[Callable[[], Node]], name: str, args=None,
-              make_executor: Optional[Callable[[], Executor]] = None) -> int:
+              make_executor: Optional[Callable[[], Executor]] = None,
+              connect: Optional[Callable[[Sequence[Node]], None]] = None) -> int:
     """
     Run nodes in this process on one executor until interrupted (the Jazzy pattern).
 
@@ -83,6 +84,7 @@ def run_nodes(makers: Sequence[Callable[[], Node]], name: str, args=None,
     :param name: Logger name for a start-up failure.
     :param args: Command line arguments for rclpy (a parameter file may hold every node's).
     :param make_executor: Builds the executor; default: rclpy's single-threaded one.
+    :param connect: Called with the nodes once all are built, before they spin.
     :return: Process exit code: 0, or 1 if a node could not start.
     """
     try:
@@ -95,6 +97,8 @@ def run_nodes(makers: Sequence[Callable[[], Node]], name: str, args=None,
     try:
         for make_node in makers:
             nodes.append(make_node())
+        if connect is not None:
+            connect(nodes)
     except (NatoscError, ParameterException) as err:
         # A bad arm file, or a parameter override outside its range or of the wrong type.
         rclpy.logging.get_logger(name).fatal(f'cannot start: {err}')

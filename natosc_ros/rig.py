@@ -25,7 +25,7 @@ class Rig:
     """sim_node, controller and identifier processes, and a client node in this one."""
 
     def __init__(self, arm: str, identifier_args: List[str], log_level: str = 'info',
-                 truth: str = '', sim_args: Sequence[str] = ()):
+                 truth: str = '', sim_args: Sequence[str] = (), combined: bool = False):
         """
         Start the processes.
 
@@ -33,7 +33,10 @@ class Rig:
         :param identifier_args: Extra ROS arguments of the identifier.
         :param log_level: The identifier's log level.
         :param truth: Arm file sim_node simulates; default: ``arm``.
-        :param sim_args: Extra ROS arguments of sim_node.
+        :param sim_args: Extra ROS arguments of sim_node (``-p name:=value``,
+            ``--params-file``).
+        :param combined: sim_node and the controller as one process (``sim_with_controller``:
+            in ``realtime`` the controller answers in the arm's own cycle).
         """
         os.environ['PATH'] = f'{BIN}{os.pathsep}{os.environ["PATH"]}'
         os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
@@ -43,9 +46,15 @@ class Rig:
         self.executor = SingleThreadedExecutor()
         self.executor.add_node(self.node)
         prior = ['-p', f'arm:={arm}']
-        for name, extra in (('sim_node', [*sim_args, '-p', f'arm:={truth or arm}',
-                                          '--log-level', 'warn']),
-                            ('controller', prior + ['-p', 'mode:=hold', '--log-level', 'warn']),
+        sim = [*sim_args, '-p', f'arm:={truth or arm}']
+        controller = prior + ['-p', 'mode:=hold']
+        if combined:
+            # One process, two nodes: each -p names its node.
+            arm_side = [('sim_with_controller', [*_for_node('sim', sim),
+                                                 *_for_node('controller', controller)])]
+        else:
+            arm_side = [('sim_node', sim), ('controller', controller)]
+        for name, extra in (*[(n, e + ['--log-level', 'warn']) for n, e in arm_side],
                             ('identifier', prior + identifier_args
                              + ['--log-level', log_level])):
             self.processes.append(subprocess.Popen(
@@ -96,3 +105,12 @@ class Rig:
         self.executor.shutdown()
         self.node.destroy_node()
         rclpy.try_shutdown()
+
+
+def _for_node(node: str, args: Sequence[str]) -> List[str]:
+    """Address each ``-p name:=value`` of a node's arguments to that node by name."""
+    out, pending = [], False
+    for arg in args:
+        out.append(f'{node}:{arg}' if pending else arg)
+        pending = arg == '-p'
+    return out

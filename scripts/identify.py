@@ -72,12 +72,15 @@ def main() -> int:
     parser.add_argument('--real-arm', action='store_true',
                         help='sim_node as config/real_arm.yaml (in lockstep, the command one '
                              'step late) and the identifier told its Coulomb friction')
+    parser.add_argument('--realtime', action='store_true',
+                        help='sim_node as config/real_arm.yaml on the 1 kHz wall clock, with '
+                             'the controller in its cycle (sim_with_controller)')
     args = parser.parse_args()
     prior_file, truth_file = resolve(args.arm, args.truth)
     arm = load_arm(find_config(truth_file))
     prior_arm = load_arm(find_config(prior_file))
     default = parser.get_default('arm')
-    poses = prior_file != default or args.real_arm
+    poses = prior_file != default or args.real_arm or args.realtime
     params = args.params or str(find_config(
         'identifier_poses.yaml' if poses else 'identifier.yaml'))
     identifier_args = ['--params-file', params, '-p', f'results_dir:={args.results}']
@@ -90,11 +93,16 @@ def main() -> int:
         sim_args = ['--params-file', preset, '-p', 'step_mode:=lockstep', '-p',
                     'command_delay:=1']
         identifier_args[2:2] = ['--params-file', preset]
+    if args.realtime:
+        # The preset as it is: realtime at 1 kHz, the loop's own latency as the delay.
+        preset = str(find_config('real_arm.yaml'))
+        sim_args = ['--params-file', preset]
+        identifier_args[2:2] = ['--params-file', preset]
     start = time.monotonic()
     # The progress line replaces the identifier's log on the terminal (the log of every
     # experiment is in experiments.jsonl); warnings and errors still show.
     rig = Rig(prior_file, identifier_args, truth=truth_file, sim_args=sim_args,
-              log_level='warn')
+              log_level='warn', combined=args.realtime)
     progress = ProgressLine(sys.stdout)
     rig.watch('/identifier/progress', progress.show)
     try:

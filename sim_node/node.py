@@ -9,8 +9,11 @@ real arm's driver stops on a communication loss, and publishes how well the wall
 keeps its period on ``/diagnostics``, once a second.
 """
 
+import os
+import sys
+import threading
 import time
-from typing import Dict, List
+from typing import Callable, Dict, List
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from natosc_ros.conversions import (clock_message, command_stamp, effort_command_array,
@@ -32,6 +35,10 @@ from .world import ArmWorld, WorldOptions
 STEP_MODES = ('lockstep', 'realtime')
 # Wall-clock period of the /diagnostics report [s].
 DIAGNOSTICS_PERIOD = 1.0
+
+
+#: Real-time priority of the realtime cycle thread, where the system allows it [1-99].
+CYCLE_PRIORITY = 40
 
 
 class StepTiming:
@@ -59,6 +66,15 @@ class StepTiming:
         self._due = start + self.period
         self._last = None
         self._periods: List[float] = []
+
+    @property
+    def due(self) -> float:
+        """
+        Give the wall time the next step is due at.
+
+        :return: Monotonic time [s].
+        """
+        return self._due
 
     def tick(self, now: float) -> None:
         """
@@ -137,6 +153,10 @@ class SimulatorNode(Node):
         self.world = ArmWorld(self.arm, time_step=time_step, options=options)
         self._state = self.world.reset(self._initial_positions)
         self._command = np.zeros(self.arm.dof)
+        self._local = None
+        # The cycle thread (realtime) and the executor's callbacks share the world.
+        self.lock = threading.RLock()
+        self._cycle = None
         self._watchdog_period = get('watchdog_period').value
         self._last_command_wall = time.monotonic()
         self.rejected_commands = 0
@@ -176,7 +196,12 @@ class SimulatorNode(Node):
                 # Like a real arm's, the brakes are on until its controller commands it.
                 self.world.set_brake(True)
             self.timing = StepTiming(self.world.time_step, time.monotonic())
-            self.timer = self.create_timer(self.world.time_step, self._on_step_timer)
+            # The driver's cycle runs in a thread of its own, as ros2_control's control loop
+            # does: an rclpy timer would rebuild the executor's wait set of every service,
+            # timer and subscription on each step, half of a 1 kHz step's time on 2 cores.
+            self._stop = threading.Event()
+            self._cycle = threading.Thread(target=self._run_cycle, name='sim_cycle',
+                                           daemon=True)
             self.diagnostics_timer = self.create_timer(DIAGNOSTICS_PERIOD,
                                                        self._publish_diagnostics)
         else:
@@ -190,6 +215,8 @@ class SimulatorNode(Node):
             f'arm {self.arm.name!r} ({self.arm.dof} joints {list(self.arm.joint_names)}) '
             f'from {self.arm.source}, time step {self.world.time_step} s, {self.step_mode}')
         self._publish_state()
+        if self._cycle is not None:
+            self._cycle.start()
 
     def _declare_parameters(self) -> None:
         self.declare_parameter('arm', 'arm_2dof.yaml', describe(
@@ -278,6 +305,10 @@ class SimulatorNode(Node):
             return None
 
     def _on_effort_command(self, msg: Float64MultiArray) -> None:
+        with self.lock:
+            self._on_command(msg)
+
+    def _on_command(self, msg: Float64MultiArray) -> None:
         tau = self._read_command(msg)
         if tau is None:
             return
@@ -286,13 +317,24 @@ class SimulatorNode(Node):
                 and answers != self._sent_stamp):
             self.stale_commands += 1
             return
-        self._command = tau
-        self._last_command_wall = time.monotonic()
-        self._steps_uncommanded = 0
-        self._commanded = True
+        self._take(tau)
         if self.step_mode == 'lockstep':
             self._state = self.world.step(tau)
             self._publish_state()
+
+    def _run_cycle(self) -> None:
+        _raise_priority(self.get_logger())
+        while not self._stop.is_set():
+            wait = self.timing.due - time.monotonic()
+            if wait > 0.0 and self._stop.wait(wait):
+                break
+            try:
+                with self.lock:
+                    self._on_step_timer()
+            except Exception:  # noqa: B902 (a shut-down context ends the cycle, nothing else)
+                if self.context.ok() and not self._stop.is_set():
+                    raise
+                break
 
     def _on_step_timer(self) -> None:
         self.timing.tick(time.monotonic())
@@ -301,6 +343,36 @@ class SimulatorNode(Node):
         self._state = self.world.step(self._command)
         self._steps_uncommanded += 1
         self._publish_state()
+        if self._local is not None:
+            state = self._state
+            self._take(self._local(state.time, state.position, state.velocity))
+
+    def attach(self, answer: Callable[[float, np.ndarray, np.ndarray], np.ndarray]) -> None:
+        """
+        Call a controller in this process with every state, in the step's own callback.
+
+        Its answer is the command of the next step, as a command answering this state from
+        the topic would be. Commands from ``/effort_controller/commands`` still apply until
+        the next answer.
+
+        :param answer: ``(stamp [s], q [rad], dq [rad/s]) -> torques [N.m]``.
+        :raises NatoscError: Outside ``realtime`` (lockstep is paced by the topic).
+        """
+        if self.step_mode != 'realtime':
+            raise NatoscError("a controller in the driver's cycle needs step_mode realtime")
+        self._local = answer
+
+    def _take(self, tau) -> None:
+        try:
+            tau = self.world.clamp(tau)
+        except CommandError as err:
+            self.rejected_commands += 1
+            self.get_logger().warning(f'rejected: {err}', throttle_duration_sec=1.0)
+            return
+        self._command = tau
+        self._last_command_wall = time.monotonic()
+        self._steps_uncommanded = 0
+        self._commanded = True
 
     def _watch_commands(self) -> None:
         # ros2_control would keep applying the last command of a controller that died: on a
@@ -356,9 +428,10 @@ class SimulatorNode(Node):
             self._publish_state()
 
     def _on_reset(self, request: Trigger.Request, response: Trigger.Response):
-        self._state = self.world.reset(self._initial_positions)
-        self._command = np.zeros(self.arm.dof)
-        self._publish_state()
+        with self.lock:
+            self._state = self.world.reset(self._initial_positions)
+            self._command = np.zeros(self.arm.dof)
+            self._publish_state()
         response.success = True
         # The stamp, exact, last: the identifier records from this state on.
         sec, nanosec = self._sent_stamp
@@ -367,10 +440,27 @@ class SimulatorNode(Node):
         return response
 
     def destroy_node(self) -> None:
-        """Disconnect pybullet, then destroy the node."""
+        """Stop the cycle, disconnect pybullet, then destroy the node."""
+        if getattr(self, '_cycle', None) is not None and self._cycle.is_alive():
+            self._stop.set()
+            self._cycle.join()
         if self.world is not None:
-            self.world.close()
+            with self.lock:
+                self.world.close()
         super().destroy_node()
+
+
+def _raise_priority(logger) -> None:
+    """Ask the kernel to run the calling thread first, as a real arm's driver does."""
+    # Best effort: SCHED_FIFO needs the privilege (root, or CAP_SYS_NICE / an rtprio limit);
+    # without it the cycle runs at normal priority and /diagnostics shows what that costs.
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(CYCLE_PRIORITY))
+    except (AttributeError, OSError) as err:
+        logger.info(f'the cycle runs at normal priority ({err})')
+    # The executor's thread must give the interpreter lock back within a fraction of a
+    # step, not Python's default 5 ms.
+    sys.setswitchinterval(min(sys.getswitchinterval(), 1e-4))
 
 
 def _integers(descriptor: ParameterDescriptor, low: int, high: int) -> ParameterDescriptor:

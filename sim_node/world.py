@@ -288,18 +288,26 @@ class ArmWorld:
         applied = tau
         if self._effort_noise > 0.0 and not self._braked:
             applied = tau + self._effort_rng.normal(0.0, self._effort_noise, size=tau.shape)
+        # Plain floats in the substep loop: at 1 kHz with 10 substeps, numpy's per-call cost
+        # on arrays of a few joints was most of the step (the same IEEE arithmetic).
+        forces = applied.tolist()
+        viscous = self._viscous.tolist() if self._viscous.any() else None
+        body, joints, client = self._body, self._joints, self._client
         for _ in range(self._substeps):
-            total = applied
-            if self._viscous.any() or self._braked:
-                velocity = self._velocity()
-                total = applied - self._viscous * velocity
-            if self._braked:
-                total = total + self._brake_torque(velocity, total)
+            total = forces
+            if viscous is not None or self._braked:
+                speeds = [s[1] for s in pybullet.getJointStates(body, joints,
+                                                                physicsClientId=client)]
+                if viscous is not None:
+                    total = [f - b * v for f, b, v in zip(forces, viscous, speeds)]
+                if self._braked:
+                    velocity = np.array(speeds)
+                    total = (np.array(total)
+                             + self._brake_torque(velocity, np.array(total))).tolist()
             # Set on every substep: pybullet forgets a TORQUE_CONTROL torque after each step.
-            pybullet.setJointMotorControlArray(self._body, self._joints,
-                                               pybullet.TORQUE_CONTROL, forces=total.tolist(),
-                                               physicsClientId=self._client)
-            pybullet.stepSimulation(physicsClientId=self._client)
+            pybullet.setJointMotorControlArray(body, joints, pybullet.TORQUE_CONTROL,
+                                               forces=total, physicsClientId=client)
+            pybullet.stepSimulation(physicsClientId=client)
         # What the driver knows it applied: the ripple is not measured.
         self._effort = tau
         self._steps += 1

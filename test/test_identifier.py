@@ -19,6 +19,7 @@ from rclpy.parameter import Parameter
 from sim_node.node import SimulatorNode
 from std_msgs.msg import String
 from std_srvs.srv import Trigger
+from test_pose_identification import assert_planar_goals
 import yaml
 
 # Short records keep the suite fast: 2,000 updates hold two to four periods down to
@@ -355,3 +356,24 @@ def test_an_unknown_parameter_name_is_named_with_the_closest_known_ones(ros, tmp
     assert node.get_parameter('model_layout').value == 'all_free'
     assert 'model_layout' in difflib.get_close_matches(
         'model_layot', node.list_parameters([], 0).names)
+
+
+def test_realtime_arm_at_1khz_is_identified_within_the_goals(tmp_path):
+    """The real-arm preset on the 1 kHz wall clock, controller in its cycle: the goals hold."""
+    preset = str(find_config('real_arm.yaml'))
+    rig = ProcessRig('arm_2dof_unequal_prior.yaml', [
+        '--params-file', preset, '-p', f'results_dir:={tmp_path}',
+        '-p', 'poses_experiments:=4'],
+        log_level='warn', truth='arm_2dof_unequal.yaml', sim_args=['--params-file', preset],
+        combined=True)
+    try:
+        response = rig.call('/identifier/identify', timeout=900.0)
+    finally:
+        rig.close()
+    assert response.success, response.message
+    folder = tmp_path / results_dir(response).split('/')[-1]
+    identified = yaml.safe_load((folder / 'identified.yaml').read_text())
+    assert_planar_goals(identified['base_parameters'],
+                        offaxis_base_parameters('arm_2dof_unequal.yaml'), 1e-3, 5e-3)
+    # The controller answers in the arm's cycle: the command acts in the next step.
+    assert identified['fit']['delay_steps'] == 0

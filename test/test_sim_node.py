@@ -4,13 +4,18 @@ import math
 from pathlib import Path
 
 from diagnostic_msgs.msg import DiagnosticArray
+from natosc_ros.controller import ControllerNode
 from natosc_ros.conversions import effort_command_message, from_time
+from natosc_ros.core import find_config, load_arm
+from natosc_ros.core.control import control_torque, ControlConfig
+from natosc_ros.core.model import ArmModel
 import numpy as np
 from physics import bar_inertia_about_joint, planar_holding_torque
 import pytest
 from rclpy.parameter import Parameter
 from sensor_msgs.msg import JointState
 from sim_node.node import SimulatorNode, StepTiming
+from sim_node.with_controller import couple
 from std_msgs.msg import Float64MultiArray
 from std_srvs.srv import Trigger
 import yaml
@@ -316,3 +321,24 @@ def test_realtime_with_no_command_timeout_keeps_the_last_command(ros):
     assert ros.spin_until(lambda: sim.world.state().steps >= 50)
     assert not sim.world.braked and sim.command_timeouts == 0
     assert abs(sim.world.true_positions()[0] - math.radians(15.0)) > 0.01
+
+
+def test_a_controller_in_the_arms_cycle_answers_every_state(ros):
+    """Attached in realtime, the controller's answer to state k is the effort of step k+1."""
+    sim, arm = start_sim(ros, arm='arm_2dof.yaml', step_mode='realtime')
+    controller = ros.add(ControllerNode(context=ros.context, parameter_overrides=[
+        Parameter('arm', value='arm_2dof.yaml'), Parameter('mode', value='hold')]))
+    couple([sim, controller])
+    # The states from the fifth on: the earlier ones may predate the coupling.
+    count = len(arm.states) + 5
+    assert arm.ros.spin_until(lambda: len(arm.states) >= count + 30)
+    states = arm.states[count:]
+    # The hold's law on each state, computed here from the arm file alone (upright, q0 = 0).
+    model = ArmModel(load_arm(find_config('arm_2dof.yaml')))
+    config = ControlConfig(mode='hold', kp=1.25, kv=0.0, hold_kp=100.0, hold_kv=20.0,
+                           q0=np.zeros(2), free=np.ones(2, dtype=bool), fall_limit=0.5)
+    for before, after in zip(states[:-1], states[1:]):
+        q, dq = np.array(before.position), np.array(before.velocity)
+        expected = control_torque(model, config, q, dq, np.zeros(2), np.full(2, 10.0))
+        np.testing.assert_allclose(after.effort, expected, rtol=1e-12, atol=1e-12)
+    assert controller._subscription is None
