@@ -9,6 +9,9 @@ Prints a Markdown table and writes it to ``results/bench_sim.md``:
   (one zero-torque command per state received), and with the real ``controller`` in gravity
   mode (timed from two sampled stamps, no listener in between), beside a bare JointState ping-pong
   between two processes measured in the same run: the ceiling of any lockstep loop over ROS 2;
+- the real-arm preset (``config/real_arm.yaml``) on the 1 kHz wall clock, with the controller
+  in the arm's cycle (``sim_with_controller``) and as a second process: steps on time, late,
+  missed, and wall over simulated time;
 - the controller's compute time per command, in-process.
 """
 
@@ -244,6 +247,52 @@ def compute_time(arm_file: str, repeats: int = 20000):
     return 1e6 * (time.perf_counter() - start) / repeats
 
 
+def realtime_loop(seconds: float, combined: bool):
+    """Return (steps, late, missed, wall s) of the real-arm preset on the 1 kHz wall clock."""
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.node import Node
+    from diagnostic_msgs.msg import DiagnosticArray
+
+    bindir = os.path.dirname(sys.executable)
+    preset = str(ROOT / 'config' / 'real_arm.yaml')
+    arms = ['arm:=arm_2dof_unequal.yaml', 'arm:=arm_2dof_unequal_prior.yaml']
+    if combined:
+        commands = [[os.path.join(bindir, 'sim_with_controller'), '--ros-args',
+                     '--params-file', preset, '-p', f'sim:{arms[0]}', '-p',
+                     f'controller:{arms[1]}', '-p', 'controller:mode:=hold']]
+    else:
+        commands = [[os.path.join(bindir, 'sim_node'), '--ros-args', '--params-file', preset,
+                     '-p', arms[0]],
+                    [os.path.join(bindir, 'controller'), '--ros-args', '-p', arms[1],
+                     '-p', 'mode:=hold']]
+    processes = [subprocess.Popen(c + ['--log-level', 'warn'], start_new_session=True)
+                 for c in commands]
+    rclpy.init()
+    node = Node('bench_diagnostics')
+    executor = SingleThreadedExecutor()
+    executor.add_node(node)
+    reports = []
+    node.create_subscription(DiagnosticArray, '/diagnostics', lambda msg: reports.append(
+        {kv.key: float(kv.value) for kv in msg.status[0].values}), 10)
+    try:
+        # From the second report on: the first second holds the start-up.
+        spin_until(executor, lambda: len(reports) >= 2, 60.0)
+        first = reports[-1]
+        started = time.perf_counter()
+        spin_until(executor, lambda: time.perf_counter() - started >= seconds, seconds + 5.0)
+        last = reports[-1]
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown()
+        for process in processes:
+            os.killpg(process.pid, signal.SIGINT)
+        for process in processes:
+            process.wait(timeout=20)
+    steps, late, missed = (int(last[k] - first[k]) for k in ('steps', 'late', 'missed'))
+    return steps, late, missed, time.perf_counter() - started
+
+
 def median_run(runs):
     """Return the run with the median rate (runs are tuples, rate first)."""
     return sorted(runs, key=lambda run: run[0])[len(runs) // 2]
@@ -264,6 +313,8 @@ def main() -> int:
     parser.add_argument('--world-steps', type=int, default=20000,
                         help='world steps per planar arm (kuka: a quarter)')
     parser.add_argument('--repeats', type=int, default=3, help='runs per ROS row (median)')
+    parser.add_argument('--realtime-seconds', type=float, default=20.0,
+                        help='wall seconds of each realtime row')
     parser.add_argument('--output', default=str(ROOT / 'results' / 'bench_sim.md'))
     args = parser.parse_args()
     if args.role == 'controller':
@@ -308,6 +359,14 @@ def main() -> int:
         rows.append(f'| lockstep sim_node + controller (gravity mode), 2 processes | {label} '
                     f'| {count} | {simulated:.1f} | {wall:.2f} | {rate:,.0f} updates/s '
                     f'{spread(runs)} ({100.0 * rate / pong_rate:.0f} % of ping-pong) |')
+        print(rows[-1], flush=True)
+    for combined, what in ((True, 'sim_with_controller (controller in the cycle)'),
+                           (False, 'sim_node + controller, 2 processes')):
+        steps, late, missed, wall = realtime_loop(args.realtime_seconds, combined)
+        rows.append(f'| realtime 1 kHz, config/real_arm.yaml, {what} | 2-DOF unequal | {steps} '
+                    f'| {steps * 1e-3:.1f} | {wall:.2f} | {steps / wall:,.0f} steps/s: '
+                    f'{100.0 * (1.0 - late / max(steps, 1)):.1f} % on time, {late} late, '
+                    f'{missed} missed, wall / simulated {(steps + missed) / max(steps, 1):.3f} |')
         print(rows[-1], flush=True)
     for arm_file, label in arms:
         micros = compute_time(arm_file)

@@ -1,6 +1,7 @@
 # Identifier parameters of `make identify`: the model strategy (the node's default), two
-# experiments per stage with every joint free. The values are the node's
-# defaults, written out to show what can be tuned.
+# experiments per stage with every joint free. The values are the node's defaults, written
+# out to show what can be tuned, except settle_updates (default 300): 50 updates of the hold
+# suffice where /sim/reset then places the arm exactly.
 identifier:
   ros__parameters:
     strategy: model
@@ -11,5 +12,5 @@ identifier:
     model_prior_uncertainty: 0.25     # the first gravity factor stays 25 % over the prior
     model_hold_kp: 100.0              # gain of the held joints [1/s^2]
     model_hold_kv: 8.0                # damping of the held joints [1/s]
-    settle_updates: 50                # the placement hold before /sim/reset
+    settle_updates: 50                # the placement hold before /sim/reset (default 300)
     fall_limit: 1.0                   # [rad]

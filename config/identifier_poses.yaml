@@ -1,7 +1,7 @@
 # Identifier parameters of `scripts/identify.py --arm panda` (and any URDF arm): the pose
 # strategy. Natural oscillations about planned poses under the proportional law, every base
 # parameter fitted to the records. The values are the node's defaults, written out to show
-# what can be tuned.
+# what can be tuned, except settle_updates (default 300).
 identifier:
   ros__parameters:
     strategy: poses
@@ -12,5 +12,5 @@ identifier:
     poses_margin: 0.15                # share of each joint's range kept free at both ends
     poses_prior_uncertainty: 0.3      # relative error the prior may have
     poses_seed: 0                     # seed of the candidate poses
-    settle_updates: 100               # the placement hold before /sim/reset
+    settle_updates: 100               # the placement hold before /sim/reset (default 300)
     fall_limit: 1.0                   # [rad]
