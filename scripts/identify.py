@@ -125,8 +125,9 @@ def main() -> int:
         print_planar(identified, arm, prior_arm)
     plot_with_truth(identified, arm, prior_arm, folder)
     print(f'\ntrue values from {truth_file} (sim_node); prior {prior_file}')
-    print(f'results: {folder} (experiments.jsonl, identified.yaml, identified.urdf, traces, '
-          'plots)')
+    kept = [name for name in ('experiments.jsonl', 'identified.yaml', 'identified.urdf',
+                              'traces', 'plots') if (folder / name).exists()]
+    print(f'results: {folder} ({", ".join(kept)})')
     print(f'use them: controller --ros-args -p arm:={prior_file} '
           f'-p estimates_file:={folder / "identified.yaml"}')
     return 0
