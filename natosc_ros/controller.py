@@ -80,7 +80,8 @@ class ControllerNode(Node):
             Float64MultiArray, '/effort_controller/commands', 10)
         self._subscription = self.create_subscription(
             JointState, '/joint_states', self._on_joint_state, 10)
-        timeout = self.get_parameter('state_timeout').value
+        # Read-only: read once, not per state in the 1 kHz path.
+        self._state_timeout = timeout = self.get_parameter('state_timeout').value
         self.watchdog_timer = self.create_timer(timeout / 2.0, self._on_watchdog_timer)
         warn_unknown_parameters(self)
         self.get_logger().info(
@@ -284,7 +285,7 @@ class ControllerNode(Node):
 
     def _check_stale(self, now: float) -> None:
         age = now - self._last_state_wall
-        if age > self.get_parameter('state_timeout').value:
+        if age > self._state_timeout:
             self._stale = True
             self.get_logger().error(f'joint states stale for {age:.2f} s: no command can go '
                                     'out until they resume')

@@ -229,10 +229,7 @@ class StateRecorder:
         """Give the stamp after which the states are the experiment's; None: not known yet."""
         if self._release_after is not None:
             return self._release_after
-        if self._release is None:
-            # No release to wait for: from now on.
-            self._release_after = self._latest()
-            return self._release_after
+        # start() fixed the stamp already where there is no release to wait for.
         mode, sent = self._release
         for stamp, event_mode in self._configured:
             if event_mode == mode:
