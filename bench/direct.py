@@ -58,7 +58,8 @@ class DirectRig:
         hold_kp, hold_kv = run.hold_gains or (0.0, 0.0)
         config = ControlConfig(mode=run.mode, kp=run.kp, kv=0.0, hold_kp=hold_kp,
                                hold_kv=hold_kv, q0=np.array(run.q0), free=run.free,
-                               fall_limit=run.fall_limit)
+                               fall_limit=run.fall_limit, coulomb=run.coulomb_compensation,
+                               coulomb_velocity=run.coulomb_velocity)
         state = self.world.reset(run.start)
         t, q, dq, effort = [state.time], [state.position], [state.velocity], [state.effort]
         fell = False

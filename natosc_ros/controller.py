@@ -31,7 +31,15 @@ from .node_tools import describe, run_node, warn_unknown_parameters
 
 #: Parameters the node re-reads when they change; the others are read-only.
 DYNAMIC = ('mode', 'kp', 'kv', 'hold_kp', 'hold_kv', 'q0', 'gravity_factors',
-           'inertia_factors', 'estimates_file', 'free_joints', 'fall_limit')
+           'inertia_factors', 'estimates_file', 'free_joints', 'fall_limit',
+           'coulomb_compensation', 'coulomb_velocity')
+
+
+def _compensation(values, n: int):
+    """Give the compensated Coulomb friction per joint [N.m], or None for n zeros."""
+    array = np.array(values, dtype=float)
+    # Any other length or value is validated (and refused if wrong) with the configuration.
+    return None if array.shape == (n,) and not np.any(array) else array
 
 
 class ControllerNode(Node):
@@ -113,6 +121,12 @@ class ControllerNode(Node):
             read_only=False))
         self.declare_parameter('fall_limit', 0.5, describe(
             'Fall guard: largest excursion of a free joint from q0 [rad]', False, 1e-3, 10.0))
+        self.declare_parameter('coulomb_compensation', [0.0] * n, describe(
+            'Coulomb friction compensated on each free joint in gravity, proportional and '
+            'tracking, c tanh(dq / coulomb_velocity) from the measured velocities [N.m]',
+            read_only=False))
+        self.declare_parameter('coulomb_velocity', 0.05, describe(
+            'Width of the Coulomb compensation [rad/s]', False, 1e-6, 1e3))
         self.declare_parameter('state_timeout', 1.0, describe(
             'Watchdog: no joint state for this long is stale; if the arm ran on meanwhile, '
             'the controller holds it where the states resume [s]', True, 1e-3, 60.0))
@@ -136,7 +150,9 @@ class ControllerNode(Node):
             mode=values['mode'], kp=float(values['kp']), kv=float(values['kv']),
             hold_kp=float(values['hold_kp']), hold_kv=float(values['hold_kv']),
             q0=np.array(values['q0'], dtype=float), free=free,
-            fall_limit=float(values['fall_limit'])).validated(n)
+            fall_limit=float(values['fall_limit']),
+            coulomb=_compensation(values['coulomb_compensation'], n),
+            coulomb_velocity=float(values['coulomb_velocity'])).validated(n)
         factors = Factors(np.array(values['gravity_factors'], dtype=float),
                           np.array(values['inertia_factors'], dtype=float))
         estimates = None

@@ -266,7 +266,11 @@ class IdentifierNode(Node):
                               'hold_kp': run.hold_gains[0], 'hold_kv': run.hold_gains[1]}))
         free = [] if run.free.all() else [
             name for name, on in zip(self.arm.joint_names, run.free) if on]
-        await self._release_to(mode=run.mode, q0=run.q0, kp=run.kp, free_joints=free)
+        compensation = (run.coulomb_compensation if run.coulomb_compensation is not None
+                        else np.zeros(self.arm.dof))
+        await self._release_to(mode=run.mode, q0=run.q0, kp=run.kp, free_joints=free,
+                               coulomb_compensation=compensation,
+                               coulomb_velocity=run.coulomb_velocity)
         # A simulator resets the arm again now, at rest at the start: the controller answers
         # the reset's state with the experiment's law, and the record starts at that state,
         # the same in every run (the wall time the release took no longer shifts it).

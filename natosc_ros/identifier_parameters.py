@@ -53,6 +53,10 @@ def declare(node: Node) -> None:
         'poses: Coulomb friction the arm may have on any joint; releases and gains are '
         'sized so that it does not stop a swing, and the fit starts from it [N.m]', False,
         0.0, 100.0))
+    d('poses_coulomb_compensation', False, describe(
+        'poses: the law compensates poses_coulomb on every joint, poses_coulomb '
+        'tanh(dq / 0.05 rad/s) from the measured velocities; releases then need a pull of 5 '
+        'Coulomb frictions, not 25 (gentler laws on light links)', False))
     d('model_gravity_omega', [4.0, 5.7], describe(
         'model: target omega of the two gravity experiments [rad/s]'))
     d('model_inertia_omega', [4.0, 5.7], describe(
@@ -160,7 +164,8 @@ def pose_settings(node: Node, overrides: Optional[Mapping[str, Any]] = None) -> 
         omega=p('poses_omega'), amplitude=p('poses_amplitude'), margin=p('poses_margin'),
         prior_uncertainty=p('poses_prior_uncertainty'), seed=p('poses_seed'),
         fall_limit=p('fall_limit'), coulomb=p('poses_coulomb'),
-        friction_amplitude=0.25 * p('fall_limit'))
+        friction_amplitude=0.25 * p('fall_limit'),
+        compensate=p('poses_coulomb_compensation'))
     return PoseSettings(plan=plan, fit=FitSettings(
         prior_uncertainty=p('poses_prior_uncertainty')))
 

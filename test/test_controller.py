@@ -143,6 +143,8 @@ def test_a_change_reports_the_last_state_answered_before_it(ros):
     ('q0', [0.0, math.nan], 'q0'),
     ('free_joints', ['elbow'], 'no such joints'),
     ('estimates_file', '/nonexistent/identified.yaml', 'cannot read'),
+    ('coulomb_compensation', [0.05, -0.05], 'coulomb_compensation'),
+    ('coulomb_compensation', [0.05], 'coulomb_compensation'),
 ])
 def test_invalid_parameter_is_refused_with_a_reason(ros, name, value, problem):
     """An invalid parameter value is refused, the reason says why, nothing changes."""

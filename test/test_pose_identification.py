@@ -6,8 +6,10 @@ from natosc_ros.core import arm_from_dict, find_config, load_arm
 from natosc_ros.core.control import control_torque
 from natosc_ros.core.identification.consistency import is_physically_consistent
 from natosc_ros.core.identification.experiments import PoseExperiment, Record
+from natosc_ros.core.identification.fit import information
 from natosc_ros.core.identification.metrics import pose_errors
 from natosc_ros.core.identification.planning import PlanningError, PlanSettings
+from natosc_ros.core.identification.replay import compensation_of
 from natosc_ros.core.identification.strategy import PoseSettings, PoseStrategy
 from natosc_ros.core.identification.timing import estimate_delay
 from natosc_ros.core.model import ArmModel, build_model, Factors, link_parameters
@@ -181,6 +183,70 @@ def test_planned_releases_pull_every_joint_well_past_its_coulomb_friction():
         mass = strategy.controller.mass_matrix(experiment.q0)
         pull = experiment.kp * mass @ (experiment.start - experiment.q0)
         assert np.all(np.abs(pull) >= 25 * 0.05 * (1 - 1e-9)), experiment.label
+
+
+def swing_extremes(compensated: float) -> np.ndarray:
+    """Release a weightless bar with 0.05 N.m Coulomb friction; give its swing's extremes."""
+    arm = arm_from_dict({'gravity': 0.0, 'time_step': 0.001, 'links': [
+        {'length': 0.25, 'mass': 1.0, 'effort_limit': 10.0}]})
+    experiment = PoseExperiment('test', [0.0], [0.3], 40.0, 3.0, 10.0, compensated)
+    options = WorldOptions(coulomb_friction=[0.05], physics_substeps=10,
+                           velocity_source='difference', velocity_cutoff=100.0)
+    with ArmWorld(arm, options=options) as world:
+        x = run_on(world, ArmModel(arm), experiment).q[:, 0]
+    turns = [i for i in range(1, len(x) - 1) if abs(x[i - 1]) <= abs(x[i]) > abs(x[i + 1])]
+    return x[turns]
+
+
+def test_coulomb_friction_takes_2c_over_k_from_each_half_swing():
+    """Uncompensated, Coulomb friction c shrinks each half swing by 2 c / k (k = kp I)."""
+    stiffness = 40.0 * 1.0 * 0.25 ** 2 / 3.0
+    extremes = np.abs(swing_extremes(0.0))
+    drops = -np.diff(np.concatenate([[0.3], extremes]))
+    np.testing.assert_allclose(drops[:2], 2 * 0.05 / stiffness, rtol=0.05)
+
+
+def test_compensated_coulomb_friction_leaves_the_swing_undamped():
+    """A law compensating the friction from differenced velocities keeps a 0.3 rad swing."""
+    extremes = np.abs(swing_extremes(0.05))
+    assert len(extremes) >= 5
+    np.testing.assert_allclose(extremes, 0.3, rtol=0.05)
+
+
+def test_replayed_compensation_is_what_the_controller_added():
+    """The replay's compensation of a record is the controller's torque with it less without."""
+    prior = load_arm(find_config('arm_2dof_offaxis_prior.yaml'))
+    model = ArmModel(prior)
+    experiment = PoseExperiment('test', [0.4, -0.9], [0.45, -0.95], 40.0, 0.1, 1.0, 0.05)
+    bare = dataclasses.replace(experiment, coulomb=0.0)
+    rng = np.random.default_rng(0)
+    q = experiment.q0 + 0.05 * rng.standard_normal((11, 2))
+    dq = 0.1 * rng.standard_normal((11, 2))
+    compensation = compensation_of(experiment, dq, np.arange(11), 10)
+    limits = np.full(2, np.inf)
+    for k in range(10):
+        added = (control_torque(model, experiment.config(), q[k], dq[k], experiment.q0, limits)
+                 - control_torque(model, bare.config(), q[k], dq[k], bare.q0, limits))
+        np.testing.assert_allclose(compensation[k], added, rtol=1e-12, atol=1e-15)
+
+
+def test_damped_elimination_is_exact_undamped_and_holds_the_starts_when_stiff():
+    """Damping 0 gives the undamped normal equations; a large damping barely moves a start."""
+    prior = load_arm(find_config('arm_2dof_offaxis_prior.yaml'))
+    strategy = PoseStrategy(prior)
+    experiment = PoseExperiment('test', [0.4, -0.9], [0.45, -0.95], 40.0, 0.5)
+    with ArmWorld(load_arm(find_config('arm_2dof_offaxis.yaml'))) as world:
+        record = run_on(world, ArmModel(prior), experiment)
+    normal = information(strategy.loop, [record], strategy.x_prior, 0.25, prior.time_step)
+    hessian, gradient, inverses = normal.damped(0.0)
+    np.testing.assert_allclose(hessian, normal.hessian, rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(gradient, normal.gradient, rtol=1e-9, atol=1e-15)
+    step = np.zeros(len(strategy.x_prior))
+    free = normal.start_steps(step, inverses)
+    stiff = normal.start_steps(step, normal.damped(1e8)[2])
+    for start, moved, held in zip(normal.starts, free, stiff):
+        assert np.abs(moved - start).max() > 0.0
+        assert np.abs(held - start).max() <= 1e-6 * np.abs(moved - start).max()
 
 
 def test_records_without_efforts_leave_the_delay_unknown():

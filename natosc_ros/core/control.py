@@ -3,7 +3,10 @@ The control laws of the experiments, on numpy arrays (paper eq. 10, 11, 17).
 
 Every mode computes a commanded acceleration ``u`` and sends ``tau = A~(q) u + c~ + g~``
 through the estimated model, so the joints that are not tested can be held (a stiff PD in
-``u``) while the free ones run the experiment, without disturbing them.
+``u``) while the free ones run the experiment, without disturbing them. An experiment may also
+compensate the Coulomb friction it expects on its free joints, ``c~ tanh(dq / v_c)``, from the
+measured velocities: a light link then swings for many periods under a gentle law instead of
+stopping after a few.
 """
 
 from dataclasses import dataclass, replace
@@ -33,6 +36,10 @@ class ControlConfig:
     :ivar q0: Centre of the experiment and target of held joints [rad].
     :ivar free: Which joints the experiment leaves free (the others are held at q0).
     :ivar fall_limit: Largest excursion of a free joint from q0 before the fall guard [rad].
+    :ivar coulomb: Coulomb friction compensated on each free joint in ``gravity``,
+        ``proportional`` and ``tracking`` [N.m]; None: none.
+    :ivar coulomb_velocity: Velocity at which the compensation reaches 76 % of its level
+        (``tanh 1``) [rad/s].
     """
 
     mode: str
@@ -43,6 +50,8 @@ class ControlConfig:
     q0: np.ndarray
     free: np.ndarray
     fall_limit: float
+    coulomb: Optional[np.ndarray] = None
+    coulomb_velocity: float = 0.05
 
     def validated(self, dof: int) -> 'ControlConfig':
         """
@@ -64,6 +73,13 @@ class ControlConfig:
             raise NatoscError(f'free joints: expected a mask of {dof}, got {list(self.free)}')
         if not (np.isfinite(self.fall_limit) and self.fall_limit > 0.0):
             raise NatoscError(f'fall_limit must be > 0 rad, got {self.fall_limit}')
+        if self.coulomb is not None and (
+                np.shape(self.coulomb) != (dof,) or not np.all(np.isfinite(self.coulomb))
+                or np.any(np.asarray(self.coulomb) < 0.0)):
+            raise NatoscError(f'coulomb_compensation must be {dof} finite values >= 0 [N.m], '
+                              f'got {list(np.atleast_1d(self.coulomb))}')
+        if not (np.isfinite(self.coulomb_velocity) and self.coulomb_velocity > 0.0):
+            raise NatoscError(f'coulomb_velocity must be > 0 rad/s, got {self.coulomb_velocity}')
         return self
 
     def holding(self) -> 'ControlConfig':
@@ -105,13 +121,29 @@ def commanded_acceleration(config: ControlConfig, q: np.ndarray, dq: np.ndarray,
     return u
 
 
+def coulomb_compensation(config: ControlConfig, dq: np.ndarray) -> Optional[np.ndarray]:
+    """
+    Compute the torque that compensates the expected Coulomb friction of the free joints.
+
+    :param config: The control configuration (``coulomb``, ``coulomb_velocity``).
+    :param dq: Measured joint velocities [rad/s].
+    :return: ``c~ tanh(dq / v_c)`` on the free joints, 0 on the others [N.m]; None if the
+        mode compensates nothing.
+    """
+    if config.coulomb is None or config.mode in ('off', 'hold'):
+        return None
+    return np.where(config.free, config.coulomb * np.tanh(dq / config.coulomb_velocity), 0.0)
+
+
 def control_torque(model: ArmModel, config: ControlConfig, q: np.ndarray, dq: np.ndarray,
-                   hold_target: np.ndarray, limits: np.ndarray) -> np.ndarray:
+                   hold_target: np.ndarray, limits: np.ndarray,
+                   compensation: Optional[np.ndarray] = None) -> np.ndarray:
     """
     Compute the joint torques to send: ``tau = A~(q) u + c~(q, dq) + g~(q)``, clamped.
 
     Held joints H (``free`` not all, mode not ``hold``) get their correction through the
-    held block of the inertia, ``tau_H += A~_HH u_H``, and the free joints none of it.
+    held block of the inertia, ``tau_H += A~_HH u_H``, and the free joints none of it. The
+    Coulomb compensation (:func:`coulomb_compensation`) is added before the clamp.
 
     :param model: The estimated model.
     :param config: The control configuration.
@@ -119,20 +151,29 @@ def control_torque(model: ArmModel, config: ControlConfig, q: np.ndarray, dq: np
     :param dq: Joint velocities [rad/s].
     :param hold_target: Where ``hold`` mode holds the joints [rad].
     :param limits: Effort limits [N.m].
+    :param compensation: The Coulomb compensation to add [N.m]; default: the
+        configuration's, from ``dq``.
     :return: Joint torques within +-limits [N.m]; zeros in ``off``.
     """
     if config.mode == 'off':
         return np.zeros_like(q)
+    if compensation is None:
+        compensation = coulomb_compensation(config, dq)
     u = commanded_acceleration(config, q, dq, hold_target)
     held = ~config.free
     if config.mode == 'hold' or not held.any():
-        return np.clip(model.inverse_dynamics(q, dq, u), -limits, limits)
+        tau = model.inverse_dynamics(q, dq, u)
+        if compensation is not None:
+            tau = tau + compensation
+        return np.clip(tau, -limits, limits)
     # The held joints' corrections act on the held joints only: through the full A~ they
     # would also push the free joint, and that coupling, with a model error, gives the free
     # joint's oscillation negative damping.
     correction = np.where(held, u, 0.0)
     tau = model.inverse_dynamics(q, dq, u - correction)
     tau[held] += model.mass_matrix(q)[np.ix_(held, held)] @ correction[held]
+    if compensation is not None:
+        tau += compensation
     return np.clip(tau, -limits, limits)
 
 

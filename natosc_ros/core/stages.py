@@ -101,6 +101,9 @@ class Run:
     :ivar hold_after_fall: Where the arm is held after a fall; None: where the controller's
         fall guard caught it.
     :ivar experiment: The strategy's own experiment object.
+    :ivar coulomb_compensation: Coulomb friction the law compensates per joint [N.m], or
+        None.
+    :ivar coulomb_velocity: Width of that compensation [rad/s].
     """
 
     label: str
@@ -118,6 +121,8 @@ class Run:
     hold_gains: Optional[Tuple[float, float]] = None
     hold_after_fall: Optional[np.ndarray] = None
     experiment: Any = field(default=None)
+    coulomb_compensation: Optional[np.ndarray] = None
+    coulomb_velocity: float = 0.05
 
     def record(self, t: np.ndarray, q: np.ndarray, dq: np.ndarray, fell: bool,
                effort: Optional[np.ndarray] = None) -> Record:
@@ -576,7 +581,9 @@ class PoseStage(Stage):
                    q0=experiment.q0, start=experiment.start, seconds=experiment.duration,
                    kp=experiment.kp, gravity_factors=np.ones(n), inertia_factors=np.ones(n),
                    free=np.ones(n, dtype=bool), fall_center=experiment.q0,
-                   fall_limit=experiment.fall_limit, experiment=experiment)
+                   fall_limit=experiment.fall_limit, experiment=experiment,
+                   coulomb_compensation=experiment.compensation(),
+                   coulomb_velocity=experiment.coulomb_velocity)
 
     def tell(self, run: Run, record: Record) -> Tuple[dict, str]:
         """

@@ -34,6 +34,8 @@ class PoseExperiment:
     :ivar kp: The law's gain [1/s^2].
     :ivar duration: Length of the record [s].
     :ivar fall_limit: Excursion from ``q0`` that is a fall [rad].
+    :ivar coulomb: Coulomb friction the law compensates on every joint [N.m]; 0: none.
+    :ivar coulomb_velocity: Width of the compensation, ``c~ tanh(dq / v_c)`` [rad/s].
     """
 
     label: str
@@ -42,6 +44,8 @@ class PoseExperiment:
     kp: float
     duration: float
     fall_limit: float = 1.0
+    coulomb: float = 0.0
+    coulomb_velocity: float = 0.05
 
     def __post_init__(self):
         """Check the numbers and freeze the arrays."""
@@ -57,6 +61,10 @@ class PoseExperiment:
             raise NatoscError(f'{self.label}: kp must be > 0 1/s^2, got {self.kp}')
         if not (np.isfinite(self.duration) and self.duration > 0.0):
             raise NatoscError(f'{self.label}: duration must be > 0 s, got {self.duration}')
+        if not (np.isfinite(self.coulomb) and self.coulomb >= 0.0
+                and np.isfinite(self.coulomb_velocity) and self.coulomb_velocity > 0.0):
+            raise NatoscError(f'{self.label}: the Coulomb compensation must be >= 0 N.m with a '
+                              f'width > 0 rad/s, got {self.coulomb}, {self.coulomb_velocity}')
 
     @property
     def mode(self) -> str:
@@ -71,22 +79,39 @@ class PoseExperiment:
         """
         Give the controller configuration of this experiment.
 
-        :return: ``proportional`` about ``q0`` with every joint free and no damping.
+        :return: ``proportional`` about ``q0`` with every joint free and no damping, and
+            the Coulomb compensation if any.
         """
         n = len(self.q0)
         return ControlConfig(mode='proportional', kp=float(self.kp), kv=0.0, hold_kp=0.0,
                              hold_kv=0.0, q0=np.array(self.q0), free=np.ones(n, dtype=bool),
-                             fall_limit=float(self.fall_limit))
+                             fall_limit=float(self.fall_limit),
+                             coulomb=self.compensation(),
+                             coulomb_velocity=float(self.coulomb_velocity))
+
+    def compensation(self) -> Optional[np.ndarray]:
+        """
+        Give the Coulomb friction the law compensates on each joint.
+
+        :return: [N.m] per joint, or None if the law compensates none.
+        """
+        return np.full(len(self.q0), float(self.coulomb)) if self.coulomb > 0.0 else None
 
     def to_dict(self) -> dict:
         """
         Describe the experiment for the log.
 
-        :return: Label, mode, ``q0`` and ``start`` [rad], ``kp`` [1/s^2], ``duration`` [s].
+        :return: Label, mode, ``q0`` and ``start`` [rad], ``kp`` [1/s^2], ``duration`` [s],
+            ``fall_limit`` [rad], and the Coulomb compensation [N.m] and its width [rad/s]
+            if the law has one.
         """
-        return {'label': self.label, 'mode': self.mode, 'q0': self.q0.tolist(),
-                'start': self.start.tolist(), 'kp': float(self.kp),
-                'duration': float(self.duration), 'fall_limit': float(self.fall_limit)}
+        entry = {'label': self.label, 'mode': self.mode, 'q0': self.q0.tolist(),
+                 'start': self.start.tolist(), 'kp': float(self.kp),
+                 'duration': float(self.duration), 'fall_limit': float(self.fall_limit)}
+        if self.coulomb > 0.0:
+            entry.update(coulomb_compensation=float(self.coulomb),
+                         coulomb_velocity=float(self.coulomb_velocity))
+        return entry
 
 
 @dataclass(frozen=True, eq=False)

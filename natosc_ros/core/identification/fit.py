@@ -26,7 +26,7 @@ from typing import Callable, Optional, Sequence, Tuple
 import numpy as np
 
 from .experiments import Record
-from .replay import ClosedLoop, piece_bounds
+from .replay import ClosedLoop, compensation_of, piece_bounds
 from ..exceptions import NatoscError
 
 
@@ -128,6 +128,8 @@ class Piece:
     :ivar index: Step of each of its samples, from ``first`` to ``last``.
     :ivar applied: Motor torques of its first ``delay`` steps, from the record's efforts
         [N.m], or None (the record has none).
+    :ivar compensation: The law's Coulomb compensation of each step, from the measured
+        velocities [N.m], or None (the law has none).
     """
 
     record: int
@@ -136,6 +138,7 @@ class Piece:
     steps: int
     index: np.ndarray
     applied: Optional[np.ndarray]
+    compensation: Optional[np.ndarray] = None
 
 
 def moving_until(record: Record, still: float, window: float) -> int:
@@ -190,7 +193,9 @@ def cut_pieces(records: Sequence[Record], segment: float, dt: float, delay: int,
             # step is told by sample a + 1 + k.
             if delay and record.effort is not None and a + 1 + delay <= len(record.effort):
                 applied = np.array(record.effort[a + 1:a + 1 + delay])
-            pieces.append(Piece(r, a, b, steps, index, applied))
+            compensation = compensation_of(record.experiment, record.dq[a:b + 1], index,
+                                           steps)
+            pieces.append(Piece(r, a, b, steps, index, applied, compensation))
     return tuple(pieces)
 
 
@@ -222,7 +227,8 @@ class Normal:
     :ivar cost: ``r^T r`` [rad^2].
     :ivar count: Residual samples.
     :ivar starts: Each piece's start state the residual was taken at.
-    :ivar local: Per piece ``(H_ll^-1, H_lg, g_l)``, to step the starts.
+    :ivar local: Per piece ``(H_ll, H_lg, g_l)``, to step the starts.
+    :ivar direct: ``(J_g^T J_g, J_g^T r)`` of the global unknowns with the starts held.
     """
 
     hessian: np.ndarray
@@ -231,16 +237,47 @@ class Normal:
     count: int
     starts: list
     local: list
+    direct: Tuple[np.ndarray, np.ndarray] = (np.zeros((0, 0)), np.zeros(0))
 
-    def start_steps(self, step: np.ndarray) -> list:
+    def damped(self, damping: float) -> Tuple[np.ndarray, np.ndarray, list]:
+        """
+        Eliminate the starts from the normal equations with the starts' own steps damped.
+
+        A Levenberg damping of the global step alone leaves each start its full Gauss-Newton
+        step, which can raise the misfit however short the global step is (a stiction the
+        model smooths, a start far off): then no damping finds a step at all.
+
+        :param damping: Levenberg factor on the diagonal of each start's block [-].
+        :return: (hessian, gradient, per piece the inverse of its damped start block).
+        """
+        hessian, gradient = (m.copy() for m in self.direct)
+        inverses = []
+        for h_ll, h_lg, g_l in self.local:
+            inverse = _local_inverse(h_ll, damping)
+            hessian -= h_lg.T @ inverse @ h_lg
+            gradient -= h_lg.T @ inverse @ g_l
+            inverses.append(inverse)
+        return hessian, gradient, inverses
+
+    def start_steps(self, step: np.ndarray, inverses: Optional[list] = None) -> list:
         """
         Step each piece's start state along with a step of the global unknowns.
 
         :param step: The global step.
+        :param inverses: The damped start blocks' inverses (:meth:`damped`); default:
+            undamped.
         :return: The best start states for it, per piece.
         """
+        if inverses is None:
+            inverses = [_local_inverse(h_ll, 0.0) for h_ll, _, _ in self.local]
         return [start - inverse @ (g + coupling @ step)
-                for start, (inverse, coupling, g) in zip(self.starts, self.local)]
+                for start, inverse, (_, coupling, g) in zip(self.starts, inverses, self.local)]
+
+
+def _local_inverse(h_ll: np.ndarray, damping: float) -> np.ndarray:
+    # A start the piece does not see (a joint at rest) is held by a whisker.
+    return np.linalg.inv(h_ll + damping * np.diag(np.diag(h_ll))
+                         + 1e-12 * (np.trace(h_ll) + 1.0) * np.eye(len(h_ll)))
 
 
 def information(loop: ClosedLoop, records: Sequence[Record], x: np.ndarray,
@@ -268,27 +305,30 @@ def information(loop: ClosedLoop, records: Sequence[Record], x: np.ndarray,
     if starts is None:
         starts = initial_starts(records, pieces)
     hessian, gradient, cost, count, local = np.zeros((p, p)), np.zeros(p), 0.0, 0, []
+    direct_hessian, direct_gradient = np.zeros((p, p)), np.zeros(p)
     for piece, start in zip(pieces, starts):
         record = records[piece.record]
         trajectory = loop.run(record.experiment, start[:n], start[n:], piece.steps, dt,
                               x[nb:], sensitivity=True, delay=delay, applied=piece.applied,
-                              start_sensitivity=True)
+                              start_sensitivity=True, compensation=piece.compensation)
         residual = (trajectory.q[piece.index]
                     - record.q[piece.first:piece.last + 1]).reshape(-1)
         jacobian = trajectory.sensitivity[piece.index].reshape(residual.size, -1)
         j_g, j_l = jacobian[:, :p], jacobian[:, p:]
         h_ll = j_l.T @ j_l
-        # A start the piece does not see (a joint at rest) is held by a whisker.
-        inverse = np.linalg.inv(h_ll + 1e-12 * (np.trace(h_ll) + 1.0) * np.eye(len(h_ll)))
+        inverse = _local_inverse(h_ll, 0.0)
         h_lg = j_l.T @ j_g
         g_l = j_l.T @ residual
-        hessian += j_g.T @ j_g - h_lg.T @ inverse @ h_lg
-        gradient += j_g.T @ residual - h_lg.T @ inverse @ g_l
+        a_gg, b_g = j_g.T @ j_g, j_g.T @ residual
+        direct_hessian += a_gg
+        direct_gradient += b_g
+        hessian += a_gg - h_lg.T @ inverse @ h_lg
+        gradient += b_g - h_lg.T @ inverse @ g_l
         cost += float(residual @ residual)
         count += residual.size
-        local.append((inverse, h_lg, g_l))
+        local.append((h_ll, h_lg, g_l))
     return Normal(hessian=hessian, gradient=gradient, cost=cost, count=count,
-                  starts=list(starts), local=local)
+                  starts=list(starts), local=local, direct=(direct_hessian, direct_gradient))
 
 
 def _gauss_newton(loop: ClosedLoop, records: Sequence[Record], x: np.ndarray,
@@ -309,12 +349,15 @@ def _gauss_newton(loop: ClosedLoop, records: Sequence[Record], x: np.ndarray,
         # noise (never below the floor, so a clean record does not erase the prior term).
         sigma2 = max(current.cost / current.count, settings.noise_floor ** 2)
         total = current.cost / sigma2 + float(weight @ (x - x_prior) ** 2)
-        normal = current.hessian / sigma2 + np.diag(weight)
-        rhs = -(current.gradient / sigma2 + weight * (x - x_prior))
         while True:
+            # The damping shortens the starts' steps as well as the global one.
+            hessian, gradient, inverses = ((current.hessian, current.gradient, None)
+                                           if damping == 0.0 else current.damped(damping))
+            normal = hessian / sigma2 + np.diag(weight)
+            rhs = -(gradient / sigma2 + weight * (x - x_prior))
             step = np.linalg.solve(normal + damping * np.diag(np.diag(normal)), rhs)
             trial = x + step
-            candidate = normal_at(trial, current.start_steps(step))
+            candidate = normal_at(trial, current.start_steps(step, inverses))
             trial_total = candidate.cost / sigma2 + float(weight @ (trial - x_prior) ** 2)
             if math.isfinite(trial_total) and trial_total <= total * (1.0 + 1e-12):
                 damping = damping / 10.0 if damping > 1e-6 else 0.0
@@ -409,7 +452,8 @@ def fitted_traces(loop: ClosedLoop, records: Sequence[Record], fit: FitResult, d
     for piece, start in zip(pieces, fit.starts):
         record = records[piece.record]
         trajectory = loop.run(record.experiment, start[:n], start[n:], piece.steps, dt,
-                              frictions, delay=fit.delay, applied=piece.applied)
+                              frictions, delay=fit.delay, applied=piece.applied,
+                              compensation=piece.compensation)
         times[piece.record] += [record.t[piece.first] + dt * np.arange(piece.steps + 1),
                                 [np.nan]]
         positions[piece.record] += [trajectory.q, np.full((1, n), np.nan)]

@@ -12,7 +12,7 @@ design) and reports the rank and condition number of what it chose. A plan that 
 base parameter acting in gravity undetermined is refused before anything moves.
 """
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 import math
 from typing import List, Optional, Sequence, Tuple
 
@@ -58,6 +58,14 @@ class PlanSettings:
     :ivar friction_amplitude: Largest release displacement that sizing may give [rad].
     :ivar friction_ratio: Least pull of any joint at a release, in Coulomb frictions: the
         more, the longer a swing lasts, and the more torque it takes [-].
+    :ivar compensate: The experiments' law compensates ``coulomb`` on every joint
+        (``c~ tanh(dq / coulomb_velocity)``, from the measured velocities): a swing then
+        loses its energy to the viscous friction and to what the compensation misses.
+    :ivar compensated_ratio: ``friction_ratio`` of a compensated law: the pull must still
+        break the stiction where a swing turns, against a compensation that lags the
+        measured velocity [-].
+    :ivar coulomb_velocity: Width of the compensation [rad/s]: wider than the noise of the
+        measured velocities, narrower than a swing's speed.
     """
 
     experiments: int = 8
@@ -77,6 +85,9 @@ class PlanSettings:
     coulomb: float = 0.0
     friction_amplitude: float = 0.25
     friction_ratio: float = 25.0
+    compensate: bool = False
+    compensated_ratio: float = 5.0
+    coulomb_velocity: float = 0.05
 
     def validated(self) -> 'PlanSettings':
         """
@@ -100,7 +111,9 @@ class PlanSettings:
                   ('robustness', self.robustness >= 0),
                   ('coulomb', 0.0 <= self.coulomb < 1e3),
                   ('friction_amplitude', 0.0 < self.friction_amplitude < self.fall_limit),
-                  ('friction_ratio', self.friction_ratio >= 1.0))
+                  ('friction_ratio', self.friction_ratio >= 1.0),
+                  ('compensated_ratio', self.compensated_ratio >= 1.0),
+                  ('coulomb_velocity', 0.0 < self.coulomb_velocity < 1e3))
         for name, ok in checks:
             if not ok:
                 raise NatoscError(f'plan setting {name} is out of range: '
@@ -261,6 +274,21 @@ def release_displacement(loop: ClosedLoop, q0: np.ndarray, amplitude: float,
     return amplitude * np.sqrt(inertia.min() / inertia) * np.asarray(signs, dtype=float)
 
 
+def planned_friction(experiment: PoseExperiment) -> np.ndarray:
+    """
+    Give the friction a candidate is predicted with.
+
+    None, for a law that compensates none: the prediction is then the longest swing.
+    A compensating law is predicted on an arm with the friction it compensates: on an arm
+    without, the compensation would be a negative friction that pumps the swing up.
+
+    :param experiment: The candidate.
+    :return: Viscous then Coulomb friction per joint ([N.m.s/rad], [N.m]).
+    """
+    n = len(experiment.q0)
+    return np.concatenate([np.zeros(n), np.full(n, experiment.coulomb)])
+
+
 def admissible(loop: ClosedLoop, experiment: PoseExperiment, settings: PlanSettings,
                names: Sequence[str], dt: float) -> Tuple[Optional[str], Optional[Record]]:
     """
@@ -287,7 +315,8 @@ def admissible(loop: ClosedLoop, experiment: PoseExperiment, settings: PlanSetti
         return (f'the release needs {abs(tau[worst]):.3g} N.m on {names[worst]}, above '
                 f'{settings.torque_share:.0%} of its {limits[worst]:.3g} N.m limit'), None
     steps = int(round(experiment.duration / dt))
-    trajectory = loop.run(experiment, experiment.start, zeros, steps, dt, zeros)
+    trajectory = loop.run(experiment, experiment.start, zeros, steps, dt,
+                          planned_friction(experiment))
     if trajectory.saturated:
         return 'the predicted swing saturates an effort limit', None
     excursion = np.abs(trajectory.q - experiment.q0).max(axis=0)
@@ -329,7 +358,8 @@ def robust(loop: ClosedLoop, experiment: PoseExperiment, settings: PlanSettings,
     for x in candidates:
         loop.set_candidate(x[:nb])
         with np.errstate(all='ignore'):
-            trajectory = loop.run(experiment, experiment.start, zeros, steps, dt, zeros)
+            trajectory = loop.run(experiment, experiment.start, zeros, steps, dt,
+                                  planned_friction(experiment))
         excursion = np.abs(trajectory.q - experiment.q0).max(axis=0)
         if not np.all(np.isfinite(excursion)) or excursion.max() > settings.fall_limit:
             worst = int(np.argmax(np.nan_to_num(excursion, nan=np.inf)))
@@ -388,6 +418,8 @@ def plan_experiments(loop: ClosedLoop, x_prior: np.ndarray, prior_std: np.ndarra
             shift = 0.5 * settings.prior_uncertainty * loop.scales[10 * j + 1]
             theta[10 * j + 1:10 * j + 4] += shift * direction / np.linalg.norm(direction)
         perturbed.append(np.concatenate([loop.base.of(theta), np.zeros(n)]))
+    compensated = settings.coulomb if settings.compensate else 0.0
+    ratio = settings.compensated_ratio if compensated > 0.0 else settings.friction_ratio
     pool: List[Tuple[PoseExperiment, np.ndarray]] = []
     rejected = {}
     drawn = 0
@@ -409,10 +441,11 @@ def plan_experiments(loop: ClosedLoop, x_prior: np.ndarray, prior_std: np.ndarra
             # A stiffer law against friction: the same pull, a narrower release.
             gain, displacement = outlast_friction(loop, q0, gain, balanced, settings.coulomb,
                                                   settings.friction_amplitude, first_gain,
-                                                  settings.friction_ratio)
+                                                  ratio)
             start = q0 + displacement
             experiment = PoseExperiment(f'pose {k + 1}', q0, start, gain, settings.duration,
-                                        settings.fall_limit)
+                                        settings.fall_limit, compensated,
+                                        settings.coulomb_velocity)
             reason, predicted = admissible(loop, experiment, settings, names, dt)
             if reason is None:
                 reason = robust(loop, experiment, settings, perturbed, x_prior, dt, names)
@@ -473,5 +506,4 @@ def plan_experiments(loop: ClosedLoop, x_prior: np.ndarray, prior_std: np.ndarra
 
 
 def _relabel(experiment: PoseExperiment, k: int) -> PoseExperiment:
-    return PoseExperiment(f'pose {k + 1}', experiment.q0, experiment.start, experiment.kp,
-                          experiment.duration, experiment.fall_limit)
+    return replace(experiment, label=f'pose {k + 1}')

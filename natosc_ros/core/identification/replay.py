@@ -35,7 +35,7 @@ import pinocchio as pin
 
 from .experiments import PoseExperiment
 from ..base import BaseParameters
-from ..control import control_torque
+from ..control import control_torque, coulomb_compensation
 from ..exceptions import NatoscError
 from ..model import ArmModel
 
@@ -133,7 +133,8 @@ class ClosedLoop:
     def run(self, experiment: PoseExperiment, q_start: np.ndarray, dq_start: np.ndarray,
             steps: int, dt: float, friction: np.ndarray, sensitivity: bool = False,
             delay: int = 0, applied: Optional[np.ndarray] = None,
-            start_sensitivity: bool = False, substeps: Optional[int] = None) -> Trajectory:
+            start_sensitivity: bool = False, substeps: Optional[int] = None,
+            compensation: Optional[np.ndarray] = None) -> Trajectory:
         """
         Replay an experiment on the current candidate (:meth:`set_candidate`).
 
@@ -152,6 +153,9 @@ class ClosedLoop:
             ``sensitivity``).
         :param substeps: Integration steps per time step, the command held over them;
             default: as many as keep each within :data:`MAX_SUBSTEP`.
+        :param compensation: The law's Coulomb compensation of each step, as the controller
+            computed it from the measured velocities (:func:`compensation_of`), one row per
+            step [N.m]; default: computed from the replay's own velocities.
         :return: The trajectory.
         """
         if self.controller._scaled:
@@ -192,9 +196,16 @@ class ClosedLoop:
             substeps = math.ceil(dt / MAX_SUBSTEP - 1e-9)
         substeps = max(1, int(substeps))
         h = dt / substeps
+        if compensation is not None and np.shape(compensation) != (steps, n):
+            raise NatoscError(f'the compensation must be ({steps}, {n}), got '
+                              f'{np.shape(compensation)}')
+        # The law's own compensation follows the replay's velocities (planning); a record's
+        # is what the controller computed from the velocities it measured.
+        own = config.coulomb is not None and compensation is None
         for k in range(steps):
             command = control_torque(self.controller, config, q, dq, experiment.q0,
-                                     self.limits)
+                                     self.limits,
+                                     None if compensation is None else compensation[k])
             clipped = np.abs(command) >= self.limits
             saturated = saturated or bool(clipped.any())
             gain = None
@@ -203,6 +214,10 @@ class ClosedLoop:
                 dtau_dq, dtau_dv, mass = pin.computeRNEADerivatives(cm, cd, q, dq, u)
                 dtau_dq = dtau_dq - kp * mass
                 dtau_dv = dtau_dv.copy()
+                if own:
+                    slip = np.tanh(dq / config.coulomb_velocity)
+                    dtau_dv[np.diag_indices(n)] += (config.coulomb * (1.0 - slip ** 2)
+                                                    / config.coulomb_velocity)
                 # A clamped command no longer follows the state.
                 dtau_dq[clipped] = 0.0
                 dtau_dv[clipped] = 0.0
@@ -257,6 +272,31 @@ class ClosedLoop:
         if gain is not None:
             s_acceleration += minv @ gain
         return ddq, s_acceleration
+
+
+def compensation_of(experiment: PoseExperiment, dq: np.ndarray, index: np.ndarray,
+                    steps: int) -> Optional[np.ndarray]:
+    """
+    Give the Coulomb compensation the controller sent in each step of a recorded piece.
+
+    The controller computes it from the velocities it measured, which are the record's: a
+    replay from its own (exact, undelayed) velocities would switch the compensation at
+    other instants than the arm's driver did.
+
+    :param experiment: The experiment (its law's compensation).
+    :param dq: The piece's measured velocities, one row per sample [rad/s].
+    :param index: Step of each sample.
+    :param steps: Steps of the piece.
+    :return: One row per step [N.m] (each step answers the latest sample at or before it),
+        or None if the law compensates nothing.
+    """
+    config = experiment.config()
+    if config.coulomb is None:
+        return None
+    answered = np.clip(np.searchsorted(index, np.arange(steps), side='right') - 1, 0,
+                       len(index) - 1)
+    return np.vstack([coulomb_compensation(config, dq[i]) for i in answered]) if steps \
+        else np.empty((0, len(config.q0)))
 
 
 def piece_bounds(t: np.ndarray, segment: float, dt: float) -> Tuple[Tuple[int, int], ...]:

@@ -144,7 +144,8 @@ class PoseStrategy:
             try:
                 self.plan = self._plan(settings)
             except PlanningError:
-                if settings.coulomb <= 0.0 or settings.friction_ratio <= FALLBACK_RATIO:
+                if (settings.coulomb <= 0.0 or settings.compensate
+                        or settings.friction_ratio <= FALLBACK_RATIO):
                     raise
                 # An arm near its effort limits may not give every joint the pull that
                 # keeps a swing long against friction: a shorter swing still identifies.
@@ -204,9 +205,8 @@ class PoseStrategy:
             raise NatoscError(f'{record.experiment.label} fell and no admissible candidate '
                               'is left to replace it')
         replacement = self._reserve.pop(0)
-        self._queue.append(PoseExperiment(
-            f'{record.experiment.label} (replaced)', replacement.q0, replacement.start,
-            replacement.kp, replacement.duration, replacement.fall_limit))
+        self._queue.append(replace(replacement,
+                                   label=f'{record.experiment.label} (replaced)'))
 
     def result(self, progress: Optional[Callable[[int, float], None]] = None
                ) -> Identification:
