@@ -6,7 +6,7 @@ SOURCES := $(shell find natosc_ros sim_node config scripts -type f -not -name '*
            setup.py setup.cfg package.xml
 STAMP := $(VENV)/.natosc_installed
 
-.PHONY: install test test-fast test-spatial lint faults identify identify-panda identify-real-arm identify-realtime reproduce demo \
+.PHONY: install test test-slow test-all test-fast test-spatial lint faults identify identify-panda identify-real-arm identify-realtime reproduce demo \
         bench bench-identify bench-figaroh clean
 
 install: $(STAMP)
@@ -24,11 +24,20 @@ $(STAMP): $(VENV)/.deps $(SOURCES)
 	rm -rf build natosc_ros.egg-info
 	touch $@
 
+# The suite runs on every core (pytest-xdist, one test file per worker); the slow
+# identifications run after it on their own: the 1 kHz wall-clock test needs a quiet machine.
+XDIST := -n auto --dist loadfile
+
 test: install
-	$(PY) -m pytest
+	$(PY) -m pytest -m 'not slow' $(XDIST)
+
+test-slow: install
+	$(PY) -m pytest -m slow
+
+test-all: test test-slow
 
 test-fast: install
-	$(PY) -m pytest -m 'not linter and not faults'
+	$(PY) -m pytest -m 'not linter and not faults and not slow' $(XDIST)
 
 test-spatial: install
 	$(PY) -m pytest -m spatial

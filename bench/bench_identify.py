@@ -56,7 +56,8 @@ REAL_ARM = dict(FINE, velocity_source='difference', velocity_cutoff=100.0,
 ANY_CONDITIONS = {
     'clean': {'options': FINE},
     'noisy': {'options': dict(FINE, position_noise=1e-4, viscous_friction=[0.02])},
-    'real arm': {'options': REAL_ARM, 'coulomb': 0.05}}
+    'real arm': {'options': REAL_ARM, 'coulomb': 0.05},
+    'real arm, compensated': {'options': REAL_ARM, 'coulomb': 0.05, 'compensate': True}}
 CONDITIONS = {'clean': {}, 'noise': {'position_noise': 1e-4},
               'friction': {'viscous_friction': 0.02},
               'both': {'position_noise': 1e-4, 'viscous_friction': 0.02}}
@@ -141,14 +142,15 @@ def any_arm_rows(truth_name: str, prior_name: str, condition: str, values: dict)
     :param truth_name: The simulated arm file.
     :param prior_name: The controller's and the identifier's arm file.
     :param condition: The condition's name.
-    :param values: The simulator's ``options`` and the ``coulomb`` friction the identifier
-        is told to expect [N.m].
+    :param values: The simulator's ``options``, the ``coulomb`` friction the identifier
+        is told to expect [N.m], and whether its law ``compensate``-s it.
     :return: Markdown rows: prior, pose strategy, least squares at the same seconds.
     """
     truth = dataclasses.replace(load_arm(find_config(truth_name)), time_step=0.001)
     prior = dataclasses.replace(load_arm(find_config(prior_name)), time_step=0.001)
     options = WorldOptions(seed=1, **values['options'])
-    settings = PoseSettings(plan=PlanSettings(coulomb=values.get('coulomb', 0.0)))
+    settings = PoseSettings(plan=PlanSettings(coulomb=values.get('coulomb', 0.0),
+                                              compensate=values.get('compensate', False)))
     model = build_model(truth)
     true_theta = link_parameters(model)
     prior_model = build_model(prior)
@@ -243,7 +245,8 @@ def main() -> int:
                  'lockstep (velocities differenced and filtered at 100 Hz, encoder 2e-5 rad, '
                  'noise 5e-5 rad, torque ripple 0.01 N.m, viscous 0.02 N.m.s/rad and Coulomb '
                  '0.05 N.m per joint) with one step of command delay; the identifier is told '
-                 'to expect 0.05 N.m of Coulomb friction. Least squares tracks a Fourier '
+                 'to expect 0.05 N.m of Coulomb friction (compensated: its law also '
+                 'compensates it, poses_coulomb_compensation). Least squares tracks a Fourier '
                  'excitation for as many simulated seconds as the pose strategy took, pairs '
                  'the measured positions with the efforts the arm reports and differentiates '
                  'them (with Coulomb columns where the arm has Coulomb friction).\n\n'

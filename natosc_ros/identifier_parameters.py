@@ -55,8 +55,9 @@ def declare(node: Node) -> None:
         0.0, 100.0))
     d('poses_coulomb_compensation', False, describe(
         'poses: the law compensates poses_coulomb on every joint, poses_coulomb '
-        'tanh(dq / 0.05 rad/s) from the measured velocities; releases then need a pull of 5 '
-        'Coulomb frictions, not 25 (gentler laws on light links)', False))
+        'tanh(dq / 0.05 rad/s) from the measured velocities, and releases need a pull of 3 '
+        'Coulomb frictions, not 25 (gentler laws on light links); false: only if no plan '
+        'without it is admissible', False))
     d('model_gravity_omega', [4.0, 5.7], describe(
         'model: target omega of the two gravity experiments [rad/s]'))
     d('model_inertia_omega', [4.0, 5.7], describe(

@@ -39,7 +39,9 @@ def _claim_domain() -> int:
 
 def pytest_configure(config):
     """Choose the session's domain before any test (and any subprocess) starts rclpy."""
-    if 'NATOSC_TEST_DOMAIN' not in os.environ:
+    # Each pytest-xdist worker is a session of its own: it inherits the controller's
+    # environment, so it claims a domain of its own rather than share one with its peers.
+    if 'NATOSC_TEST_DOMAIN' not in os.environ or 'PYTEST_XDIST_WORKER' in os.environ:
         os.environ['NATOSC_TEST_DOMAIN'] = str(_claim_domain())
     os.environ['ROS_DOMAIN_ID'] = os.environ['NATOSC_TEST_DOMAIN']
     os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'

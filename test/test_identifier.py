@@ -294,6 +294,7 @@ def offaxis_base_parameters(arm_name):
 
 
 @pytest.mark.spatial
+@pytest.mark.slow
 def test_pose_strategy_identifies_the_panda_through_the_service(ros, tmp_path):
     """The 7-DOF Panda from a prior 15 % off: gravity 1e-3 and mass matrix 1e-2 (RMS)."""
     rig = Rig(ros, tmp_path, 'panda_prior.yaml', truth='panda.yaml', sim=FINE_PHYSICS,
@@ -358,6 +359,7 @@ def test_an_unknown_parameter_name_is_named_with_the_closest_known_ones(ros, tmp
         'model_layot', node.list_parameters([], 0).names)
 
 
+@pytest.mark.slow
 def test_realtime_arm_at_1khz_is_identified_within_the_goals(tmp_path):
     """The real-arm preset on the 1 kHz wall clock, controller in its cycle: the goals hold."""
     preset = str(find_config('real_arm.yaml'))

@@ -119,10 +119,16 @@ def test_sensitivities_equal_finite_differences():
                                    atol=1e-4 * np.abs(exact.sensitivity[:, :, i]).max() + 1e-9)
 
 
-def test_planar_offaxis_arm_is_identified_within_the_clean_goals():
+@pytest.fixture(scope='module')
+def clean_offaxis():
+    """Identify the 2-DOF off-axis arm, clean, with 4 experiments (once for the module)."""
+    return identify('arm_2dof_offaxis.yaml', 'arm_2dof_offaxis_prior.yaml',
+                    settings=PoseSettings(plan=PlanSettings(experiments=4)))
+
+
+def test_planar_offaxis_arm_is_identified_within_the_clean_goals(clean_offaxis):
     """Every MZR and MXR within 1e-4 and every ZZR within 1e-3 of the arm file's values."""
-    strategy, result = identify('arm_2dof_offaxis.yaml', 'arm_2dof_offaxis_prior.yaml',
-                                settings=PoseSettings(plan=PlanSettings(experiments=4)))
+    strategy, result = clean_offaxis
     values = strategy.base.as_dict(result.fit.theta_b)
     truth = planar_truth('arm_2dof_offaxis.yaml')
     assert set(values) == set(truth)
@@ -131,10 +137,10 @@ def test_planar_offaxis_arm_is_identified_within_the_clean_goals():
     assert result.simulated_seconds <= 4 * 3.0 + 1e-9
 
 
-def test_identified_links_are_physically_consistent_and_match_the_base_parameters():
+def test_identified_links_are_physically_consistent_and_match_the_base_parameters(
+        clean_offaxis):
     """The link set handed to the controller is physical and has the fitted base values."""
-    strategy, result = identify('arm_2dof_offaxis.yaml', 'arm_2dof_offaxis_prior.yaml',
-                                settings=PoseSettings(plan=PlanSettings(experiments=4)))
+    strategy, result = clean_offaxis
     assert is_physically_consistent(result.theta)
     np.testing.assert_allclose(strategy.base.of(result.theta), result.fit.theta_b,
                                rtol=1e-6, atol=1e-9)
@@ -158,7 +164,7 @@ def real_arm_options(delay: int) -> WorldOptions:
     return WorldOptions(seed=1, command_delay=delay, **fields)
 
 
-@pytest.mark.parametrize('delay', [1, 2])
+@pytest.mark.parametrize('delay', [1, pytest.param(2, marks=pytest.mark.slow)])
 def test_real_arm_with_a_delayed_command_within_the_goals(delay):
     """Real-arm preset, command 1 or 2 steps late: MZR, MXR 1e-3, ZZR 5e-3, delay found."""
     preset = yaml.safe_load(find_config('real_arm.yaml').read_text())
@@ -249,6 +255,21 @@ def test_damped_elimination_is_exact_undamped_and_holds_the_starts_when_stiff():
         assert np.abs(held - start).max() <= 1e-6 * np.abs(moved - start).max()
 
 
+def test_friction_no_uncompensated_law_outlasts_is_planned_with_a_compensating_law():
+    """0.3 N.m on the 3-DOF arm: no 25 c or 15 c plan; every law then compensates, pulls 3 c."""
+    prior = dataclasses.replace(load_arm(find_config('arm_3dof_unequal_prior.yaml')),
+                                time_step=0.001)
+    strategy = PoseStrategy(prior, PoseSettings(plan=PlanSettings(coulomb=0.3)))
+    with pytest.raises(PlanningError, match='above 60%'):
+        strategy._plan(dataclasses.replace(strategy.settings.plan, friction_ratio=15.0))
+    for experiment in strategy.planned().experiments:
+        assert experiment.coulomb == 0.3
+        np.testing.assert_array_equal(experiment.config().coulomb, [0.3] * 3)
+        mass = strategy.controller.mass_matrix(experiment.q0)
+        pull = experiment.kp * mass @ (experiment.start - experiment.q0)
+        assert np.all(np.abs(pull) >= 3 * 0.3 * (1 - 1e-9)), experiment.label
+
+
 def test_records_without_efforts_leave_the_delay_unknown():
     """A record without joint_states.effort says nothing about the delay."""
     prior = load_arm(find_config('arm_2dof_offaxis_prior.yaml'))
@@ -260,6 +281,7 @@ def test_records_without_efforts_leave_the_delay_unknown():
     assert delay is None and np.isnan(mismatch)
 
 
+@pytest.mark.slow
 def test_panda_pose_errors_within_the_clean_goals():
     """On the Panda, gravity torques within 1e-3 and mass matrices within 1e-2 (RMS)."""
     strategy, result = identify('panda.yaml', 'panda_prior.yaml')

@@ -86,7 +86,7 @@ class PlanSettings:
     friction_amplitude: float = 0.25
     friction_ratio: float = 25.0
     compensate: bool = False
-    compensated_ratio: float = 5.0
+    compensated_ratio: float = 3.0
     coulomb_velocity: float = 0.05
 
     def validated(self) -> 'PlanSettings':

@@ -141,15 +141,22 @@ class PoseStrategy:
         """
         if self.plan is None:
             settings = self.settings.plan
-            try:
-                self.plan = self._plan(settings)
-            except PlanningError:
-                if (settings.coulomb <= 0.0 or settings.compensate
-                        or settings.friction_ratio <= FALLBACK_RATIO):
-                    raise
-                # An arm near its effort limits may not give every joint the pull that
-                # keeps a swing long against friction: a shorter swing still identifies.
-                self.plan = self._plan(replace(settings, friction_ratio=FALLBACK_RATIO))
+            fallbacks = []
+            if settings.coulomb > 0.0 and not settings.compensate:
+                # An arm near its effort limits may not give every joint the pull that keeps
+                # a swing long against friction: a shorter swing still identifies. A light
+                # wrist may need so stiff a law for it that its swing leaves the fall limit:
+                # a law that compensates the friction needs a small pull only.
+                if settings.friction_ratio > FALLBACK_RATIO:
+                    fallbacks.append(replace(settings, friction_ratio=FALLBACK_RATIO))
+                fallbacks.append(replace(settings, compensate=True))
+            for attempt in [settings] + fallbacks:
+                try:
+                    self.plan = self._plan(attempt)
+                    break
+                except PlanningError:
+                    if attempt is (fallbacks[-1] if fallbacks else settings):
+                        raise
             self._queue = list(self.plan.experiments)
             self._reserve = list(self.plan.reserve)
         return self.plan
