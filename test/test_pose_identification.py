@@ -6,7 +6,7 @@ from natosc_ros.core import arm_from_dict, find_config, load_arm
 from natosc_ros.core.control import control_torque
 from natosc_ros.core.identification.consistency import is_physically_consistent
 from natosc_ros.core.identification.experiments import PoseExperiment, Record
-from natosc_ros.core.identification.fit import information
+from natosc_ros.core.identification.fit import correlation_time, information
 from natosc_ros.core.identification.metrics import pose_errors
 from natosc_ros.core.identification.planning import PlanningError, PlanSettings
 from natosc_ros.core.identification.replay import compensation_of
@@ -268,6 +268,21 @@ def test_friction_no_uncompensated_law_outlasts_is_planned_with_a_compensating_l
         mass = strategy.controller.mass_matrix(experiment.q0)
         pull = experiment.kp * mass @ (experiment.start - experiment.q0)
         assert np.all(np.abs(pull) >= 3 * 0.3 * (1 - 1e-9)), experiment.label
+
+
+@pytest.mark.parametrize('phi', [0.0, 0.9])
+def test_correlation_time_of_an_ar1_residual_is_1_plus_phi_over_1_minus_phi(phi):
+    """The residuals' correlation time of AR(1) noise is (1 + phi) / (1 - phi) samples."""
+    rng = np.random.default_rng(3)
+    pieces = []
+    for _ in range(200):
+        x = np.zeros((250, 2))
+        x[0] = rng.standard_normal(2) / np.sqrt(1.0 - phi ** 2)
+        for k in range(1, 250):
+            x[k] = phi * x[k - 1] + rng.standard_normal(2)
+        pieces.append(x)
+    expected = (1.0 + phi) / (1.0 - phi)
+    assert correlation_time(pieces) == pytest.approx(expected, rel=0.15, abs=0.15)
 
 
 def test_records_without_efforts_leave_the_delay_unknown():

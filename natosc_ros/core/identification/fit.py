@@ -14,9 +14,11 @@ arm's driver differences and filters. The unknowns ``x = (theta_b, b, c)`` and t
 
 by Gauss-Newton on the replay's own sensitivities, the starts eliminated piece by piece. The
 prior term is what keeps a combination the records do not see at the prior's value; with
-it, the posterior covariance ``C = (J^T J / sigma^2 + diag(sigma_prior^-2))^-1`` says, per
-base parameter, whether the experiments determined it (its standard deviation well below
-the prior's) or not.
+it, the posterior covariance ``C = (J^T J / (sigma^2 tau) + diag(sigma_prior^-2))^-1``
+says, per base parameter, whether the experiments determined it (its standard deviation well
+below the prior's) or not. ``tau`` is the residuals' integrated autocorrelation time in
+samples: what the model leaves (torque ripple no replay has, a stiction it smooths) is not
+white noise, and ``tau`` correlated samples carry about as much as one.
 """
 
 from dataclasses import dataclass
@@ -89,6 +91,8 @@ class FitResult:
     :ivar starts: Each piece's fitted start state (``q [rad], dq [rad/s]``), in the order of
         :func:`cut_pieces` with ``segment``.
     :ivar segment: Length of the pieces of the last pass [s].
+    :ivar correlation: The residuals' integrated autocorrelation time, which ``std``
+        accounts for [samples].
     """
 
     theta_b: np.ndarray
@@ -103,6 +107,7 @@ class FitResult:
     delay: int = 0
     starts: Tuple[np.ndarray, ...] = ()
     segment: float = 0.0
+    correlation: float = 1.0
 
 
 def parameter_scales(loop: ClosedLoop, scales: np.ndarray) -> np.ndarray:
@@ -229,6 +234,7 @@ class Normal:
     :ivar starts: Each piece's start state the residual was taken at.
     :ivar local: Per piece ``(H_ll, H_lg, g_l)``, to step the starts.
     :ivar direct: ``(J_g^T J_g, J_g^T r)`` of the global unknowns with the starts held.
+    :ivar residuals: Per piece, the replay less the record, one row per sample [rad].
     """
 
     hessian: np.ndarray
@@ -238,6 +244,7 @@ class Normal:
     starts: list
     local: list
     direct: Tuple[np.ndarray, np.ndarray] = (np.zeros((0, 0)), np.zeros(0))
+    residuals: Tuple[np.ndarray, ...] = ()
 
     def damped(self, damping: float) -> Tuple[np.ndarray, np.ndarray, list]:
         """
@@ -306,13 +313,14 @@ def information(loop: ClosedLoop, records: Sequence[Record], x: np.ndarray,
         starts = initial_starts(records, pieces)
     hessian, gradient, cost, count, local = np.zeros((p, p)), np.zeros(p), 0.0, 0, []
     direct_hessian, direct_gradient = np.zeros((p, p)), np.zeros(p)
+    residuals = []
     for piece, start in zip(pieces, starts):
         record = records[piece.record]
         trajectory = loop.run(record.experiment, start[:n], start[n:], piece.steps, dt,
                               x[nb:], sensitivity=True, delay=delay, applied=piece.applied,
                               start_sensitivity=True, compensation=piece.compensation)
-        residual = (trajectory.q[piece.index]
-                    - record.q[piece.first:piece.last + 1]).reshape(-1)
+        residuals.append(trajectory.q[piece.index] - record.q[piece.first:piece.last + 1])
+        residual = residuals[-1].reshape(-1)
         jacobian = trajectory.sensitivity[piece.index].reshape(residual.size, -1)
         j_g, j_l = jacobian[:, :p], jacobian[:, p:]
         h_ll = j_l.T @ j_l
@@ -328,7 +336,8 @@ def information(loop: ClosedLoop, records: Sequence[Record], x: np.ndarray,
         count += residual.size
         local.append((h_ll, h_lg, g_l))
     return Normal(hessian=hessian, gradient=gradient, cost=cost, count=count,
-                  starts=list(starts), local=local, direct=(direct_hessian, direct_gradient))
+                  starts=list(starts), local=local, direct=(direct_hessian, direct_gradient),
+                  residuals=tuple(residuals))
 
 
 def _gauss_newton(loop: ClosedLoop, records: Sequence[Record], x: np.ndarray,
@@ -418,7 +427,8 @@ def fit_records(loop: ClosedLoop, records: Sequence[Record], x_prior: np.ndarray
     if not math.isfinite(rms) or rms > settings.worst_rms:
         raise FitError(f'the records are not reproduced: {rms:.3g} rad rms after the fit')
     sigma2 = max(current.cost / current.count, settings.noise_floor ** 2)
-    covariance = np.linalg.inv(current.hessian / sigma2 + np.diag(weight))
+    tau = correlation_time(current.residuals)
+    covariance = np.linalg.inv(current.hessian / (sigma2 * tau) + np.diag(weight))
     std = np.sqrt(np.maximum(np.diag(covariance), 0.0))
     prior_std = np.asarray(prior_std, dtype=float)
     determined = std < settings.determined_ratio * prior_std
@@ -428,7 +438,39 @@ def fit_records(loop: ClosedLoop, records: Sequence[Record], x_prior: np.ndarray
                      coulomb=x[nb + n:].copy(), std=std, prior_std=prior_std,
                      determined=determined, rms=rms, iterations=iterations,
                      samples=current.count, delay=delay, starts=tuple(current.starts),
-                     segment=segments[-1])
+                     segment=segments[-1], correlation=tau)
+
+
+def correlation_time(residuals: Sequence[np.ndarray], most: int = 1000) -> float:
+    """
+    Give the integrated autocorrelation time of the residuals, pooled over pieces and joints.
+
+    ``1 + 2 sum_k rho_k`` over the lags before the pooled autocorrelation ``rho`` first
+    turns negative (or ``most``): the number of samples that carry about as much as one
+    independent sample.
+
+    :param residuals: Per piece, one row per sample, one column per joint [rad].
+    :param most: Longest lag summed [samples].
+    :return: The time [samples], at least 1.
+    """
+    longest = max((len(r) for r in residuals), default=0)
+    lags = min(most, longest - 1)
+    if lags < 1:
+        return 1.0
+    products = np.zeros(lags + 1)
+    for residual in residuals:
+        # Not centred: a piece's mean misfit is an error the whole piece shares, and taking
+        # it out would shrink the estimate for pieces not much longer than the time itself.
+        spectrum = np.fft.rfft(residual, n=2 * len(residual), axis=0)
+        # Sums of x_i x_(i+k) for every lag at once, each piece on its own.
+        sums = np.fft.irfft(np.abs(spectrum) ** 2, axis=0)[:len(residual)].sum(axis=1)
+        products[:min(lags + 1, len(sums))] += sums[:lags + 1]
+    if products[0] <= 0.0:
+        return 1.0
+    rho = products / products[0]
+    negative = np.flatnonzero(rho < 0.0)
+    end = int(negative[0]) if len(negative) else lags + 1
+    return max(1.0, float(1.0 + 2.0 * rho[1:end].sum()))
 
 
 def fitted_traces(loop: ClosedLoop, records: Sequence[Record], fit: FitResult, dt: float,
