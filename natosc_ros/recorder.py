@@ -94,7 +94,10 @@ class StateRecorder:
             self.logger.error(f'ignoring joint state: {err}', throttle_duration_sec=1.0)
             return
         self.count += 1
-        self.last_state_wall = time.monotonic()
+        if not self._history or stamp != self._history[-1][0]:
+            # Only a new stamp says the loop runs: lockstep's sim_node re-sends its last
+            # state while no command comes, and a dead controller would then never be seen.
+            self.last_state_wall = time.monotonic()
         if self._history and stamp < self._history[-1][0]:
             # The arm's clock went back: a restarted arm. Its old states are no longer it.
             self._history.clear()

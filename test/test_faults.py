@@ -11,15 +11,18 @@ from pathlib import Path
 import signal
 import subprocess
 import sys
+import time
 
 from hypothesis import given, HealthCheck, settings
 from hypothesis import strategies as st
 from natosc_ros.controller import ControllerNode
-from natosc_ros.conversions import command_stamp, from_time
+from natosc_ros.conversions import command_stamp, from_time, joint_state_message
 from natosc_ros.core import arm_from_dict, ArmFileError, load_arm, NatoscError
 from natosc_ros.core.results import read_jsonl
+from natosc_ros.recorder import StateRecorder
 import numpy as np
 import pytest
+import rclpy.logging
 from rclpy.parameter import Parameter
 from sensor_msgs.msg import JointState
 from sim_node.node import SimulatorNode
@@ -271,6 +274,22 @@ def test_identifier_killed_mid_stage_leaves_whole_lines_and_restarts_cleanly(
     response = client.finish(client.start())
     assert response.success, response.message
     assert folder_of(response.message) != folders[0]
+
+
+def test_a_resent_state_is_not_the_arm_moving_on():
+    """The state lockstep re-sends while no command comes does not hide a dead controller."""
+    recorder = StateRecorder(['joint_1'], rclpy.logging.get_logger('test_faults'))
+
+    def state(stamp):
+        return joint_state_message(['joint_1'], stamp, np.zeros(1), np.zeros(1), np.zeros(1))
+
+    recorder.on_joint_state(state(1.0))
+    first = recorder.last_state_wall
+    time.sleep(0.01)
+    recorder.on_joint_state(state(1.0))
+    assert recorder.last_state_wall == first
+    recorder.on_joint_state(state(1.001))
+    assert recorder.last_state_wall > first
 
 
 @pytest.mark.parametrize('victim', ['sim_node', 'controller'])
