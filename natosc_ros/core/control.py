@@ -163,17 +163,15 @@ def control_torque(model: ArmModel, config: ControlConfig, q: np.ndarray, dq: np
     held = ~config.free
     if config.mode == 'hold' or not held.any():
         tau = model.inverse_dynamics(q, dq, u)
-        if compensation is not None:
-            tau = tau + compensation
-        return np.clip(tau, -limits, limits)
-    # The held joints' corrections act on the held joints only: through the full A~ they
-    # would also push the free joint, and that coupling, with a model error, gives the free
-    # joint's oscillation negative damping.
-    correction = np.where(held, u, 0.0)
-    tau = model.inverse_dynamics(q, dq, u - correction)
-    tau[held] += model.mass_matrix(q)[np.ix_(held, held)] @ correction[held]
+    else:
+        # The held joints' corrections act on the held joints only: through the full A~
+        # they would also push the free joint, and that coupling, with a model error, gives
+        # the free joint's oscillation negative damping.
+        correction = np.where(held, u, 0.0)
+        tau = model.inverse_dynamics(q, dq, u - correction)
+        tau[held] += model.mass_matrix(q)[np.ix_(held, held)] @ correction[held]
     if compensation is not None:
-        tau += compensation
+        tau = tau + compensation
     return np.clip(tau, -limits, limits)
 
 

@@ -295,8 +295,7 @@ def compensation_of(experiment: PoseExperiment, dq: np.ndarray, index: np.ndarra
         return None
     answered = np.clip(np.searchsorted(index, np.arange(steps), side='right') - 1, 0,
                        len(index) - 1)
-    return np.vstack([coulomb_compensation(config, dq[i]) for i in answered]) if steps \
-        else np.empty((0, len(config.q0)))
+    return coulomb_compensation(config, dq[answered])
 
 
 def piece_bounds(t: np.ndarray, segment: float, dt: float) -> Tuple[Tuple[int, int], ...]:

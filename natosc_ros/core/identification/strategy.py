@@ -150,12 +150,13 @@ class PoseStrategy:
                 if settings.friction_ratio > FALLBACK_RATIO:
                     fallbacks.append(replace(settings, friction_ratio=FALLBACK_RATIO))
                 fallbacks.append(replace(settings, compensate=True))
-            for attempt in [settings] + fallbacks:
+            attempts = [settings] + fallbacks
+            for k, attempt in enumerate(attempts):
                 try:
                     self.plan = self._plan(attempt)
                     break
                 except PlanningError:
-                    if attempt is (fallbacks[-1] if fallbacks else settings):
+                    if k == len(attempts) - 1:
                         raise
             self._queue = list(self.plan.experiments)
             self._reserve = list(self.plan.reserve)
