@@ -7,8 +7,9 @@ Prints a Markdown table and writes it to ``results/bench_sim.md``:
 - steps per second of :class:`sim_node.world.ArmWorld` (1/2/3-DOF bars and kuka_iiwa);
 - updates per second of ``sim_node`` (lockstep) with a trivial controller in another process
   (one zero-torque command per state received), and with the real ``controller`` in gravity
-  mode (timed from two sampled stamps, no listener in between), beside a bare JointState ping-pong
-  between two processes measured in the same run: the ceiling of any lockstep loop over ROS 2;
+  mode (timed from two sampled stamps, no listener in between), each run paired with a bare
+  JointState ping-pong between two processes run just before it: the ceiling of any lockstep
+  loop over ROS 2;
 - the real-arm preset (``config/real_arm.yaml``) on the 1 kHz wall clock, with the controller
   in the arm's cycle (``sim_with_controller``) and as a second process: steps on time, late,
   missed, and wall over simulated time;
@@ -225,10 +226,10 @@ def controller_loop(arm_file: str, updates: int):
 
 def compute_time(arm_file: str, repeats: int = 20000):
     """Return the controller's compute time per command [us]: state in, torque out."""
-    from natosc_ros.conversions import (effort_command_message, joint_index,
-                                        joint_state_arrays, joint_state_message)
+    from natosc_ros.conversions import (EffortCommandWriter, joint_state_message,
+                                        JointStateReader)
     from natosc_ros.core import find_config, load_arm
-    from natosc_ros.core.control import control_torque, ControlConfig
+    from natosc_ros.core.control import control_torque, ControlConfig, fallen_joint
     from natosc_ros.core.model import ArmModel
     import numpy as np
 
@@ -238,12 +239,13 @@ def compute_time(arm_file: str, repeats: int = 20000):
     config = ControlConfig('gravity', 1.25, 0.0, 100.0, 20.0, np.zeros(n),
                            np.ones(n, dtype=bool), 0.5)
     msg = joint_state_message(arm.joint_names, 1.0, np.full(n, 0.1), np.zeros(n), np.zeros(n))
-    index = joint_index(msg.name, arm.joint_names)
+    reader, writer = JointStateReader(arm.joint_names), EffortCommandWriter()
     limits = np.array(arm.effort_limits)
     start = time.perf_counter()
     for _ in range(repeats):
-        _, q, dq, _ = joint_state_arrays(msg, index)
-        effort_command_message(control_torque(model, config, q, dq, q, limits))
+        _, q, dq, _ = reader.read(msg)
+        fallen_joint(config, q)
+        writer.write(control_torque(model, config, q, dq, q, limits), msg.header.stamp)
     return 1e6 * (time.perf_counter() - start) / repeats
 
 
@@ -312,7 +314,7 @@ def main() -> int:
                         help='lockstep updates and ping-pong round trips per row')
     parser.add_argument('--world-steps', type=int, default=20000,
                         help='world steps per planar arm (kuka: a quarter)')
-    parser.add_argument('--repeats', type=int, default=3, help='runs per ROS row (median)')
+    parser.add_argument('--repeats', type=int, default=5, help='runs per ROS row (median)')
     parser.add_argument('--realtime-seconds', type=float, default=20.0,
                         help='wall seconds of each realtime row')
     parser.add_argument('--output', default=str(ROOT / 'results' / 'bench_sim.md'))
@@ -338,28 +340,32 @@ def main() -> int:
         rows.append(f'| world alone (pybullet DIRECT) | {label} | {steps} | {simulated:.1f} '
                     f'| {wall:.2f} | {rate:,.0f} steps/s |')
         print(rows[-1], flush=True)
-    # Two processes on two cores: scheduling makes single runs vary by a factor of two, so
-    # every ROS row is the median of `repeats` runs, with the range.
-    runs = [ping_pong(args.updates) for _ in range(args.repeats)]
-    pong_rate, pong_wall = median_run(runs)
+    # Two processes on two cores, on a machine whose speed drifts from minute to minute: each
+    # loop run is paired with a ping-pong run just before it, and a row gives the median
+    # rate and the median of the paired ratios over `repeats` pairs, with the range.
+    pongs, zero, real = [], {}, {}
+    for arm_file, label in arms:
+        for _ in range(args.repeats):
+            pong = ping_pong(args.updates)
+            pongs.append(pong)
+            for runs, loop in ((zero, lockstep_loop), (real, controller_loop)):
+                run = loop(arm_file, args.updates)
+                runs.setdefault(label, []).append((*run, run[0] / pong[0]))
+        print(f'{label}: paired runs done', flush=True)
+    pong_rate, pong_wall = median_run(pongs)
     rows.append(f'| bare JointState ping-pong, 2 processes | - | {args.updates} | - '
-                f'| {pong_wall:.2f} | {pong_rate:,.0f} round trips/s {spread(runs)} |')
-    print(rows[-1], flush=True)
-    for arm_file, label in arms:
-        runs = [lockstep_loop(arm_file, args.updates) for _ in range(args.repeats)]
-        rate, simulated, wall = median_run(runs)
-        rows.append(f'| lockstep sim_node + zero-torque controller, 2 processes | {label} '
-                    f'| {args.updates} | {simulated:.1f} | {wall:.2f} | {rate:,.0f} updates/s '
-                    f'{spread(runs)} ({100.0 * rate / pong_rate:.0f} % of ping-pong) |')
-        print(rows[-1], flush=True)
-    for arm_file, label in arms:
-        runs = [controller_loop(arm_file, args.updates) for _ in range(args.repeats)]
-        rate, simulated, wall = median_run(runs)
-        count = round(rate * wall)
-        rows.append(f'| lockstep sim_node + controller (gravity mode), 2 processes | {label} '
-                    f'| {count} | {simulated:.1f} | {wall:.2f} | {rate:,.0f} updates/s '
-                    f'{spread(runs)} ({100.0 * rate / pong_rate:.0f} % of ping-pong) |')
-        print(rows[-1], flush=True)
+                f'| {pong_wall:.2f} | {pong_rate:,.0f} round trips/s {spread(pongs)} |')
+    for runs, what in ((zero, 'zero-torque controller'), (real, 'controller (gravity mode)')):
+        for arm_file, label in arms:
+            rate, simulated, wall, _ = median_run(runs[label])
+            count = round(rate * wall)
+            ratios = sorted(run[3] for run in runs[label])
+            rows.append(
+                f'| lockstep sim_node + {what}, 2 processes | {label} | {count} '
+                f'| {simulated:.1f} | {wall:.2f} | {rate:,.0f} updates/s {spread(runs[label])} '
+                f'({100.0 * ratios[len(ratios) // 2]:.0f} % of the paired ping-pong '
+                f'[{100.0 * ratios[0]:.0f}-{100.0 * ratios[-1]:.0f}]) |')
+            print(rows[-1], flush=True)
     for combined, what in ((True, 'sim_with_controller (controller in the cycle)'),
                            (False, 'sim_node + controller, 2 processes')):
         steps, late, missed, wall = realtime_loop(args.realtime_seconds, combined)
@@ -370,7 +376,7 @@ def main() -> int:
         print(rows[-1], flush=True)
     for arm_file, label in arms:
         micros = compute_time(arm_file)
-        rows.append(f'| controller compute per command (convert, rnea, clamp, convert) '
+        rows.append(f'| controller compute per command (read, fall guard, rnea, clamp, write) '
                     f'| {label} | 20000 | - | {micros * 0.02:.2f} | {micros:.1f} us each |')
         print(rows[-1], flush=True)
     os.unlink(kuka)

@@ -23,11 +23,12 @@ from rclpy.qos import DurabilityPolicy, QoSProfile
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray, String
 
-from .conversions import effort_command_message, JointStateReader
+from .conversions import EffortCommandWriter, JointStateReader
 from .core import find_config, load_arm, NatoscError
 from .core.control import (control_torque, ControlConfig, fallen_joint, MODES)
 from .core.model import ArmModel, Factors, load_estimates
-from .node_tools import describe, run_node, warn_unknown_parameters
+from .node_tools import (describe, quiet_publisher, quiet_subscription, run_node,
+                         warn_unknown_parameters)
 
 #: Parameters the node re-reads when they change; the others are read-only.
 DYNAMIC = ('mode', 'kp', 'kv', 'hold_kp', 'hold_kv', 'q0', 'gravity_factors',
@@ -71,6 +72,7 @@ class ControllerNode(Node):
         self.config = self._apply(self._values())
         self.hold_target = self.config.q0.copy()
         self._reader = JointStateReader(self.arm.joint_names)
+        self._writer = EffortCommandWriter()
         self._last_state_wall = None
         self._answered = None
         self._last_stamp = None
@@ -83,11 +85,16 @@ class ControllerNode(Node):
         self.add_on_set_parameters_callback(self._on_set_parameters)
 
         events_qos = QoSProfile(depth=20, durability=DurabilityPolicy.TRANSIENT_LOCAL)
-        self.event_publisher = self.create_publisher(String, '~/events', events_qos)
+        # Reliable and transient local: no subscriber's request is incompatible with these, so
+        # the default QoS-event callbacks would only add to every cycle's wait set.
+        self.event_publisher = self.create_publisher(String, '~/events', events_qos,
+                                                     event_callbacks=quiet_publisher())
         self.command_publisher = self.create_publisher(
-            Float64MultiArray, '/effort_controller/commands', 10)
+            Float64MultiArray, '/effort_controller/commands', 10,
+            event_callbacks=quiet_publisher())
         self._subscription = self.create_subscription(
-            JointState, '/joint_states', self._on_joint_state, 10)
+            JointState, '/joint_states', self._on_joint_state, 10,
+            event_callbacks=quiet_subscription())
         # Read-only: read once, not per state in the 1 kHz path.
         self._state_timeout = timeout = self.get_parameter('state_timeout').value
         self.watchdog_timer = self.create_timer(timeout / 2.0, self._on_watchdog_timer)
@@ -198,7 +205,7 @@ class ControllerNode(Node):
             self.get_logger().error(f'ignoring joint state: {err}', throttle_duration_sec=1.0)
             return
         tau = self.answer(stamp, q, dq)
-        self.command_publisher.publish(effort_command_message(tau, msg.header.stamp))
+        self.command_publisher.publish(self._writer.write(tau, msg.header.stamp))
 
     def answer(self, stamp: float, q: np.ndarray, dq: np.ndarray) -> np.ndarray:
         """

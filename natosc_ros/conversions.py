@@ -14,6 +14,7 @@ from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 
+from .core.checks import all_finite
 from .core.exceptions import CommandError
 
 
@@ -24,11 +25,8 @@ def to_time(seconds: float) -> Time:
     :param seconds: Time [s], >= 0.
     :return: The stamp.
     """
-    sec = math.floor(seconds)
-    nanosec = int(round((seconds - sec) * 1e9))
-    if nanosec >= 1_000_000_000:
-        sec, nanosec = sec + 1, nanosec - 1_000_000_000
-    return Time(sec=int(sec), nanosec=nanosec)
+    sec, nanosec = stamp_key(seconds)
+    return Time(sec=sec, nanosec=nanosec)
 
 
 def from_time(stamp: Time) -> float:
@@ -105,7 +103,7 @@ def joint_state_arrays(msg: JointState,
         raise CommandError(f'joint_states has {len(msg.name)} names but '
                            f'{position.size} positions')
     q = position[index]
-    if not np.all(np.isfinite(q)):
+    if not all_finite(q):
         raise CommandError(f'joint_states has non-finite positions {q.tolist()}')
     velocity = np.asarray(msg.velocity, dtype=float)
     if velocity.size != len(msg.name):
@@ -113,7 +111,7 @@ def joint_state_arrays(msg: JointState,
         raise CommandError(f'joint_states has {len(msg.name)} names but {velocity.size} '
                            'velocities: a driver must publish the joint velocities')
     dq = velocity[index]
-    if not np.all(np.isfinite(dq)):
+    if not all_finite(dq):
         raise CommandError(f'joint_states has non-finite velocities {dq.tolist()}')
     effort = np.asarray(msg.effort, dtype=float)
     tau = effort[index] if effort.size == len(msg.name) else np.zeros(index.size)
@@ -127,8 +125,11 @@ def stamp_key(seconds: float) -> Tuple[int, int]:
     :param seconds: Time [s].
     :return: The stamp as integers.
     """
-    stamp = to_time(seconds)
-    return stamp.sec, stamp.nanosec
+    sec = math.floor(seconds)
+    nanosec = int(round((seconds - sec) * 1e9))
+    if nanosec >= 1_000_000_000:
+        sec, nanosec = sec + 1, nanosec - 1_000_000_000
+    return int(sec), nanosec
 
 
 class JointStateReader:
@@ -178,6 +179,66 @@ def effort_command_message(effort: np.ndarray,
     return msg
 
 
+class JointStateWriter:
+    """
+    Fill one ``JointState`` for every state an arm's driver publishes.
+
+    The same message each time: rclpy serialises it in ``publish``, and building a new one
+    (its header, its stamp, a check of every field) costs more than a 1 kHz loop can spare.
+    One writer per publishing thread, or under the publisher's lock.
+    """
+
+    def __init__(self, names: Sequence[str]):
+        """
+        Write for these joints.
+
+        :param names: The joints, in the order of the arrays to write.
+        """
+        self._msg = JointState(name=list(names))
+
+    def write(self, seconds: float, position: np.ndarray, velocity: np.ndarray,
+              effort: np.ndarray) -> JointState:
+        """
+        Fill the message, as :func:`joint_state_message` builds one.
+
+        :param seconds: Stamp [s].
+        :param position: Joint positions [rad].
+        :param velocity: Joint velocities [rad/s].
+        :param effort: Applied joint torques [N.m].
+        :return: The message, valid until the next call.
+        """
+        msg = self._msg
+        msg.header.stamp.sec, msg.header.stamp.nanosec = stamp_key(seconds)
+        msg.position = position.tolist()
+        msg.velocity = velocity.tolist()
+        msg.effort = effort.tolist()
+        return msg
+
+
+class EffortCommandWriter:
+    """Fill one command for every state a controller answers (see JointStateWriter)."""
+
+    def __init__(self):
+        """Write commands; each is labelled with the stamp it answers."""
+        self._dim = MultiArrayDimension()
+        self._msg = Float64MultiArray()
+        self._msg.layout.dim = [self._dim]
+
+    def write(self, effort: np.ndarray, answers: Time) -> Float64MultiArray:
+        """
+        Fill the command, as :func:`effort_command_message` builds one.
+
+        :param effort: Joint torques [N.m].
+        :param answers: Stamp of the joint state the torques were computed from.
+        :return: The message, valid until the next call.
+        """
+        msg = self._msg
+        msg.data = effort.tolist()
+        self._dim.label = f'effort@{answers.sec}.{answers.nanosec:09d}'
+        self._dim.size = self._dim.stride = len(effort)
+        return msg
+
+
 def command_stamp(msg: Float64MultiArray) -> Optional[Tuple[int, int]]:
     """
     Read which joint state a command answers.
@@ -209,6 +270,6 @@ def effort_command_array(msg: Float64MultiArray, dof: int) -> np.ndarray:
     tau = np.asarray(msg.data, dtype=float)
     if tau.size != dof:
         raise CommandError(f'effort command has {tau.size} values, expected {dof}')
-    if not np.all(np.isfinite(tau)):
+    if not all_finite(tau):
         raise CommandError(f'effort command has non-finite values {tau.tolist()}')
     return tau

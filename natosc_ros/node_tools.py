@@ -7,6 +7,7 @@ from typing import Callable, List, Optional, Sequence
 
 from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor, ParameterType
 import rclpy
+from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallbacks
 from rclpy.exceptions import ParameterException
 from rclpy.executors import Executor, ExternalShutdownException, SingleThreadedExecutor
 from rclpy.impl.implementation_singleton import rclpy_implementation
@@ -35,6 +36,18 @@ def describe(text: str, read_only: bool = True, low: Optional[float] = None,
         descriptor.floating_point_range = [
             FloatingPointRange(from_value=low, to_value=high, step=0.0)]
     return descriptor
+
+
+def quiet_publisher() -> PublisherEventCallbacks:
+    """Give a publisher's QoS-event callbacks for a topic of the 1 kHz loop: none."""
+    # Each default callback (incompatible QoS, incompatible type) is one more entity in the
+    # wait set that rclpy's executor rebuilds on every spin, i.e. on every cycle of the loop.
+    return PublisherEventCallbacks(use_default_callbacks=False)
+
+
+def quiet_subscription() -> SubscriptionEventCallbacks:
+    """Give a subscription's QoS-event callbacks for a topic of the 1 kHz loop: none."""
+    return SubscriptionEventCallbacks(use_default_callbacks=False)
 
 
 def warn_unknown_parameters(node: Node) -> List[str]:

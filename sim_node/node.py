@@ -17,10 +17,11 @@ from typing import Callable, Dict, List
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from natosc_ros.conversions import (clock_message, command_stamp, effort_command_array,
-                                    joint_state_message, stamp_key)
+                                    JointStateWriter)
 from natosc_ros.core import (ArmDescription, CommandError, default_initial_positions,
                              find_config, load_arm, NatoscError)
-from natosc_ros.node_tools import describe, run_node, warn_unknown_parameters
+from natosc_ros.node_tools import (describe, quiet_publisher, quiet_subscription, run_node,
+                                   warn_unknown_parameters)
 import numpy as np
 from rcl_interfaces.msg import IntegerRange, ParameterDescriptor, SetParametersResult
 from rclpy.node import Node
@@ -181,11 +182,14 @@ class SimulatorNode(Node):
         self.add_on_set_parameters_callback(self._on_set_parameters)
         warn_unknown_parameters(self)
 
-        self.joint_state_publisher = self.create_publisher(JointState, '/joint_states', 10)
+        self._state_writer = JointStateWriter(self.arm.joint_names)
+        self.joint_state_publisher = self.create_publisher(
+            JointState, '/joint_states', 10, event_callbacks=quiet_publisher())
         self.clock_publisher = (self.create_publisher(Clock, '/clock', 10)
                                 if get('publish_clock').value else None)
         self.command_subscription = self.create_subscription(
-            Float64MultiArray, '/effort_controller/commands', self._on_effort_command, 10)
+            Float64MultiArray, '/effort_controller/commands', self._on_effort_command, 10,
+            event_callbacks=quiet_subscription())
         self.reset_service = self.create_service(Trigger, '~/reset', self._on_reset)
         self.timing = None
         self._reported_late = 0
@@ -289,12 +293,14 @@ class SimulatorNode(Node):
         return SetParametersResult(successful=True)
 
     def _publish_state(self) -> None:
-        state = self._state
-        self._sent_stamp = stamp_key(state.time)
-        self.joint_state_publisher.publish(joint_state_message(
-            self.arm.joint_names, state.time, state.position, state.velocity, state.effort))
-        if self.clock_publisher is not None:
-            self.clock_publisher.publish(clock_message(state.time))
+        with self.lock:
+            state = self._state
+            msg = self._state_writer.write(state.time, state.position, state.velocity,
+                                           state.effort)
+            self._sent_stamp = (msg.header.stamp.sec, msg.header.stamp.nanosec)
+            self.joint_state_publisher.publish(msg)
+            if self.clock_publisher is not None:
+                self.clock_publisher.publish(clock_message(state.time))
 
     def _read_command(self, msg: Float64MultiArray):
         try:

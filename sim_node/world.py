@@ -17,7 +17,8 @@ import os
 import tempfile
 from typing import Optional, Sequence
 
-from natosc_ros.core import ArmDescription, CommandError, default_initial_positions
+from natosc_ros.core import (all_finite, ArmDescription, CommandError,
+                             default_initial_positions)
 import numpy as np
 import pybullet
 
@@ -100,6 +101,8 @@ class ArmWorld:
         self.time_step = float(time_step if time_step is not None else arm.time_step)
         n = arm.dof
         self._viscous = _per_joint(options.viscous_friction, n, 'viscous_friction')
+        # Plain floats for the substep loop, None without viscous friction.
+        self._viscous_list = self._viscous.tolist() if self._viscous.any() else None
         self._coulomb = _per_joint(options.coulomb_friction, n, 'coulomb_friction')
         self._noise = _non_negative(options.position_noise, 'position_noise', 'rad')
         self._resolution = _non_negative(options.encoder_resolution, 'encoder_resolution',
@@ -259,7 +262,8 @@ class ArmWorld:
         :raises CommandError: If the vector has the wrong length or non-finite entries.
         """
         tau = _check_vector(effort, self.dof, 'effort command')
-        return np.clip(tau, -self._limits, self._limits)
+        # Not np.clip: its Python wrapper costs twice the two ufuncs on a few joints.
+        return np.minimum(np.maximum(tau, -self._limits), self._limits)
 
     def step(self, effort: Sequence[float]) -> ArmState:
         """
@@ -291,7 +295,7 @@ class ArmWorld:
         # Plain floats in the substep loop: at 1 kHz with 10 substeps, numpy's per-call cost
         # on arrays of a few joints was most of the step (the same IEEE arithmetic).
         forces = applied.tolist()
-        viscous = self._viscous.tolist() if self._viscous.any() else None
+        viscous = self._viscous_list
         body, joints, client = self._body, self._joints, self._client
         for _ in range(self._substeps):
             total = forces
@@ -431,7 +435,7 @@ def _check_vector(values: Sequence[float], size: int, what: str) -> np.ndarray:
         raise CommandError(f'{what}: not a vector of numbers') from None
     if array.size != size:
         raise CommandError(f'{what}: expected {size} values, got {array.size}')
-    if not np.all(np.isfinite(array)):
+    if not all_finite(array):
         raise CommandError(f'{what}: non-finite value in {array.tolist()}')
     return array
 

@@ -2,9 +2,11 @@
 
 import math
 
-from natosc_ros.conversions import (effort_command_array, from_time, joint_index,
-                                    joint_state_arrays, joint_state_message, to_time)
-from natosc_ros.core import CommandError
+from natosc_ros.conversions import (command_stamp, effort_command_array,
+                                    effort_command_message, EffortCommandWriter, from_time,
+                                    joint_index, joint_state_arrays, joint_state_message,
+                                    JointStateWriter, stamp_key, to_time)
+from natosc_ros.core import all_finite, CommandError
 import numpy as np
 import pytest
 from sensor_msgs.msg import JointState
@@ -62,3 +64,32 @@ def test_bad_effort_command_is_refused_with_the_reason(data):
     """A wrong-length or non-finite command is refused, saying which."""
     with pytest.raises(CommandError, match='values|non-finite'):
         effort_command_array(Float64MultiArray(data=data), 2)
+
+
+def test_joint_state_writer_fills_what_the_builder_builds():
+    """Each write equals a freshly built message, though the message object is reused."""
+    writer = JointStateWriter(['a', 'b'])
+    first = writer.write(1.5, np.array([0.1, 0.2]), np.array([1.0, 2.0]), np.array([3.0, 4.0]))
+    second = writer.write(2.25, np.array([0.3, 0.4]), np.array([5.0, 6.0]),
+                          np.array([7.0, 8.0]))
+    assert second is first
+    assert second == joint_state_message(['a', 'b'], 2.25, np.array([0.3, 0.4]),
+                                         np.array([5.0, 6.0]), np.array([7.0, 8.0]))
+
+
+def test_effort_command_writer_labels_the_stamp_it_answers():
+    """A written command equals the built one and carries the answered stamp exactly."""
+    writer = EffortCommandWriter()
+    writer.write(np.array([1.0]), to_time(0.5))
+    msg = writer.write(np.array([0.5, -0.25]), to_time(1.000000007))
+    assert msg == effort_command_message(np.array([0.5, -0.25]), to_time(1.000000007))
+    assert command_stamp(msg) == stamp_key(1.000000007) == (1, 7)
+
+
+@pytest.mark.parametrize('values, finite', [([0.0, 1e300, -2.0], True),
+                                            ([0.0, math.nan], False),
+                                            ([math.inf, 0.0], False), ([], True)])
+def test_all_finite_tells_nan_and_infinity(values, finite):
+    """all_finite agrees with numpy's isfinite on NaN, infinities and large values."""
+    array = np.array(values, dtype=float)
+    assert all_finite(array) is finite is bool(np.all(np.isfinite(array)))

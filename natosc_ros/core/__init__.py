@@ -2,11 +2,12 @@
 
 from .arm import (arm_from_dict, ArmDescription, default_initial_positions, load_arm,
                   planar_urdf, PlanarLink, slender_bar_inertia)
+from .checks import all_finite
 from .exceptions import ArmFileError, CommandError, NatoscError
 from .resources import find_config, share_directories
 
 __all__ = [
     'ArmDescription', 'ArmFileError', 'CommandError', 'NatoscError', 'PlanarLink',
-    'arm_from_dict', 'default_initial_positions', 'find_config', 'load_arm', 'planar_urdf',
-    'share_directories', 'slender_bar_inertia',
+    'all_finite', 'arm_from_dict', 'default_initial_positions', 'find_config', 'load_arm',
+    'planar_urdf', 'share_directories', 'slender_bar_inertia',
 ]

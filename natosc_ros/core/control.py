@@ -10,6 +10,7 @@ stopping after a few.
 """
 
 from dataclasses import dataclass, replace
+from functools import cached_property
 from typing import Optional
 
 import numpy as np
@@ -82,6 +83,16 @@ class ControlConfig:
             raise NatoscError(f'coulomb_velocity must be > 0 rad/s, got {self.coulomb_velocity}')
         return self
 
+    @cached_property
+    def held(self) -> np.ndarray:
+        """Give which joints are held: the complement of ``free``, computed once."""
+        return ~np.asarray(self.free, dtype=bool)
+
+    @cached_property
+    def any_held(self) -> bool:
+        """Tell whether any joint is held; read on every state, computed once."""
+        return bool(self.held.any())
+
     def holding(self) -> 'ControlConfig':
         """
         Give the same configuration in ``hold`` mode.
@@ -114,8 +125,8 @@ def commanded_acceleration(config: ControlConfig, q: np.ndarray, dq: np.ndarray,
         u = -config.kp * (q - config.q0)
     else:
         u = -config.kp * (q - config.q0) - config.kv * dq
-    held = ~config.free
-    if held.any():
+    if config.any_held:
+        held = config.held
         u[held] = (-config.hold_kp * (q[held] - config.q0[held])
                    - config.hold_kv * dq[held])
     return u
@@ -160,10 +171,10 @@ def control_torque(model: ArmModel, config: ControlConfig, q: np.ndarray, dq: np
     if compensation is None:
         compensation = coulomb_compensation(config, dq)
     u = commanded_acceleration(config, q, dq, hold_target)
-    held = ~config.free
-    if config.mode == 'hold' or not held.any():
+    if config.mode == 'hold' or not config.any_held:
         tau = model.inverse_dynamics(q, dq, u)
     else:
+        held = config.held
         # The held joints' corrections act on the held joints only: through the full A~
         # they would also push the free joint, and that coupling, with a model error, gives
         # the free joint's oscillation negative damping.
@@ -172,7 +183,8 @@ def control_torque(model: ArmModel, config: ControlConfig, q: np.ndarray, dq: np
         tau[held] += model.mass_matrix(q)[np.ix_(held, held)] @ correction[held]
     if compensation is not None:
         tau = tau + compensation
-    return np.clip(tau, -limits, limits)
+    # Not np.clip: its Python wrapper costs twice the two ufuncs on a few joints.
+    return np.minimum(np.maximum(tau, -limits), limits)
 
 
 def fallen_joint(config: ControlConfig, q: np.ndarray) -> Optional[int]:
@@ -185,6 +197,8 @@ def fallen_joint(config: ControlConfig, q: np.ndarray) -> Optional[int]:
     """
     if config.mode in ('off', 'hold'):
         return None
-    excursion = np.where(config.free, np.abs(q - config.q0), 0.0)
-    worst = int(np.argmax(excursion))
+    excursion = np.abs(q - config.q0)
+    if config.any_held:
+        excursion[config.held] = 0.0
+    worst = int(excursion.argmax())
     return worst if excursion[worst] > config.fall_limit else None
