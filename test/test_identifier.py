@@ -14,12 +14,12 @@ from natosc_ros.rig import Rig as ProcessRig
 import numpy as np
 from physics import planar_bar_base_parameters
 import pinocchio as pin
+from pose_rig import assert_planar_goals
 import pytest
 from rclpy.parameter import Parameter
 from sim_node.node import SimulatorNode
 from std_msgs.msg import String
 from std_srvs.srv import Trigger
-from test_pose_identification import assert_planar_goals
 import yaml
 
 # Short records keep the suite fast: 2,000 updates hold two to four periods down to

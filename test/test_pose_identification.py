@@ -12,63 +12,11 @@ from natosc_ros.core.identification.planning import PlanningError, PlanSettings
 from natosc_ros.core.identification.replay import compensation_of
 from natosc_ros.core.identification.strategy import PoseSettings, PoseStrategy
 from natosc_ros.core.identification.timing import estimate_delay
-from natosc_ros.core.model import ArmModel, build_model, Factors, link_parameters
+from natosc_ros.core.model import ArmModel, build_model, link_parameters
 import numpy as np
-from physics import planar_bar_base_parameters
+from pose_rig import assert_planar_goals, identify, planar_truth, run_on
 import pytest
 from sim_node.world import ArmWorld, WorldOptions
-import yaml
-
-
-def run_on(world: ArmWorld, model: ArmModel, experiment: PoseExperiment) -> Record:
-    """Release the simulated arm at rest and record the law's free swing, in lockstep."""
-    model.update(None, Factors.ones(model.dof))
-    config = experiment.config()
-    limits = np.array(world.effort_limits)
-    state = world.reset(experiment.start)
-    t, q, dq, effort = [state.time], [state.position], [state.velocity], [state.effort]
-    fell = False
-    for _ in range(int(round(experiment.duration / world.time_step))):
-        tau = control_torque(model, config, state.position, state.velocity, experiment.q0,
-                             limits)
-        state = world.step(tau)
-        t.append(state.time)
-        q.append(state.position)
-        dq.append(state.velocity)
-        effort.append(state.effort)
-        if np.any(np.abs(state.position - experiment.q0) > experiment.fall_limit):
-            fell = True
-            break
-    return Record(experiment, np.array(t) - t[0], q, dq, fell=fell, effort=effort)
-
-
-def identify(truth_name: str, prior_name: str, options: WorldOptions = WorldOptions(),
-             settings: PoseSettings = PoseSettings()):
-    """Run the pose strategy's protocol on pybullet; return the strategy and its result."""
-    # A 1 kHz interface, as a torque-controlled arm's, and physics ten times finer than it.
-    truth = dataclasses.replace(load_arm(find_config(truth_name)), time_step=0.001)
-    prior = dataclasses.replace(load_arm(find_config(prior_name)), time_step=0.001)
-    options = dataclasses.replace(options, physics_substeps=10)
-    strategy = PoseStrategy(prior, settings)
-    model = ArmModel(prior)
-    with ArmWorld(truth, options=options) as world:
-        while (experiment := strategy.propose()) is not None:
-            strategy.tell(run_on(world, model, experiment))
-    return strategy, strategy.result()
-
-
-def planar_truth(arm_name: str) -> dict:
-    """Compute the planar base parameters from the arm file's bar values, by hand."""
-    return planar_bar_base_parameters(yaml.safe_load(find_config(arm_name).read_text())['links'])
-
-
-def assert_planar_goals(values: dict, truth: dict, first: float, second: float) -> None:
-    """Assert MZR, MXR within ``first`` (MXR of max |MZR|) and ZZR within ``second``."""
-    largest = max(abs(v) for k, v in truth.items() if k.startswith('MZR'))
-    for name, value in truth.items():
-        scale = max(abs(value), largest) if name.startswith('MXR') else abs(value)
-        bound = second if name.startswith('ZZR') else first
-        assert abs(values[name] - value) <= bound * scale, name
 
 
 def test_replay_of_the_truth_follows_the_continuous_arm():
@@ -151,79 +99,6 @@ def test_identified_links_are_physically_consistent_and_match_the_base_parameter
                                rtol=1e-6, atol=1e-9)
 
 
-def test_noisy_planar_offaxis_arm_within_the_noisy_goals():
-    """With 1e-4 rad position noise and viscous friction: MZR, MXR 1e-3 and ZZR 5e-3."""
-    options = WorldOptions(position_noise=1e-4, viscous_friction=(0.02, 0.02), seed=1)
-    strategy, result = identify('arm_2dof_offaxis.yaml', 'arm_2dof_offaxis_prior.yaml',
-                                options, PoseSettings(plan=PlanSettings(experiments=4)))
-    values = strategy.base.as_dict(result.fit.theta_b)
-    assert_planar_goals(values, planar_truth('arm_2dof_offaxis.yaml'), first=1e-3, second=5e-3)
-    np.testing.assert_allclose(result.fit.friction, 0.02, rtol=0.1)
-
-
-def real_arm_options(delay: int) -> WorldOptions:
-    """Read config/real_arm.yaml's simulator preset, in lockstep with ``delay`` steps."""
-    preset = yaml.safe_load(find_config('real_arm.yaml').read_text())['sim']['ros__parameters']
-    fields = {k: v for k, v in preset.items() if k not in ('step_mode', 'time_step')}
-    assert preset['time_step'] == 0.001
-    return WorldOptions(seed=1, command_delay=delay, **fields)
-
-
-@pytest.mark.parametrize('delay', [1, pytest.param(2, marks=pytest.mark.slow)])
-def test_real_arm_with_a_delayed_command_within_the_goals(delay):
-    """Real-arm preset, command 1 or 2 steps late: MZR, MXR 1e-3, ZZR 5e-3, delay found."""
-    preset = yaml.safe_load(find_config('real_arm.yaml').read_text())
-    coulomb = preset['identifier']['ros__parameters']['poses_coulomb']
-    strategy, result = identify('arm_2dof_unequal.yaml', 'arm_2dof_unequal_prior.yaml',
-                                real_arm_options(delay),
-                                PoseSettings(plan=PlanSettings(coulomb=coulomb)))
-    assert result.fit.delay == delay
-    values = strategy.base.as_dict(result.fit.theta_b)
-    assert_planar_goals(values, planar_truth('arm_2dof_unequal.yaml'), first=1e-3, second=5e-3)
-    # The friction the preset puts on every joint: 0.02 N.m.s/rad and 0.05 N.m.
-    np.testing.assert_allclose(result.fit.friction, 0.02, atol=0.01)
-    np.testing.assert_allclose(result.fit.coulomb, 0.05, atol=0.01)
-
-
-def test_planned_releases_pull_every_joint_well_past_its_coulomb_friction():
-    """With poses_coulomb c, each joint's pull kp (A~ e)_j at the release is 25 c or more."""
-    prior = dataclasses.replace(load_arm(find_config('arm_2dof_unequal_prior.yaml')),
-                                time_step=0.001)
-    strategy = PoseStrategy(prior, PoseSettings(plan=PlanSettings(coulomb=0.05)))
-    for experiment in strategy.planned().experiments:
-        mass = strategy.controller.mass_matrix(experiment.q0)
-        pull = experiment.kp * mass @ (experiment.start - experiment.q0)
-        assert np.all(np.abs(pull) >= 25 * 0.05 * (1 - 1e-9)), experiment.label
-
-
-def swing_extremes(compensated: float) -> np.ndarray:
-    """Release a weightless bar with 0.05 N.m Coulomb friction; give its swing's extremes."""
-    arm = arm_from_dict({'gravity': 0.0, 'time_step': 0.001, 'links': [
-        {'length': 0.25, 'mass': 1.0, 'effort_limit': 10.0}]})
-    experiment = PoseExperiment('test', [0.0], [0.3], 40.0, 3.0, 10.0, compensated)
-    options = WorldOptions(coulomb_friction=[0.05], physics_substeps=10,
-                           velocity_source='difference', velocity_cutoff=100.0)
-    with ArmWorld(arm, options=options) as world:
-        x = run_on(world, ArmModel(arm), experiment).q[:, 0]
-    turns = [i for i in range(1, len(x) - 1) if abs(x[i - 1]) <= abs(x[i]) > abs(x[i + 1])]
-    return x[turns]
-
-
-def test_coulomb_friction_takes_2c_over_k_from_each_half_swing():
-    """Uncompensated, Coulomb friction c shrinks each half swing by 2 c / k (k = kp I)."""
-    stiffness = 40.0 * 1.0 * 0.25 ** 2 / 3.0
-    extremes = np.abs(swing_extremes(0.0))
-    drops = -np.diff(np.concatenate([[0.3], extremes]))
-    np.testing.assert_allclose(drops[:2], 2 * 0.05 / stiffness, rtol=0.05)
-
-
-def test_compensated_coulomb_friction_leaves_the_swing_undamped():
-    """A law compensating the friction from differenced velocities keeps a 0.3 rad swing."""
-    extremes = np.abs(swing_extremes(0.05))
-    assert len(extremes) >= 5
-    np.testing.assert_allclose(extremes, 0.3, rtol=0.05)
-
-
 def test_replayed_coulomb_friction_stops_and_holds_the_bar_as_pybullet_does():
     """The replay's bar loses 2 c / k per half swing as pybullet's, then stops and stays."""
     arm = arm_from_dict({'gravity': 0.0, 'time_step': 0.001, 'links': [
@@ -275,21 +150,6 @@ def test_damped_elimination_is_exact_undamped_and_holds_the_starts_when_stiff():
     for start, moved, held in zip(normal.starts, free, stiff):
         assert np.abs(moved - start).max() > 0.0
         assert np.abs(held - start).max() <= 1e-6 * np.abs(moved - start).max()
-
-
-def test_friction_no_uncompensated_law_outlasts_is_planned_with_a_compensating_law():
-    """0.3 N.m on the 3-DOF arm: no 25 c or 15 c plan; every law then compensates, pulls 3 c."""
-    prior = dataclasses.replace(load_arm(find_config('arm_3dof_unequal_prior.yaml')),
-                                time_step=0.001)
-    strategy = PoseStrategy(prior, PoseSettings(plan=PlanSettings(coulomb=0.3)))
-    with pytest.raises(PlanningError, match='above 60%'):
-        strategy._plan(dataclasses.replace(strategy.settings.plan, friction_ratio=15.0))
-    for experiment in strategy.planned().experiments:
-        assert experiment.coulomb == 0.3
-        np.testing.assert_array_equal(experiment.config().coulomb, [0.3] * 3)
-        mass = strategy.controller.mass_matrix(experiment.q0)
-        pull = experiment.kp * mass @ (experiment.start - experiment.q0)
-        assert np.all(np.abs(pull) >= 3 * 0.3 * (1 - 1e-9)), experiment.label
 
 
 @pytest.mark.parametrize('phi', [0.0, 0.9])

@@ -1,0 +1,64 @@
+"""The pose strategy's rig for the tests: a pybullet arm run in lockstep, and the goals."""
+
+import dataclasses
+
+from natosc_ros.core import find_config, load_arm
+from natosc_ros.core.control import control_torque
+from natosc_ros.core.identification.experiments import PoseExperiment, Record
+from natosc_ros.core.identification.strategy import PoseSettings, PoseStrategy
+from natosc_ros.core.model import ArmModel, Factors
+import numpy as np
+from physics import planar_bar_base_parameters
+from sim_node.world import ArmWorld, WorldOptions
+import yaml
+
+
+def run_on(world: ArmWorld, model: ArmModel, experiment: PoseExperiment) -> Record:
+    """Release the simulated arm at rest and record the law's free swing, in lockstep."""
+    model.update(None, Factors.ones(model.dof))
+    config = experiment.config()
+    limits = np.array(world.effort_limits)
+    state = world.reset(experiment.start)
+    t, q, dq, effort = [state.time], [state.position], [state.velocity], [state.effort]
+    fell = False
+    for _ in range(int(round(experiment.duration / world.time_step))):
+        tau = control_torque(model, config, state.position, state.velocity, experiment.q0,
+                             limits)
+        state = world.step(tau)
+        t.append(state.time)
+        q.append(state.position)
+        dq.append(state.velocity)
+        effort.append(state.effort)
+        if np.any(np.abs(state.position - experiment.q0) > experiment.fall_limit):
+            fell = True
+            break
+    return Record(experiment, np.array(t) - t[0], q, dq, fell=fell, effort=effort)
+
+
+def identify(truth_name: str, prior_name: str, options: WorldOptions = WorldOptions(),
+             settings: PoseSettings = PoseSettings()):
+    """Run the pose strategy's protocol on pybullet; return the strategy and its result."""
+    # A 1 kHz interface, as a torque-controlled arm's, and physics ten times finer than it.
+    truth = dataclasses.replace(load_arm(find_config(truth_name)), time_step=0.001)
+    prior = dataclasses.replace(load_arm(find_config(prior_name)), time_step=0.001)
+    options = dataclasses.replace(options, physics_substeps=10)
+    strategy = PoseStrategy(prior, settings)
+    model = ArmModel(prior)
+    with ArmWorld(truth, options=options) as world:
+        while (experiment := strategy.propose()) is not None:
+            strategy.tell(run_on(world, model, experiment))
+    return strategy, strategy.result()
+
+
+def planar_truth(arm_name: str) -> dict:
+    """Compute the planar base parameters from the arm file's bar values, by hand."""
+    return planar_bar_base_parameters(yaml.safe_load(find_config(arm_name).read_text())['links'])
+
+
+def assert_planar_goals(values: dict, truth: dict, first: float, second: float) -> None:
+    """Assert MZR, MXR within ``first`` (MXR of max |MZR|) and ZZR within ``second``."""
+    largest = max(abs(v) for k, v in truth.items() if k.startswith('MZR'))
+    for name, value in truth.items():
+        scale = max(abs(value), largest) if name.startswith('MXR') else abs(value)
+        bound = second if name.startswith('ZZR') else first
+        assert abs(values[name] - value) <= bound * scale, name

@@ -1,0 +1,102 @@
+"""The pose strategy under real-arm conditions: friction, delay, noise, measured velocities."""
+
+import dataclasses
+
+from natosc_ros.core import arm_from_dict, find_config, load_arm
+from natosc_ros.core.identification.experiments import PoseExperiment
+from natosc_ros.core.identification.planning import PlanningError, PlanSettings
+from natosc_ros.core.identification.strategy import PoseSettings, PoseStrategy
+from natosc_ros.core.model import ArmModel
+import numpy as np
+from pose_rig import assert_planar_goals, identify, planar_truth, run_on
+import pytest
+from sim_node.world import ArmWorld, WorldOptions
+import yaml
+
+
+def test_noisy_planar_offaxis_arm_within_the_noisy_goals():
+    """With 1e-4 rad position noise and viscous friction: MZR, MXR 1e-3 and ZZR 5e-3."""
+    options = WorldOptions(position_noise=1e-4, viscous_friction=(0.02, 0.02), seed=1)
+    strategy, result = identify('arm_2dof_offaxis.yaml', 'arm_2dof_offaxis_prior.yaml',
+                                options, PoseSettings(plan=PlanSettings(experiments=4)))
+    values = strategy.base.as_dict(result.fit.theta_b)
+    assert_planar_goals(values, planar_truth('arm_2dof_offaxis.yaml'), first=1e-3, second=5e-3)
+    np.testing.assert_allclose(result.fit.friction, 0.02, rtol=0.1)
+
+
+def real_arm_options(delay: int) -> WorldOptions:
+    """Read config/real_arm.yaml's simulator preset, in lockstep with ``delay`` steps."""
+    preset = yaml.safe_load(find_config('real_arm.yaml').read_text())['sim']['ros__parameters']
+    fields = {k: v for k, v in preset.items() if k not in ('step_mode', 'time_step')}
+    assert preset['time_step'] == 0.001
+    return WorldOptions(seed=1, command_delay=delay, **fields)
+
+
+@pytest.mark.parametrize('delay', [1, pytest.param(2, marks=pytest.mark.slow)])
+def test_real_arm_with_a_delayed_command_within_the_goals(delay):
+    """Real-arm preset, command 1 or 2 steps late: MZR, MXR 1e-3, ZZR 5e-3, delay found."""
+    preset = yaml.safe_load(find_config('real_arm.yaml').read_text())
+    coulomb = preset['identifier']['ros__parameters']['poses_coulomb']
+    strategy, result = identify('arm_2dof_unequal.yaml', 'arm_2dof_unequal_prior.yaml',
+                                real_arm_options(delay),
+                                PoseSettings(plan=PlanSettings(coulomb=coulomb)))
+    assert result.fit.delay == delay
+    values = strategy.base.as_dict(result.fit.theta_b)
+    assert_planar_goals(values, planar_truth('arm_2dof_unequal.yaml'), first=1e-3, second=5e-3)
+    # The friction the preset puts on every joint: 0.02 N.m.s/rad and 0.05 N.m.
+    np.testing.assert_allclose(result.fit.friction, 0.02, atol=0.01)
+    np.testing.assert_allclose(result.fit.coulomb, 0.05, atol=0.01)
+
+
+def test_planned_releases_pull_every_joint_well_past_its_coulomb_friction():
+    """With poses_coulomb c, each joint's pull kp (A~ e)_j at the release is 25 c or more."""
+    prior = dataclasses.replace(load_arm(find_config('arm_2dof_unequal_prior.yaml')),
+                                time_step=0.001)
+    strategy = PoseStrategy(prior, PoseSettings(plan=PlanSettings(coulomb=0.05)))
+    for experiment in strategy.planned().experiments:
+        mass = strategy.controller.mass_matrix(experiment.q0)
+        pull = experiment.kp * mass @ (experiment.start - experiment.q0)
+        assert np.all(np.abs(pull) >= 25 * 0.05 * (1 - 1e-9)), experiment.label
+
+
+def swing_extremes(compensated: float) -> np.ndarray:
+    """Release a weightless bar with 0.05 N.m Coulomb friction; give its swing's extremes."""
+    arm = arm_from_dict({'gravity': 0.0, 'time_step': 0.001, 'links': [
+        {'length': 0.25, 'mass': 1.0, 'effort_limit': 10.0}]})
+    experiment = PoseExperiment('test', [0.0], [0.3], 40.0, 3.0, 10.0, compensated)
+    options = WorldOptions(coulomb_friction=[0.05], physics_substeps=10,
+                           velocity_source='difference', velocity_cutoff=100.0)
+    with ArmWorld(arm, options=options) as world:
+        x = run_on(world, ArmModel(arm), experiment).q[:, 0]
+    turns = [i for i in range(1, len(x) - 1) if abs(x[i - 1]) <= abs(x[i]) > abs(x[i + 1])]
+    return x[turns]
+
+
+def test_coulomb_friction_takes_2c_over_k_from_each_half_swing():
+    """Uncompensated, Coulomb friction c shrinks each half swing by 2 c / k (k = kp I)."""
+    stiffness = 40.0 * 1.0 * 0.25 ** 2 / 3.0
+    extremes = np.abs(swing_extremes(0.0))
+    drops = -np.diff(np.concatenate([[0.3], extremes]))
+    np.testing.assert_allclose(drops[:2], 2 * 0.05 / stiffness, rtol=0.05)
+
+
+def test_compensated_coulomb_friction_leaves_the_swing_undamped():
+    """A law compensating the friction from differenced velocities keeps a 0.3 rad swing."""
+    extremes = np.abs(swing_extremes(0.05))
+    assert len(extremes) >= 5
+    np.testing.assert_allclose(extremes, 0.3, rtol=0.05)
+
+
+def test_friction_no_uncompensated_law_outlasts_is_planned_with_a_compensating_law():
+    """0.3 N.m on the 3-DOF arm: no 25 c or 15 c plan; every law then compensates, pulls 3 c."""
+    prior = dataclasses.replace(load_arm(find_config('arm_3dof_unequal_prior.yaml')),
+                                time_step=0.001)
+    strategy = PoseStrategy(prior, PoseSettings(plan=PlanSettings(coulomb=0.3)))
+    with pytest.raises(PlanningError, match='above 60%'):
+        strategy._plan(dataclasses.replace(strategy.settings.plan, friction_ratio=15.0))
+    for experiment in strategy.planned().experiments:
+        assert experiment.coulomb == 0.3
+        np.testing.assert_array_equal(experiment.config().coulomb, [0.3] * 3)
+        mass = strategy.controller.mass_matrix(experiment.q0)
+        pull = experiment.kp * mass @ (experiment.start - experiment.q0)
+        assert np.all(np.abs(pull) >= 3 * 0.3 * (1 - 1e-9)), experiment.label
