@@ -38,8 +38,7 @@ def test_replay_of_the_truth_follows_the_continuous_arm():
     np.testing.assert_allclose(replayed.q, record.q, rtol=0.0, atol=2e-3)
 
 
-@pytest.mark.parametrize('coulomb, tolerance', [(0.0, 1e-4), (0.05, 1e-3)])
-def test_sensitivities_equal_finite_differences(coulomb, tolerance):
+def test_sensitivities_equal_finite_differences():
     """The replay's sensitivities (parameters, friction, start) equal finite differences."""
     prior = load_arm(find_config('arm_3dof_offaxis_prior.yaml'))
     strategy = PoseStrategy(prior)
@@ -47,12 +46,9 @@ def test_sensitivities_equal_finite_differences(coulomb, tolerance):
     experiment = PoseExperiment('test', [0.3, -0.6, 0.8], [0.35, -0.65, 0.85], 40.0, 1.0)
     nb = len(strategy.base.names)
     x = strategy.x_prior.copy()
-    x[nb:nb + 3] = 0.05
-    x[nb + 3:] = coulomb
-    # Where Coulomb friction stops or starts a joint within a kick, the sensitivities leave
-    # out how A^-1 changes with q times the friction's jump, and the finite differences
-    # straddle the jump: 1e-3 of the largest sensitivity with it, 1e-4 without. Two steps of
-    # delay.
+    x[nb:] = 0.05
+    # A moving start keeps the smooth Coulomb model off its steep middle, where finite
+    # differences, not the sensitivities, lose their accuracy; two steps of delay.
     full = np.concatenate([x, experiment.start, [0.1, -0.2, 0.3]])
     options = {'delay': 2, 'applied': np.full((2, 3), 0.1)}
 
@@ -68,8 +64,7 @@ def test_sensitivities_equal_finite_differences(coulomb, tolerance):
         shifted = full.copy()
         shifted[i] += h
         np.testing.assert_allclose((run(shifted).q - exact.q) / h, exact.sensitivity[:, :, i],
-                                   atol=tolerance * np.abs(exact.sensitivity[:, :, i]).max()
-                                   + 1e-9)
+                                   atol=1e-4 * np.abs(exact.sensitivity[:, :, i]).max() + 1e-9)
 
 
 @pytest.fixture(scope='module')
@@ -97,23 +92,6 @@ def test_identified_links_are_physically_consistent_and_match_the_base_parameter
     assert is_physically_consistent(result.theta)
     np.testing.assert_allclose(strategy.base.of(result.theta), result.fit.theta_b,
                                rtol=1e-6, atol=1e-9)
-
-
-def test_replayed_coulomb_friction_stops_and_holds_the_bar_as_pybullet_does():
-    """The replay's bar loses 2 c / k per half swing as pybullet's, then stops and stays."""
-    arm = arm_from_dict({'gravity': 0.0, 'time_step': 0.001, 'links': [
-        {'length': 0.25, 'mass': 1.0, 'effort_limit': 10.0}]})
-    strategy = PoseStrategy(arm)
-    strategy.loop.set_candidate(strategy.x_prior[:len(strategy.base.names)])
-    experiment = PoseExperiment('test', [0.0], [0.3], 40.0, 3.0, 10.0)
-    x = strategy.loop.run(experiment, [0.3], [0.0], 3000, 0.001, [0.0, 0.05]).q[:, 0]
-    turns = [i for i in range(1, len(x) - 1) if abs(x[i - 1]) <= abs(x[i]) > abs(x[i + 1])]
-    stiffness = 40.0 * 1.0 * 0.25 ** 2 / 3.0
-    drops = -np.diff(np.concatenate([[0.3], np.abs(x[turns])]))
-    np.testing.assert_allclose(drops[:2], 2 * 0.05 / stiffness, rtol=0.01)
-    # A pull below c, 1.5 s after the last turn: a smooth friction model would creep.
-    assert abs(stiffness * x[-1]) < 0.05
-    assert np.ptp(x[-1500:]) == 0.0
 
 
 def test_replayed_compensation_is_what_the_controller_added():

@@ -7,25 +7,22 @@ viscous ``b`` and Coulomb ``c``:
 
 .. math::
 
-    A(q) \ddot q + h(q, \dot q) = \tau_c(q_{k-d}, \dot q_{k-d}) - b \circ \dot q + f,
+    A(q) \ddot q + h(q, \dot q) = \tau_c(q_{k-d}, \dot q_{k-d}) - b \circ \dot q
+    - c \circ \tanh(\dot q / v_c),
     \qquad Y_b(q, \dot q, \ddot q)\, \theta_b = A \ddot q + h,
 
 stepped as the arm's interface does: a command held over one time step (a zero-order hold),
 acting ``d`` steps after the state it answers (the loop's delay), the arm integrated by
 velocity Verlet over the step (or over substeps of it), which is exact for the held torque's
 constant acceleration and second order for the arm's own forces: the continuous arm, not any
-simulator's integrator. The Coulomb friction ``f`` is solved for in each of Verlet's half
-kicks as a joint's friction acts: it stops a joint within the kick if ``|f_j| <= c_j`` can,
-and then holds it, or else slips, ``f_j = -c_j sign(v_j)`` (:func:`coulomb_friction`). A
-smooth ``-c tanh(dq / v_c)`` in its place let a stopped joint creep and took less than ``c``
-from every slow swing; on a 3-DOF arm under real-arm conditions its replay of the true arm
-was 4 to 10 times further from the records. Beside the positions the replay propagates their
+simulator's integrator. The smooth ``tanh`` of width ``v_c`` stands for the sign of Coulomb
+friction, so that its sensitivities exist. Beside the positions the replay propagates their
 sensitivities ``S = dq / d(theta_b, b, c)`` (and, if asked, to the piece's start state)
-through the same steps: with the forward dynamics ``a``, ``da/dtheta_b = -A^-1 Y_b``,
-``da/db_j = -A^-1 e_j dq_j``, a slipping joint's ``da/dc_j = -A^-1 e_j sign(dq_j)``, a held
-joint's velocity fixed at zero, the plant's ``da/dq`` from Pinocchio's ABA derivatives and the
-command's ``dtau_c/dq`` from its RNEA derivatives taken at the state the command answers, so
-one pass gives the Jacobian a Gauss-Newton fit needs, with no finite differences.
+through the same steps: with the forward dynamics ``f``, ``df/dtheta_b = -A^-1 Y_b``,
+``df/db_j = -A^-1 e_j dq_j``, ``df/dc_j = -A^-1 e_j tanh(dq_j / v_c)``, the plant's
+``df/dq`` from Pinocchio's ABA derivatives and the command's ``dtau_c/dq`` from its RNEA
+derivatives taken at the state the command answers, so one pass gives the Jacobian a
+Gauss-Newton fit needs, with no finite differences.
 """
 
 from collections import deque
@@ -46,6 +43,9 @@ from ..model import ArmModel
 #: Longest integration step of the replay [s]: 1 ms keeps its error at the arms' oscillations
 #: (1-5 Hz) far below a 1e-4 rad encoder noise.
 MAX_SUBSTEP = 1e-3
+
+#: Velocity over which the model's Coulomb friction reaches 76 % of its level (tanh 1) [rad/s].
+COULOMB_WIDTH = 0.01
 
 
 @dataclass(frozen=True, eq=False)
@@ -202,9 +202,6 @@ class ClosedLoop:
         # The law's own compensation follows the replay's velocities (planning); a record's
         # is what the controller computed from the velocities it measured.
         own = config.coulomb is not None and compensation is None
-        # The Coulomb friction of the last kick: where each joint's friction starts from.
-        held = np.zeros(n)
-        frictional = bool(np.any(c > 0.0))
         for k in range(steps):
             command = control_torque(self.controller, config, q, dq, experiment.q0,
                                      self.limits,
@@ -235,15 +232,15 @@ class ClosedLoop:
             # hold): velocity Verlet integrates that exactly for a constant acceleration, and
             # the arm's own forces (gravity, Coriolis, friction) to second order.
             for _ in range(substeps):
-                acceleration, s_acceleration, held = self._acceleration(
-                    q, dq, tau, b, c, gain, s_q, s_v, sensitivity, 0.5 * h, held, frictional)
+                acceleration, s_acceleration = self._acceleration(
+                    q, dq, tau, b, c, gain, s_q, s_v, sensitivity)
                 dq = dq + 0.5 * h * acceleration
                 q = q + h * dq
                 if sensitivity:
                     s_v = s_v + 0.5 * h * s_acceleration
                     s_q = s_q + h * s_v
-                acceleration, s_acceleration, held = self._acceleration(
-                    q, dq, tau, b, c, gain, s_q, s_v, sensitivity, 0.5 * h, held, frictional)
+                acceleration, s_acceleration = self._acceleration(
+                    q, dq, tau, b, c, gain, s_q, s_v, sensitivity)
                 dq = dq + 0.5 * h * acceleration
                 if sensitivity:
                     s_v = s_v + 0.5 * h * s_acceleration
@@ -255,117 +252,26 @@ class ClosedLoop:
 
     def _acceleration(self, q: np.ndarray, dq: np.ndarray, tau: np.ndarray, b: np.ndarray,
                       c: np.ndarray, gain: Optional[np.ndarray], s_q: Optional[np.ndarray],
-                      s_v: Optional[np.ndarray], sensitivity: bool, half: float,
-                      last: np.ndarray, frictional: bool):
-        """
-        Give the candidate's ``ddq`` [rad/s^2] over a kick of ``half`` [s] under ``tau``.
-
-        The Coulomb friction acts as the arm's does (:func:`coulomb_friction`): it stops a
-        joint within the kick if it can, and holds it. Returns the acceleration, its
-        sensitivity, and the friction torque [N.m] (where the next kick's starts from).
-        """
+                      s_v: Optional[np.ndarray], sensitivity: bool):
+        """Give the candidate's ``ddq`` [rad/s^2] under ``tau``, and its sensitivity."""
         pm, pd = self.plant, self.data
         n, nb = self.dof, len(self.base.names)
-        torque = tau - b * dq + last
-        # Pinocchio (4.1, pinned) gives the full symmetric A^-1 from both calls.
-        if sensitivity:
-            ddq_dq, ddq_dv, minv = pin.computeABADerivatives(pm, pd, q, dq, torque)
-            ddq = pd.ddq.copy()
-        else:
-            ddq, minv = pin.aba(pm, pd, q, dq, torque).copy(), None
-        velocity = dq + half * ddq
-        # The friction of the last kick still opposes every joint's motion in the common
-        # case (no joint stopped or started within this kick): then no solve is needed.
-        direction = np.where(velocity > 0.0, -1.0, 1.0)
-        friction, stuck = direction * c, np.zeros(n, dtype=bool)
-        if frictional and ((friction != last).any() or (velocity == 0.0).any()):
-            if minv is None:
-                minv = pin.computeMinverse(pm, pd, q)
-            free = velocity - half * minv @ last
-            # A joint the last kick held (inside its friction) is first guessed held still.
-            friction, stuck, direction = coulomb_friction(minv, free, c, half,
-                                                          np.abs(last) < c)
-            ddq = ddq + minv @ (friction - last)
-        elif (friction != last).any():
-            # No friction to solve for (none positive), but the sign of a candidate's
-            # (unphysical) negative one turned with the motion.
-            ddq = (pin.aba(pm, pd, q, dq, tau - b * dq + friction).copy() if minv is None
-                   else ddq + minv @ (friction - last))
+        slip = np.tanh(dq / COULOMB_WIDTH)
+        torque = tau - b * dq - c * slip
         if not sensitivity:
-            return ddq, None, friction
+            return pin.aba(pm, pd, q, dq, torque), None
+        ddq_dq, ddq_dv, minv = pin.computeABADerivatives(pm, pd, q, dq, torque)
+        ddq = pd.ddq.copy()
         y = pin.computeJointTorqueRegressor(pm, pd, q, dq, ddq)[:, self.base.kept]
-        # The derivatives are taken at the last kick's friction; where this kick's differs (a
-        # joint that stopped or started), its change with q is left out, as small.
-        s_acceleration = ddq_dq @ s_q + (ddq_dv - minv * b) @ s_v
+        # The friction torque follows the velocity the plant moves at.
+        f_v = ddq_dv - minv * (b + c * (1.0 - slip ** 2) / COULOMB_WIDTH)
+        s_acceleration = ddq_dq @ s_q + f_v @ s_v
         s_acceleration[:, :nb] -= minv @ y
         s_acceleration[:, nb:nb + n] -= minv * dq
-        held = stuck.any()
-        # A slipping joint's friction is -c sign(dq): it follows its c alone.
-        s_acceleration[:, nb + n:nb + 2 * n] += minv * (np.where(stuck, 0.0, direction)
-                                                        if held else direction)
+        s_acceleration[:, nb + n:nb + 2 * n] -= minv * slip
         if gain is not None:
             s_acceleration += minv @ gain
-        if held:
-            # A held joint's friction is whatever keeps it still: its velocity after the kick
-            # is zero whatever the parameters, and the friction's sensitivity follows.
-            columns = minv[:, stuck]
-            s_acceleration -= columns @ _solve(half * columns[stuck],
-                                               s_v[stuck] + half * s_acceleration[stuck])
-        return ddq, s_acceleration, friction
-
-
-def coulomb_friction(minv: np.ndarray, free: np.ndarray, c: np.ndarray, half: float,
-                     stuck: Optional[np.ndarray] = None
-                     ) -> Tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """
-    Solve for the Coulomb friction over one kick, as an arm's joints have it.
-
-    A joint with friction ``c_j > 0`` either stops within the kick (stuck: its velocity after
-    it is zero, with a friction ``|f_j| <= c_j``) or slips, ``f_j = -c_j sign(v_j)`` with
-    ``v`` the velocity after the kick, ``v = free + half A^-1 f``: the velocity-level
-    friction of a physics engine's joint motor, found here by active sets (a few joints).
-
-    :param minv: The inverse mass matrix ``A^-1`` [1/(kg.m^2)].
-    :param free: The velocity after the kick without Coulomb friction [rad/s].
-    :param c: Coulomb friction per joint [N.m]; a joint with ``c_j <= 0`` slips.
-    :param half: The kick's length [s].
-    :param stuck: The joints first guessed stuck (those of the last kick); default: none.
-    :return: (the friction torque [N.m], which joints are stuck, the direction each
-        slipping joint's friction acts in, +-1).
-    """
-    n = len(c)
-    sticky = c > 0.0
-    stuck = np.zeros(n, dtype=bool) if stuck is None else stuck & sticky
-    # The direction each slipping joint's friction acts in.
-    direction = np.where(free > 0.0, -1.0, 1.0)
-    for _ in range(2 * n + 2):
-        friction = direction * c
-        held = stuck.any()
-        if held:
-            friction[stuck] = 0.0
-            rows = minv[stuck]
-            friction[stuck] = -_solve(half * rows[:, stuck],
-                                      free[stuck] + half * (rows @ friction))
-        velocity = free + half * (minv @ friction)
-        # A slipping joint that its friction turned round stops instead; a stuck joint that
-        # needs more than its friction can give slips the way it is pushed.
-        turned = (velocity * direction > 0.0) & sticky & ~stuck
-        beyond = (np.abs(friction) > c) & stuck if held else None
-        if not turned.any() and (beyond is None or not beyond.any()):
-            return friction, stuck, direction
-        if beyond is None:
-            stuck = turned
-        else:
-            direction[beyond] = np.sign(friction[beyond])
-            stuck = (stuck & ~beyond) | turned
-    return np.where(stuck, np.clip(friction, -c, c), friction), stuck, direction
-
-
-def _solve(matrix: np.ndarray, rhs: np.ndarray) -> np.ndarray:
-    # One held joint is the common case: numpy's solve costs more than the division.
-    if len(matrix) == 1:
-        return rhs / matrix[0, 0]
-    return np.linalg.solve(matrix, rhs)
+        return ddq, s_acceleration
 
 
 def compensation_of(experiment: PoseExperiment, dq: np.ndarray, index: np.ndarray,
