@@ -61,13 +61,7 @@ def joint_state_message(names: Sequence[str], seconds: float, position: np.ndarr
     :param effort: Applied joint torques [N.m].
     :return: The message.
     """
-    msg = JointState()
-    msg.header.stamp = to_time(seconds)
-    msg.name = list(names)
-    msg.position = position.tolist()
-    msg.velocity = velocity.tolist()
-    msg.effort = effort.tolist()
-    return msg
+    return JointStateWriter(names).write(seconds, position, velocity, effort)
 
 
 def joint_index(msg_names: Sequence[str], joint_names: Sequence[str]) -> np.ndarray:
@@ -172,11 +166,7 @@ def effort_command_message(effort: np.ndarray,
     :param answers: Stamp of the joint state the torques were computed from.
     :return: The message.
     """
-    msg = Float64MultiArray(data=effort.tolist())
-    label = 'effort' if answers is None else f'effort@{answers.sec}.{answers.nanosec:09d}'
-    msg.layout.dim = [MultiArrayDimension(label=label, size=len(msg.data),
-                                          stride=len(msg.data))]
-    return msg
+    return EffortCommandWriter().write(effort, answers)
 
 
 class JointStateWriter:
@@ -224,17 +214,19 @@ class EffortCommandWriter:
         self._msg = Float64MultiArray()
         self._msg.layout.dim = [self._dim]
 
-    def write(self, effort: np.ndarray, answers: Time) -> Float64MultiArray:
+    def write(self, effort: np.ndarray, answers: Optional[Time] = None) -> Float64MultiArray:
         """
         Fill the command, as :func:`effort_command_message` builds one.
 
         :param effort: Joint torques [N.m].
-        :param answers: Stamp of the joint state the torques were computed from.
+        :param answers: Stamp of the joint state the torques were computed from; None: the
+            command does not say.
         :return: The message, valid until the next call.
         """
         msg = self._msg
         msg.data = effort.tolist()
-        self._dim.label = f'effort@{answers.sec}.{answers.nanosec:09d}'
+        self._dim.label = ('effort' if answers is None
+                           else f'effort@{answers.sec}.{answers.nanosec:09d}')
         self._dim.size = self._dim.stride = len(effort)
         return msg
 
