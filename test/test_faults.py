@@ -215,6 +215,13 @@ class Processes:
         for name in list(self.running):
             self.kill(name, signal.SIGINT)
 
+    def explain(self, message, lines=30):
+        """Add each process's last log lines to a failed call's message, to see why."""
+        tails = [message]
+        for log in sorted(self.tmp_path.glob('*.log')):
+            tails += [f'--- {log.name}', *log.read_text().splitlines()[-lines:]]
+        return '\n'.join(tails)
+
 
 @pytest.fixture
 def processes(tmp_path):
@@ -272,7 +279,7 @@ def test_identifier_killed_mid_stage_leaves_whole_lines_and_restarts_cleanly(
             break
     assert future.done(), 'the restarted identifier does not answer'
     response = client.finish(client.start())
-    assert response.success, response.message
+    assert response.success, processes.explain(response.message)
     assert folder_of(response.message) != folders[0]
 
 
@@ -308,4 +315,4 @@ def test_a_node_killed_mid_stage_fails_the_stage_clearly_and_keeps_the_results(
     assert len(read_jsonl(folder / 'experiments.jsonl')) >= 1
     processes.start(victim)
     response = client.finish(client.start())
-    assert response.success, response.message
+    assert response.success, processes.explain(response.message)

@@ -4,6 +4,7 @@ import dataclasses
 
 from natosc_ros.core import arm_from_dict, find_config, load_arm
 from natosc_ros.core.identification.experiments import PoseExperiment
+from natosc_ros.core.identification.fit import FitSettings
 from natosc_ros.core.identification.planning import PlanningError, PlanSettings
 from natosc_ros.core.identification.strategy import PoseSettings, PoseStrategy
 from natosc_ros.core.model import ArmModel
@@ -85,6 +86,31 @@ def test_compensated_coulomb_friction_leaves_the_swing_undamped():
     extremes = np.abs(swing_extremes(0.05))
     assert len(extremes) >= 5
     np.testing.assert_allclose(extremes, 0.3, rtol=0.05)
+
+
+def test_a_bar_inside_its_coulomb_band_stays_and_the_narrower_replay_creeps_less():
+    """Released where kp I dq0 < c the bar stays; the fit's narrow tanh creeps < 4e-3 rad/s."""
+    arm = arm_from_dict({'gravity': 0.0, 'time_step': 0.001, 'links': [
+        {'length': 0.25, 'mass': 1.0, 'effort_limit': 10.0}]})
+    # kp I = 40 x 0.25^2 / 3 = 0.83 N.m/rad: 0.04 rad from q0 pulls 0.033 N.m, below 0.05.
+    experiment = PoseExperiment('test', [0.0], [0.04], 40.0, 1.0, 10.0)
+    options = WorldOptions(coulomb_friction=[0.05], physics_substeps=10)
+    with ArmWorld(arm, options=options) as world:
+        record = run_on(world, ArmModel(arm), experiment)
+    strategy = PoseStrategy(arm)
+    loop = strategy.loop
+    # The prior is the arm itself: the candidate is the truth.
+    loop.set_candidate(strategy.x_prior[:len(strategy.base.names)])
+    creep = {}
+    for width in FitSettings().coulomb_widths:
+        loop.coulomb_width = width
+        replay = loop.run(experiment, record.q[0], [0.0], len(record.t) - 1, 0.001,
+                          [0.0, 0.05])
+        creep[width] = np.abs(replay.q - record.q).max()
+    assert np.ptp(record.q) < 1e-9
+    wide, narrow = max(creep), min(creep)
+    # A smooth friction creeps at about v_c atanh(k dq0 / c): in proportion to its width.
+    assert creep[narrow] < 4e-3 and creep[narrow] < 0.5 * creep[wide]
 
 
 def test_friction_no_uncompensated_law_outlasts_is_planned_with_a_compensating_law():

@@ -12,13 +12,15 @@ arm's driver differences and filters. The unknowns ``x = (theta_b, b, c)`` and t
     \sum_{pieces} |q_{replay}(x, s) - q_{measured}|^2 / \sigma^2
     + \sum_i (x_i - x_{prior,i})^2 / \sigma_{prior,i}^2,
 
-by Gauss-Newton on the replay's own sensitivities, the starts eliminated piece by piece. The
-prior term is what keeps a combination the records do not see at the prior's value; with
-it, the posterior covariance ``C = (J^T J / (sigma^2 tau) + diag(sigma_prior^-2))^-1``
-says, per base parameter, whether the experiments determined it (its standard deviation well
-below the prior's) or not. ``tau`` is the residuals' integrated autocorrelation time in
-samples: what the model leaves (torque ripple no replay has, a stiction it smooths) is not
-white noise, and ``tau`` correlated samples carry about as much as one.
+by Gauss-Newton on the replay's own sensitivities, the starts eliminated piece by piece, in
+passes of ever narrower Coulomb friction (a smooth misfit first, then a friction that holds
+a stuck joint nearly as the arm's does). The prior term is what keeps a combination the
+records do not see at the prior's value; with it, the posterior covariance
+``C = (J^T J / (sigma^2 tau) + diag(sigma_prior^-2))^-1`` says, per base parameter, whether
+the experiments determined it (its standard deviation well below the prior's) or not.
+``tau`` is the residuals' integrated autocorrelation time in samples: what the model leaves
+(torque ripple no replay has, a stiction it smooths) is not white noise, and ``tau``
+correlated samples carry about as much as one.
 """
 
 from dataclasses import dataclass
@@ -28,7 +30,7 @@ from typing import Callable, Optional, Sequence, Tuple
 import numpy as np
 
 from .experiments import Record
-from .replay import ClosedLoop, compensation_of, piece_bounds
+from .replay import ClosedLoop, compensation_of, COULOMB_WIDTH, piece_bounds
 from ..exceptions import NatoscError
 
 
@@ -53,7 +55,14 @@ class FitSettings:
         arm held by stiction [rad].
     :ivar determined_ratio: A parameter is determined when the records shrink its standard
         deviation below this share of the prior's [-].
-    :ivar iterations: Most Gauss-Newton iterations.
+    :ivar iterations: Most Gauss-Newton iterations of the first pass (and the warm one).
+    :ivar refine_iterations: Most Gauss-Newton iterations of each narrower pass, which starts
+        near its answer.
+    :ivar coulomb_widths: Widths of the replay's Coulomb friction, one pass each, widest first
+        (:attr:`.replay.ClosedLoop.coulomb_width`): the wide one gives a smooth misfit to
+        descend from the prior, the narrow one holds a stuck joint as the arm's friction does,
+        where the wide one lets it creep [rad/s]. A narrower pass is kept only if it leaves
+        no more misfit than the one before.
     :ivar tolerance: Stop when no scaled step is larger [-].
     :ivar worst_rms: A fit that leaves more than this is refused [rad].
     """
@@ -68,6 +77,8 @@ class FitSettings:
     still: float = 1e-3
     determined_ratio: float = 0.1
     iterations: int = 12
+    refine_iterations: int = 6
+    coulomb_widths: Tuple[float, ...] = (0.01, 0.004)
     tolerance: float = 1e-9
     worst_rms: float = 5e-3
 
@@ -93,6 +104,7 @@ class FitResult:
     :ivar segment: Length of the pieces of the last pass [s].
     :ivar correlation: The residuals' integrated autocorrelation time, which ``std``
         accounts for [samples].
+    :ivar coulomb_width: Width of the replay's Coulomb friction the fit ended with [rad/s].
     """
 
     theta_b: np.ndarray
@@ -108,6 +120,7 @@ class FitResult:
     starts: Tuple[np.ndarray, ...] = ()
     segment: float = 0.0
     correlation: float = 1.0
+    coulomb_width: float = COULOMB_WIDTH
 
 
 def parameter_scales(loop: ClosedLoop, scales: np.ndarray) -> np.ndarray:
@@ -342,9 +355,9 @@ def information(loop: ClosedLoop, records: Sequence[Record], x: np.ndarray,
 
 def _gauss_newton(loop: ClosedLoop, records: Sequence[Record], x: np.ndarray,
                   x_prior: np.ndarray, weight: np.ndarray, dt: float, delay: int,
-                  segment: float, settings: FitSettings,
-                  progress: Optional[Callable[[int, float], None]]) -> Tuple[
-                      np.ndarray, Normal, int]:
+                  segment: float, most: int, settings: FitSettings,
+                  progress: Optional[Callable[[int, float], None]],
+                  starts: Optional[list] = None) -> Tuple[np.ndarray, Normal, int]:
     """Minimise the misfit from ``x`` with pieces of ``segment`` seconds (Levenberg steps)."""
     iterations, damping = 0, 0.0
 
@@ -352,8 +365,8 @@ def _gauss_newton(loop: ClosedLoop, records: Sequence[Record], x: np.ndarray,
         return information(loop, records, point, segment, dt, delay, starts,
                            settings.still)
 
-    current = normal_at(x)
-    for iterations in range(1, settings.iterations + 1):
+    current = normal_at(x, starts)
+    for iterations in range(1, most + 1):
         # The weights follow the residual: early on the prior's own misfit, at the end the
         # noise (never below the floor, so a clean record does not erase the prior term).
         sigma2 = max(current.cost / current.count, settings.noise_floor ** 2)
@@ -415,14 +428,35 @@ def fit_records(loop: ClosedLoop, records: Sequence[Record], x_prior: np.ndarray
     x_prior = np.asarray(x_prior, dtype=float)
     weight = 1.0 / np.asarray(prior_std, dtype=float) ** 2
     x = np.array(x_prior if x_start is None else x_start, dtype=float)
+    if not settings.coulomb_widths or min(settings.coulomb_widths) <= 0.0:
+        raise FitError(f'the Coulomb widths must be > 0 rad/s, got {settings.coulomb_widths}')
     iterations = 0
-    segments = [settings.segment]
+    widths = list(settings.coulomb_widths)
+    passes = [(settings.segment, w) for w in widths]
     if 0.0 < settings.warm_segment < settings.segment:
-        segments.insert(0, settings.warm_segment)
-    for segment in segments:
-        x, current, taken = _gauss_newton(loop, records, x, x_prior, weight, dt, delay,
-                                          segment, settings, progress)
-        iterations += taken
+        passes.insert(0, (settings.warm_segment, widths[0]))
+    kept = loop.coulomb_width
+    try:
+        best = None
+        for segment, width in passes:
+            loop.coulomb_width = width
+            # Narrowing the friction changes the replay, not the pieces: their fitted starts
+            # stay the best guess (a measured velocity is a poor one).
+            same = best is not None and best[3] == segment
+            x, current, taken = _gauss_newton(
+                loop, records, x if best is None else best[0], x_prior, weight, dt, delay,
+                segment, settings.iterations if width == widths[0] else
+                settings.refine_iterations, settings, progress,
+                best[1].starts if same else None)
+            iterations += taken
+            if same and width < best[2] and current.cost > best[1].cost:
+                # The narrow tanh's misfit is rougher; where its descent ends higher than the
+                # wide one's, the wide one is the better model of these records.
+                break
+            best = (x, current, width, segment)
+        x, current, width, segment = best
+    finally:
+        loop.coulomb_width = kept
     rms = math.sqrt(current.cost / current.count)
     if not math.isfinite(rms) or rms > settings.worst_rms:
         raise FitError(f'the records are not reproduced: {rms:.3g} rad rms after the fit')
@@ -438,7 +472,7 @@ def fit_records(loop: ClosedLoop, records: Sequence[Record], x_prior: np.ndarray
                      coulomb=x[nb + n:].copy(), std=std, prior_std=prior_std,
                      determined=determined, rms=rms, iterations=iterations,
                      samples=current.count, delay=delay, starts=tuple(current.starts),
-                     segment=segments[-1], correlation=tau)
+                     segment=segment, correlation=tau, coulomb_width=width)
 
 
 def correlation_time(residuals: Sequence[np.ndarray], most: int = 1000) -> float:
@@ -491,13 +525,17 @@ def fitted_traces(loop: ClosedLoop, records: Sequence[Record], fit: FitResult, d
     pieces = cut_pieces(records, fit.segment, dt, fit.delay, still)
     times = [[] for _ in records]
     positions = [[] for _ in records]
-    for piece, start in zip(pieces, fit.starts):
-        record = records[piece.record]
-        trajectory = loop.run(record.experiment, start[:n], start[n:], piece.steps, dt,
-                              frictions, delay=fit.delay, applied=piece.applied,
-                              compensation=piece.compensation)
-        times[piece.record] += [record.t[piece.first] + dt * np.arange(piece.steps + 1),
-                                [np.nan]]
-        positions[piece.record] += [trajectory.q, np.full((1, n), np.nan)]
+    kept, loop.coulomb_width = loop.coulomb_width, fit.coulomb_width
+    try:
+        for piece, start in zip(pieces, fit.starts):
+            record = records[piece.record]
+            trajectory = loop.run(record.experiment, start[:n], start[n:], piece.steps, dt,
+                                  frictions, delay=fit.delay, applied=piece.applied,
+                                  compensation=piece.compensation)
+            times[piece.record] += [record.t[piece.first] + dt * np.arange(piece.steps + 1),
+                                    [np.nan]]
+            positions[piece.record] += [trajectory.q, np.full((1, n), np.nan)]
+    finally:
+        loop.coulomb_width = kept
     return tuple((np.concatenate(t), np.concatenate(q)) if t else
                  (np.empty(0), np.empty((0, n))) for t, q in zip(times, positions))

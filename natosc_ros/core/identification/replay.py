@@ -16,13 +16,15 @@ acting ``d`` steps after the state it answers (the loop's delay), the arm integr
 velocity Verlet over the step (or over substeps of it), which is exact for the held torque's
 constant acceleration and second order for the arm's own forces: the continuous arm, not any
 simulator's integrator. The smooth ``tanh`` of width ``v_c`` stands for the sign of Coulomb
-friction, so that its sensitivities exist. Beside the positions the replay propagates their
-sensitivities ``S = dq / d(theta_b, b, c)`` (and, if asked, to the piece's start state)
-through the same steps: with the forward dynamics ``f``, ``df/dtheta_b = -A^-1 Y_b``,
-``df/db_j = -A^-1 e_j dq_j``, ``df/dc_j = -A^-1 e_j tanh(dq_j / v_c)``, the plant's
-``df/dq`` from Pinocchio's ABA derivatives and the command's ``dtau_c/dq`` from its RNEA
-derivatives taken at the state the command answers, so one pass gives the Jacobian a
-Gauss-Newton fit needs, with no finite differences.
+friction, so that its sensitivities exist; where a real joint sticks it creeps, the less the
+narrower ``v_c`` (the fit narrows it pass by pass). Beside the positions the replay
+propagates their sensitivities ``S = dq / d(theta_b, b, c)`` (and, if asked, to the piece's
+start state) through the same steps: with the forward dynamics ``f``,
+``df/dtheta_b = -A^-1 Y_b``, ``df/db_j = -A^-1 e_j dq_j``,
+``df/dc_j = -A^-1 e_j tanh(dq_j / v_c)``, the plant's ``df/dq`` from Pinocchio's ABA
+derivatives and the command's ``dtau_c/dq`` from its RNEA derivatives taken at the state the
+command answers, so one pass gives the Jacobian a Gauss-Newton fit needs, with no finite
+differences.
 """
 
 from collections import deque
@@ -44,7 +46,8 @@ from ..model import ArmModel
 #: (1-5 Hz) far below a 1e-4 rad encoder noise.
 MAX_SUBSTEP = 1e-3
 
-#: Velocity over which the model's Coulomb friction reaches 76 % of its level (tanh 1) [rad/s].
+#: Velocity over which the model's Coulomb friction reaches 76 % of its level (tanh 1), unless
+#: the loop is told another (:attr:`ClosedLoop.coulomb_width`) [rad/s].
 COULOMB_WIDTH = 0.01
 
 
@@ -70,7 +73,13 @@ class Trajectory:
 
 
 class ClosedLoop:
-    """The controller's law and a candidate arm, stepped as the arm's interface steps."""
+    """
+    The controller's law and a candidate arm, stepped as the arm's interface steps.
+
+    :ivar coulomb_width: Velocity over which the candidate's Coulomb friction reaches 76 % of
+        its level [rad/s]: the narrower, the closer to a joint that sticks, the rougher the
+        misfit for a fit to descend (the fit narrows it in steps).
+    """
 
     def __init__(self, controller: ArmModel, base: BaseParameters, limits: np.ndarray,
                  prior: np.ndarray, scales: np.ndarray):
@@ -93,6 +102,7 @@ class ClosedLoop:
         self.prior = np.asarray(prior, dtype=float)
         self.scales = np.asarray(scales, dtype=float)
         self.dof = self.plant.nv
+        self.coulomb_width = COULOMB_WIDTH
         p = base.projection
         weighted = p * scales
         # A right inverse of P: any theta with P theta = theta_b has the same dynamics, so
@@ -256,7 +266,8 @@ class ClosedLoop:
         """Give the candidate's ``ddq`` [rad/s^2] under ``tau``, and its sensitivity."""
         pm, pd = self.plant, self.data
         n, nb = self.dof, len(self.base.names)
-        slip = np.tanh(dq / COULOMB_WIDTH)
+        width = self.coulomb_width
+        slip = np.tanh(dq / width)
         torque = tau - b * dq - c * slip
         if not sensitivity:
             return pin.aba(pm, pd, q, dq, torque), None
@@ -264,7 +275,7 @@ class ClosedLoop:
         ddq = pd.ddq.copy()
         y = pin.computeJointTorqueRegressor(pm, pd, q, dq, ddq)[:, self.base.kept]
         # The friction torque follows the velocity the plant moves at.
-        f_v = ddq_dv - minv * (b + c * (1.0 - slip ** 2) / COULOMB_WIDTH)
+        f_v = ddq_dv - minv * (b + c * (1.0 - slip ** 2) / width)
         s_acceleration = ddq_dq @ s_q + f_v @ s_v
         s_acceleration[:, :nb] -= minv @ y
         s_acceleration[:, nb:nb + n] -= minv * dq
