@@ -9,6 +9,7 @@ import math
 from typing import Dict, Optional, Sequence, Tuple
 
 from builtin_interfaces.msg import Time
+from diagnostic_msgs.msg import DiagnosticArray
 import numpy as np
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
@@ -265,3 +266,19 @@ def effort_command_array(msg: Float64MultiArray, dof: int) -> np.ndarray:
     if not all_finite(tau):
         raise CommandError(f'effort command has non-finite values {tau.tolist()}')
     return tau
+
+
+def step_timing(msg: DiagnosticArray) -> Dict[str, int]:
+    """
+    Read a realtime sim_node's (or driver's) step counts from a ``/diagnostics`` message.
+
+    :param msg: The message.
+    :return: ``steps``, ``late`` and ``missed`` since it started, or nothing if the message
+        has no step timing.
+    """
+    for status in msg.status:
+        if status.name.endswith('realtime step timing'):
+            values = {v.key: v.value for v in status.values}
+            return {key: int(float(values[key])) for key in ('steps', 'late', 'missed')
+                    if key in values}
+    return {}

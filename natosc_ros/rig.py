@@ -67,7 +67,17 @@ class Rig:
         :param topic: The topic (e.g. ``/identifier/progress``).
         :param callback: Gets each message's text.
         """
-        self.node.create_subscription(String, topic, lambda msg: callback(msg.data), 10)
+        self.listen(String, topic, lambda msg: callback(msg.data))
+
+    def listen(self, msg_type, topic: str, callback: Callable) -> None:
+        """
+        Hand each message of a topic to a callback while a call waits.
+
+        :param msg_type: The message type (e.g. ``diagnostic_msgs.msg.DiagnosticArray``).
+        :param topic: The topic (e.g. ``/diagnostics``).
+        :param callback: Gets each message.
+        """
+        self.node.create_subscription(msg_type, topic, callback, 10)
 
     def call(self, service: str, timeout: float = 7200.0) -> Trigger.Response:
         """Call a Trigger service and wait for its answer, spinning this process's node."""

@@ -20,6 +20,8 @@ import shutil
 import sys
 import time
 
+from diagnostic_msgs.msg import DiagnosticArray
+from natosc_ros.conversions import step_timing
 from natosc_ros.core import find_config, load_arm
 from natosc_ros.core.base import base_parameters
 from natosc_ros.core.identification.metrics import pose_errors
@@ -105,6 +107,10 @@ def main() -> int:
               log_level='warn', combined=args.realtime)
     progress = ProgressLine(sys.stdout)
     rig.watch('/identifier/progress', progress.show)
+    timing = {}
+    if args.realtime:
+        rig.listen(DiagnosticArray, '/diagnostics', lambda msg: timing.update(
+            step_timing(msg)))
     try:
         response = rig.call('/identifier/identify')
     finally:
@@ -119,6 +125,8 @@ def main() -> int:
     identified = yaml.safe_load((folder / 'identified.yaml').read_text())
     log = [line for line in (folder / 'experiments.jsonl').read_text().splitlines() if line]
     print(f'\n{arm.name}: {len(log)} experiments, {wall:.0f} s wall\n')
+    if args.realtime:
+        print(realtime_line(timing, [json.loads(line) for line in log]) + '\n')
     if 'report' in identified:
         print_report(identified, arm, prior_arm, folder)
     else:
@@ -131,6 +139,26 @@ def main() -> int:
     print(f'use them: controller --ros-args -p arm:={prior_file} '
           f'-p estimates_file:={folder / "identified.yaml"}')
     return 0
+
+
+def realtime_line(timing: dict, log: list) -> str:
+    """
+    Say how the 1 kHz loop kept time: over the whole run and over each record.
+
+    :param timing: sim_node's last step timing (``natosc_ros.conversions.step_timing``).
+    :param log: The experiments' log entries (``experiments.jsonl``).
+    :return: The line.
+    """
+    ratios = [e['record_wall_seconds'] / e['simulated_seconds'] for e in log
+              if e.get('record_wall_seconds') and e.get('simulated_seconds')]
+    records = (f'each record took {min(ratios):.3f} to {max(ratios):.3f} times its simulated '
+               'time in wall time' if ratios else 'no record timed')
+    if not timing.get('steps'):
+        return f'realtime: no step timing from sim_node on /diagnostics; {records}'
+    steps, late = timing['steps'], timing.get('late', 0)
+    return (f'realtime: sim_node ran {steps} steps, {100.0 * (1.0 - late / steps):.1f} % on '
+            f'time ({late} late, {timing.get("missed", 0)} missed), planning and fit '
+            f'included; {records}')
 
 
 class ProgressLine:

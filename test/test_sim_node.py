@@ -5,7 +5,7 @@ from pathlib import Path
 
 from diagnostic_msgs.msg import DiagnosticArray
 from natosc_ros.controller import ControllerNode
-from natosc_ros.conversions import effort_command_message, from_time
+from natosc_ros.conversions import effort_command_message, from_time, step_timing
 from natosc_ros.core import find_config, load_arm
 from natosc_ros.core.control import control_torque, ControlConfig
 from natosc_ros.core.model import ArmModel
@@ -279,6 +279,8 @@ def test_realtime_mode_reports_step_timing_on_diagnostics(ros):
     assert values['steps'] >= 10 and values['missed'] >= 0
     assert values['mean_period'] == pytest.approx(DT, rel=0.5)
     assert values['p99_period'] >= values['mean_period']
+    counts = {key: int(values[key]) for key in ('steps', 'late', 'missed')}
+    assert step_timing(reports[0]) == counts
 
 
 def command_until(arm, values, done, timeout=10.0):
