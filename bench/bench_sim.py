@@ -8,8 +8,8 @@ Prints a Markdown table and writes it to ``results/bench_sim.md``:
 - updates per second of ``sim_node`` (lockstep) with a trivial controller in another process
   (one zero-torque command per state received), and with the real ``controller`` in gravity
   mode (timed from two sampled stamps, no listener in between), each run paired with a bare
-  JointState ping-pong between two processes run just before it: the ceiling of any lockstep
-  loop over ROS 2;
+  JointState ping-pong between two processes run just before it, with as many joints as the
+  arm: the ceiling of any lockstep loop over ROS 2;
 - the real-arm preset (``config/real_arm.yaml``) on the 1 kHz wall clock, with the controller
   in the arm's cycle (``sim_with_controller``) and as a second process: steps on time, late,
   missed, and wall over simulated time;
@@ -334,27 +334,33 @@ def main() -> int:
             ('arm_3dof.yaml', '3-DOF bars'), (kuka, 'kuka_iiwa (7)')]
     rows = ['| what | arm | steps or updates | simulated [s] | wall [s] | per second |',
             '|---|---|---|---|---|---|']
+    dofs = {}
     for arm_file, label in arms:
         steps = args.world_steps if 'bars' in label else args.world_steps // 4
         dof, rate, simulated, wall = world_rate(arm_file, steps)
+        dofs[label] = dof
         rows.append(f'| world alone (pybullet DIRECT) | {label} | {steps} | {simulated:.1f} '
                     f'| {wall:.2f} | {rate:,.0f} steps/s |')
         print(rows[-1], flush=True)
     # Two processes on two cores, on a machine whose speed drifts from minute to minute: each
     # loop run is paired with a ping-pong run just before it, and a row gives the median
-    # rate and the median of the paired ratios over `repeats` pairs, with the range.
-    pongs, zero, real = [], {}, {}
+    # rate and the median of the paired ratios over `repeats` pairs, with the range. The
+    # ping-pong carries the arm's own JointState (as many joints): serialising and sending
+    # seven names and arrays costs more than three, in the loop and in its ceiling alike.
+    pongs, zero, real = {}, {}, {}
     for arm_file, label in arms:
         for _ in range(args.repeats):
-            pong = ping_pong(args.updates)
-            pongs.append(pong)
+            pong = ping_pong(args.updates, dofs[label])
+            pongs.setdefault(label, []).append(pong)
             for runs, loop in ((zero, lockstep_loop), (real, controller_loop)):
                 run = loop(arm_file, args.updates)
                 runs.setdefault(label, []).append((*run, run[0] / pong[0]))
         print(f'{label}: paired runs done', flush=True)
-    pong_rate, pong_wall = median_run(pongs)
-    rows.append(f'| bare JointState ping-pong, 2 processes | - | {args.updates} | - '
-                f'| {pong_wall:.2f} | {pong_rate:,.0f} round trips/s {spread(pongs)} |')
+    for arm_file, label in arms:
+        pong_rate, pong_wall = median_run(pongs[label])
+        rows.append(f'| bare JointState ping-pong, 2 processes | {label} | {args.updates} | - '
+                    f'| {pong_wall:.2f} | {pong_rate:,.0f} round trips/s '
+                    f'{spread(pongs[label])} |')
     for runs, what in ((zero, 'zero-torque controller'), (real, 'controller (gravity mode)')):
         for arm_file, label in arms:
             rate, simulated, wall, _ = median_run(runs[label])
