@@ -6,7 +6,7 @@ from natosc_ros.core import arm_from_dict, find_config, load_arm
 from natosc_ros.core.control import control_torque
 from natosc_ros.core.identification.consistency import is_physically_consistent
 from natosc_ros.core.identification.experiments import PoseExperiment, Record
-from natosc_ros.core.identification.fit import correlation_time, information
+from natosc_ros.core.identification.fit import correlation_time, FitSettings, information
 from natosc_ros.core.identification.metrics import pose_errors
 from natosc_ros.core.identification.planning import PlanningError, PlanSettings
 from natosc_ros.core.identification.replay import compensation_of
@@ -83,6 +83,13 @@ def test_planar_offaxis_arm_is_identified_within_the_clean_goals(clean_offaxis):
     assert_planar_goals(values, truth, first=1e-4, second=1e-3)
     assert result.fit.determined.all()
     assert result.simulated_seconds <= 4 * 3.0 + 1e-9
+
+
+def test_a_fit_without_coulomb_friction_skips_the_narrower_friction(clean_offaxis):
+    """On an arm without Coulomb friction the fit ends at its first, widest Coulomb width."""
+    _, result = clean_offaxis
+    assert np.abs(result.fit.coulomb).max() < FitSettings().narrow_above
+    assert result.fit.coulomb_width == FitSettings().coulomb_widths[0]
 
 
 def test_identified_links_are_physically_consistent_and_match_the_base_parameters(

@@ -63,6 +63,9 @@ class FitSettings:
         descend from the prior, the narrow one holds a stuck joint as the arm's friction does,
         where the wide one lets it creep [rad/s]. A narrower pass is kept only if it leaves
         no more misfit than the one before.
+    :ivar narrow_above: A narrower pass runs only if some joint's fitted Coulomb friction is
+        larger than this: without friction to hold a joint, the width changes nothing but the
+        fit's time [N.m].
     :ivar tolerance: Stop when no scaled step is larger [-].
     :ivar worst_rms: A fit that leaves more than this is refused [rad].
     """
@@ -79,6 +82,7 @@ class FitSettings:
     iterations: int = 12
     refine_iterations: int = 6
     coulomb_widths: Tuple[float, ...] = (0.01, 0.004)
+    narrow_above: float = 1e-3
     tolerance: float = 1e-9
     worst_rms: float = 5e-3
 
@@ -439,6 +443,10 @@ def fit_records(loop: ClosedLoop, records: Sequence[Record], x_prior: np.ndarray
     try:
         best = None
         for segment, width in passes:
+            if best is not None and width < best[2] and \
+                    np.max(np.abs(best[0][nb + n:]), initial=0.0) <= settings.narrow_above:
+                # No friction to hold a joint (a clean arm): a narrower tanh only costs time.
+                break
             loop.coulomb_width = width
             # Narrowing the friction changes the replay, not the pieces: their fitted starts
             # stay the best guess (a measured velocity is a poor one).
