@@ -314,7 +314,7 @@ def main() -> int:
                         help='lockstep updates and ping-pong round trips per row')
     parser.add_argument('--world-steps', type=int, default=20000,
                         help='world steps per planar arm (kuka: a quarter)')
-    parser.add_argument('--repeats', type=int, default=5, help='runs per ROS row (median)')
+    parser.add_argument('--repeats', type=int, default=9, help='runs per ROS row (median)')
     parser.add_argument('--realtime-seconds', type=float, default=20.0,
                         help='wall seconds of each realtime row')
     parser.add_argument('--output', default=str(ROOT / 'results' / 'bench_sim.md'))
@@ -347,12 +347,15 @@ def main() -> int:
     # rate and the median of the paired ratios over `repeats` pairs, with the range. The
     # ping-pong carries the arm's own JointState (as many joints): serialising and sending
     # seven names and arrays costs more than three, in the loop and in its ceiling alike.
+    # Each loop gets a ping-pong of its own just before it: with one ping-pong for both loops
+    # the controller's loop, run second, read 76-79 % on the iiwa where 9 direct pairs read
+    # 86 %; the machine's speed drifts within seconds.
     pongs, zero, real = {}, {}, {}
     for arm_file, label in arms:
         for _ in range(args.repeats):
-            pong = ping_pong(args.updates, dofs[label])
-            pongs.setdefault(label, []).append(pong)
             for runs, loop in ((zero, lockstep_loop), (real, controller_loop)):
+                pong = ping_pong(args.updates, dofs[label])
+                pongs.setdefault(label, []).append(pong)
                 run = loop(arm_file, args.updates)
                 runs.setdefault(label, []).append((*run, run[0] / pong[0]))
         print(f'{label}: paired runs done', flush=True)
