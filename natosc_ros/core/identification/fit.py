@@ -434,37 +434,32 @@ def fit_records(loop: ClosedLoop, records: Sequence[Record], x_prior: np.ndarray
     x = np.array(x_prior if x_start is None else x_start, dtype=float)
     if not settings.coulomb_widths or min(settings.coulomb_widths) <= 0.0:
         raise FitError(f'the Coulomb widths must be > 0 rad/s, got {settings.coulomb_widths}')
-    iterations = 0
-    widths = list(settings.coulomb_widths)
-    passes = [(settings.segment, w) for w in widths]
+    widths = settings.coulomb_widths
+    segments = [settings.segment]
     if 0.0 < settings.warm_segment < settings.segment:
-        passes.insert(0, (settings.warm_segment, widths[0]))
-    kept = loop.coulomb_width
-    try:
-        best = None
-        for segment, width in passes:
-            if best is not None and width < best[2] and \
-                    np.max(np.abs(best[0][nb + n:]), initial=0.0) <= settings.narrow_above:
-                # No friction to hold a joint (a clean arm): a narrower tanh only costs time.
-                break
-            loop.coulomb_width = width
-            # Narrowing the friction changes the replay, not the pieces: their fitted starts
-            # stay the best guess (a measured velocity is a poor one).
-            same = best is not None and best[3] == segment
-            x, current, taken = _gauss_newton(
-                loop, records, x if best is None else best[0], x_prior, weight, dt, delay,
-                segment, settings.iterations if width == widths[0] else
-                settings.refine_iterations, settings, progress,
-                best[1].starts if same else None)
+        segments.insert(0, settings.warm_segment)
+    iterations, width = 0, widths[0]
+    with loop.coulomb_width_of(width):
+        for segment in segments:
+            x, current, taken = _gauss_newton(loop, records, x, x_prior, weight, dt, delay,
+                                              segment, settings.iterations, settings, progress)
             iterations += taken
-            if same and width < best[2] and current.cost > best[1].cost:
-                # The narrow tanh's misfit is rougher; where its descent ends higher than the
-                # wide one's, the wide one is the better model of these records.
-                break
-            best = (x, current, width, segment)
-        x, current, width, segment = best
-    finally:
-        loop.coulomb_width = kept
+    for narrower in widths[1:]:
+        if np.max(np.abs(x[nb + n:]), initial=0.0) <= settings.narrow_above:
+            # No friction to hold a joint (a clean arm): a narrower tanh only costs time.
+            break
+        # Narrowing the friction changes the replay, not the pieces: their fitted starts stay
+        # the best guess (a measured velocity is a poor one).
+        with loop.coulomb_width_of(narrower):
+            trial_x, trial, taken = _gauss_newton(
+                loop, records, x, x_prior, weight, dt, delay, settings.segment,
+                settings.refine_iterations, settings, progress, current.starts)
+        iterations += taken
+        if trial.cost > current.cost:
+            # The narrow tanh's misfit is rougher; where its descent ends higher than the
+            # wide one's, the wide one is the better model of these records.
+            break
+        x, current, width = trial_x, trial, narrower
     rms = math.sqrt(current.cost / current.count)
     if not math.isfinite(rms) or rms > settings.worst_rms:
         raise FitError(f'the records are not reproduced: {rms:.3g} rad rms after the fit')
@@ -480,7 +475,7 @@ def fit_records(loop: ClosedLoop, records: Sequence[Record], x_prior: np.ndarray
                      coulomb=x[nb + n:].copy(), std=std, prior_std=prior_std,
                      determined=determined, rms=rms, iterations=iterations,
                      samples=current.count, delay=delay, starts=tuple(current.starts),
-                     segment=segment, correlation=tau, coulomb_width=width)
+                     segment=settings.segment, correlation=tau, coulomb_width=width)
 
 
 def correlation_time(residuals: Sequence[np.ndarray], most: int = 1000) -> float:
@@ -533,8 +528,7 @@ def fitted_traces(loop: ClosedLoop, records: Sequence[Record], fit: FitResult, d
     pieces = cut_pieces(records, fit.segment, dt, fit.delay, still)
     times = [[] for _ in records]
     positions = [[] for _ in records]
-    kept, loop.coulomb_width = loop.coulomb_width, fit.coulomb_width
-    try:
+    with loop.coulomb_width_of(fit.coulomb_width):
         for piece, start in zip(pieces, fit.starts):
             record = records[piece.record]
             trajectory = loop.run(record.experiment, start[:n], start[n:], piece.steps, dt,
@@ -543,7 +537,5 @@ def fitted_traces(loop: ClosedLoop, records: Sequence[Record], fit: FitResult, d
             times[piece.record] += [record.t[piece.first] + dt * np.arange(piece.steps + 1),
                                     [np.nan]]
             positions[piece.record] += [trajectory.q, np.full((1, n), np.nan)]
-    finally:
-        loop.coulomb_width = kept
     return tuple((np.concatenate(t), np.concatenate(q)) if t else
                  (np.empty(0), np.empty((0, n))) for t, q in zip(times, positions))

@@ -28,9 +28,10 @@ differences.
 """
 
 from collections import deque
+from contextlib import contextmanager
 from dataclasses import dataclass
 import math
-from typing import Optional, Tuple
+from typing import Iterator, Optional, Tuple
 
 import numpy as np
 import pinocchio as pin
@@ -118,6 +119,19 @@ class ClosedLoop:
         :return: Base parameters plus a viscous and a Coulomb friction per joint.
         """
         return len(self.base.names) + 2 * self.dof
+
+    @contextmanager
+    def coulomb_width_of(self, width: float) -> Iterator[None]:
+        """
+        Replay with another Coulomb width for a while, then go back to the loop's own.
+
+        :param width: The width [rad/s] (:attr:`coulomb_width`).
+        """
+        kept, self.coulomb_width = self.coulomb_width, width
+        try:
+            yield
+        finally:
+            self.coulomb_width = kept
 
     def link_parameters(self, theta_b: np.ndarray) -> np.ndarray:
         """
