@@ -6,7 +6,7 @@ SOURCES := $(shell find natosc_ros sim_node config scripts -type f -not -name '*
            setup.py setup.cfg package.xml
 STAMP := $(VENV)/.natosc_installed
 
-.PHONY: install test test-slow test-all test-fast test-spatial lint faults identify identify-panda identify-real-arm identify-realtime reproduce demo \
+.PHONY: install test test-slow test-all test-fast test-spatial lint faults identify identify-ideal identify-panda identify-realtime reproduce demo \
         bench bench-identify bench-figaroh clean
 
 install: $(STAMP)
@@ -54,8 +54,8 @@ identify: install
 identify-panda: install
 	$(PY) scripts/identify.py --arm panda
 
-identify-real-arm: install
-	$(PY) scripts/identify.py --real-arm
+identify-ideal: install
+	$(PY) scripts/identify.py --ideal
 
 identify-realtime: install
 	$(PY) scripts/identify.py --realtime

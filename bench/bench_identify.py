@@ -4,10 +4,10 @@ Benchmark the identification methods: accuracy, experiments, simulated and wall 
 
 Every row identifies one arm under one condition with one method, in-process on the same
 pybullet arm the ROS rig uses in lockstep (:mod:`direct`), and compares the identified base
-parameters with the truth of the simulated arm file. ``model`` is the identifier's default
-strategy (every joint free, whole records fitted), ``model one_free`` its other layout (one
-joint free at a time, omegas fitted); ``least squares`` tracks a Fourier excitation for the
-default layout's simulated seconds and solves on Pinocchio's base regressor
+parameters with the truth of the simulated arm file. ``poses`` is the identifier's default
+strategy (oscillations about planned poses, every base parameter fitted); ``least squares``
+tracks a Fourier excitation for the pose strategy's simulated seconds and solves on
+Pinocchio's base regressor
 (:mod:`baseline_runner`); ``paper`` is the identifier's ``strategy: paper`` with
 ``config/identifier_paper.yaml``, two common factors scaling the prior
 (:func:`direct.identify_paper`). Writes a Markdown table to ``results/bench_identify.md``
@@ -24,7 +24,7 @@ HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE))
 
 from baseline_runner import run_least_squares  # noqa: E402 (beside this script)
-from direct import identify_model, identify_paper, identify_poses  # noqa: E402
+from direct import identify_paper, identify_poses  # noqa: E402
 from natosc_ros.core import ArmDescription, find_config, load_arm  # noqa: E402
 from natosc_ros.core.base import base_parameters, link_scales  # noqa: E402
 from natosc_ros.core.base import nearest_parameters  # noqa: E402
@@ -33,7 +33,6 @@ from natosc_ros.core.identification.planning import PlanSettings  # noqa: E402
 from natosc_ros.core.identification.strategy import PoseSettings  # noqa: E402
 from natosc_ros.core.model import build_model, link_parameters  # noqa: E402
 from natosc_ros.core.model import planar_base_parameters  # noqa: E402
-from natosc_ros.core.model_strategy import LAYOUTS, ModelSettings  # noqa: E402
 from sim_node.world import WorldOptions  # noqa: E402
 
 ARMS = [('arm_1dof.yaml', 'arm_1dof.yaml'), ('arm_2dof.yaml', 'arm_2dof.yaml'),
@@ -102,21 +101,27 @@ def paper_row(truth: ArmDescription, prior: ArmDescription, condition: str, exac
             f'{worst(result["base"], exact, "ZZR"):.1e} | {counts} | {note} |')
 
 
-def model_row(truth, prior, condition: str, exact: dict, options: WorldOptions,
-              layout: str):
-    """Run the model strategy in one layout; give its table row and simulated seconds."""
-    method = 'model' if layout == LAYOUTS[0] else f'model {layout}'
+def pose_row(truth, prior, condition: str, exact: dict, options: WorldOptions):
+    """
+    Run the pose strategy on a planar arm; give its table row and simulated seconds.
+
+    The pose strategy replays the continuous arm, so the truth is finer than its model: a
+    1 kHz interface on pybullet at 10 substeps (0.1 ms), whatever the arm file's step.
+    """
+    fine = dataclasses.replace(options, **FINE)
     try:
-        result = identify_model(truth, prior, options, ModelSettings(layout=layout))
+        result = identify_poses(dataclasses.replace(truth, time_step=0.001),
+                                dataclasses.replace(prior, time_step=0.001), fine)
     except Exception as err:  # noqa: B902 (a failed row is a result too)
-        return (f'| {truth.name} | {condition} | {method} | - | - | - | - | - | '
+        return (f'| {truth.name} | {condition} | poses | - | - | - | - | - | '
                 f'failed: {str(err)[:90]} |'), None
+    identification = result['identification']
+    values = identification.base.as_dict(identification.fit.theta_b)
     seconds = result['simulated_seconds']
-    return (f'| {truth.name} | {condition} | {method} | '
-            f'{worst(result["base"], exact, "MZR"):.1e} | '
-            f'{worst(result["base"], exact, "ZZR"):.1e} | '
-            f'{result["experiments"]} | {seconds:.1f} | '
-            f'{result["wall_seconds"]:.1f} | |'), seconds
+    return (f'| {truth.name} | {condition} | poses | '
+            f'{worst(values, exact, "MZR"):.1e} | {worst(values, exact, "ZZR"):.1e} | '
+            f'{result["experiments"]} | {seconds:.1f} | {result["wall_seconds"]:.1f} | '
+            f'1 kHz, 0.1 ms physics |'), seconds
 
 
 def planar_goal_errors(values: dict, truth: dict) -> tuple:
@@ -269,13 +274,11 @@ def main() -> int:
                 position_noise=values.get('position_noise', 0.0), seed=1,
                 viscous_friction=[values['viscous_friction']] * truth.dof
                 if 'viscous_friction' in values else ())
-            seconds = 20.0
-            for layout in LAYOUTS:
-                row, used = model_row(truth, prior, condition, exact, options, layout)
-                # Least squares gets the default layout's seconds.
-                seconds = used if layout == LAYOUTS[0] and used else seconds
-                print(row, flush=True)
-                rows.append(row)
+            row, used = pose_row(truth, prior, condition, exact, options)
+            print(row, flush=True)
+            rows.append(row)
+            # Least squares gets the pose strategy's seconds.
+            seconds = used or 24.0
             start = time.monotonic()
             ls = run_least_squares(truth, prior, options, seconds)
             row = (f'| {truth.name} | {condition} | least squares | '

@@ -4,7 +4,7 @@ Run identification experiments in-process: pybullet arm, controller law, no ROS.
 The same physics as the ROS rig in lockstep (each command answers the latest state and is
 applied for one step), without the transport, so that a benchmark can run many arms,
 conditions and methods in minutes. The strategies are the identifier's own core classes:
-the model strategy (:func:`identify_model`) and the paper's common-factor searches
+the pose strategy (:func:`identify_poses`) and the paper's common-factor searches
 (:func:`identify_paper`).
 """
 
@@ -20,10 +20,8 @@ from natosc_ros.core.control import control_torque, ControlConfig
 from natosc_ros.core.identification.experiments import Record
 from natosc_ros.core.identification.strategy import PoseSettings
 from natosc_ros.core.model import ArmModel, Factors
-from natosc_ros.core.model_strategy import ModelIdentification, ModelSettings, StrategyError
 from natosc_ros.core.results import identified_parameters
-from natosc_ros.core.stages import (drive, ModelStage, paper_search, PaperStage, PoseStage,
-                                    Run, StageFailed)
+from natosc_ros.core.stages import drive, paper_search, PaperStage, PoseStage, Run, StageFailed
 import numpy as np
 from sim_node.world import ArmWorld, WorldOptions
 import yaml
@@ -81,37 +79,6 @@ class DirectRig:
     def close(self) -> None:
         """Disconnect pybullet."""
         self.world.close()
-
-
-def identify_model(truth: ArmDescription, prior: ArmDescription,
-                   options: WorldOptions = WorldOptions(),
-                   settings: Optional[ModelSettings] = None) -> dict:
-    """
-    Run the model strategy's two stages on a direct rig.
-
-    :param truth: The simulated arm.
-    :param prior: What the controller believes.
-    :param options: Noise and friction.
-    :param settings: The strategy's settings; default ones.
-    :return: base (name -> value), experiments, simulated_seconds, wall_seconds, summary.
-    """
-    wall = time.monotonic()
-    rig = DirectRig(truth, prior, options)
-    displacement = np.array([math.radians(15.0) * (-1) ** k for k in range(prior.dof)])
-    center = np.zeros(prior.dof)
-    strategy = ModelIdentification(prior, displacement, center, settings or ModelSettings())
-    summary = []
-    try:
-        for stage in ('gravity', 'inertia'):
-            try:
-                summary.append(drive(ModelStage(strategy, stage, center), rig.execute))
-            except StageFailed as err:
-                raise StrategyError(str(err)) from None
-    finally:
-        rig.close()
-    return {'base': strategy.base_values(), 'experiments': rig.experiments,
-            'simulated_seconds': rig.simulated, 'wall_seconds': time.monotonic() - wall,
-            'summary': summary, 'strategy': strategy}
 
 
 def identify_poses(truth: ArmDescription, prior: ArmDescription,
@@ -180,8 +147,8 @@ class PaperSettings:
     inertia_updates: int
     kp: float
     fall_limit: float
-    # The paper file leaves it to the node's default; the model rows use the same one.
-    still_tolerance: float = ModelSettings.still_tolerance
+    # The paper file leaves it to the node's default (identifier_parameters.declare).
+    still_tolerance: float = 1e-5
 
 
 def paper_settings(path: Optional[str | Path] = None) -> PaperSettings:

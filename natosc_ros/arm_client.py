@@ -156,6 +156,23 @@ class ArmClient:
         await self.call(self.sim_parameters, request, 'the simulator')
         self._sim_start = start
 
+    async def pace_simulator(self, rate: float) -> None:
+        """
+        Ask a lockstep simulator to step at most ``rate`` times per wall second.
+
+        While the arm is only held (a plan or a fit in the worker), a lockstep loop that runs
+        as fast as it can takes both cores from the worker; a real arm runs at its own rate
+        and has no such parameter. Does nothing without a simulator.
+
+        :param rate: Steps per second of wall time [1/s]; 0: as fast as commands come.
+        :raises StageError: If the simulator does not answer.
+        """
+        if not self.has_simulator:
+            return
+        request = SetParameters.Request(parameters=[Parameter(
+            'lockstep_rate', value=float(rate)).to_parameter_msg()])
+        await self.call(self.sim_parameters, request, 'the simulator')
+
     async def reset_arm(self) -> Optional[float]:
         """
         Put the simulated arm at rest at its initial positions.

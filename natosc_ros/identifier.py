@@ -36,17 +36,18 @@ from .core.identification.experiments import Record
 from .core.identification.strategy import Identification
 from .core.identification.timing import sample_interval
 from .core.model import Factors
-from .core.model_strategy import ModelIdentification
 from .core.progress import Progress
 from .core.results import append_jsonl, new_run_directory, to_json, write_trace
-from .core.stages import (ModelStage, paper_search, PaperStage, PoseStage, Run, Stage,
-                          StageFailed)
-from .identified_files import (uniform_bars_warning, write_model_results,
-                               write_paper_results, write_plots, write_pose_results)
+from .core.stages import paper_search, PaperStage, PoseStage, Run, Stage, StageFailed
+from .identified_files import (uniform_bars_warning, write_paper_results, write_plots,
+                               write_pose_results)
 from .node_tools import run_node, warn_unknown_parameters
 from .recorder import StateRecorder
 
 STAGES = ('gravity', 'inertia')
+#: Lockstep steps per wall second while the arm is only held (a plan or a fit runs): the
+#: arm's time runs on, its loop no longer takes both cores from the worker [1/s].
+IDLE_RATE = 100.0
 
 
 class IdentifierNode(Node):
@@ -93,7 +94,6 @@ class IdentifierNode(Node):
         self._progress = Progress('', 0)
         self._numbers: Dict[str, int] = {}
         self._record_wall = 0.0
-        self._strategy: Optional[ModelIdentification] = None
         self._identification: Optional[Identification] = None
         self._worker: Optional[ProcessPoolExecutor] = None
         identifier_parameters.validate(self)
@@ -261,6 +261,11 @@ class IdentifierNode(Node):
 
     async def _execute(self, run: Run) -> Record:
         """Place the arm, release it into the run's mode, record it; save the trace."""
+        publishers = self.count_publishers('/joint_states')
+        if publishers > 1:
+            # Two arms (or a second run's simulator) on one topic: the record would mix them.
+            raise StageError(f'/joint_states has {publishers} publishers: another arm or '
+                             'simulator is on this ROS domain; stop it before identifying')
         await self._place(run.gravity_factors, run.inertia_factors, run.kp, start=run.start,
                           estimates_file='', **({} if run.hold_gains is None else {
                               'hold_kp': run.hold_gains[0], 'hold_kv': run.hold_gains[1]}))
@@ -291,7 +296,7 @@ class IdentifierNode(Node):
             # Heavy numerics in the worker process: a thread would share the interpreter
             # lock with this node's 1 kHz state loop.
             try:
-                stage.prepared(await self._in_process(job[0], *job[1]))
+                stage.prepared(await self._while_held(job))
             except NatoscError as err:
                 raise StageFailed(f'no experiment plan: {err}') from None
             self._log_plan(stage)
@@ -302,7 +307,6 @@ class IdentifierNode(Node):
             wall = time.monotonic()
             self._report('experiment')
             record = await self._execute(run)
-            # A model stage solves a joint when its pair is complete: seconds, in a thread.
             entry, line = await self._in_thread(stage.tell, run, record)
             t = record.t
             # The arm's own steps (its stamps), whatever the arm file's time_step says.
@@ -337,14 +341,26 @@ class IdentifierNode(Node):
             # fall guard that way).
             await self._set_controller(mode='hold', q0=held_at)
         self._report('fitting')
-        summary = (stage.finished(await self._in_process(job[0], *job[1])) if job is not None
+        summary = (stage.finished(await self._while_held(job)) if job is not None
                    else await self._in_thread(stage.result))
         await self._plots(stage, entries)
         return summary
 
+    async def _while_held(self, job):
+        """Run a heavy job in the worker while the arm is held; a simulator slows down."""
+        await self.client.pace_simulator(IDLE_RATE)
+        try:
+            return await self._in_process(job[0], *job[1])
+        finally:
+            try:
+                await self.client.pace_simulator(0.0)
+            except StageError as err:
+                # The next experiment's placement fails with the cause if the arm is gone.
+                self.get_logger().warning(f'could not set the simulator back: {err}')
+
     def _report(self, phase: str) -> None:
         """Say where the run is, on ~/progress (the log says it per experiment)."""
-        self._progress.phase = phase
+        self._progress.switch(phase)
         self.progress_publisher.publish(String(data=to_json(self._progress.as_dict())))
 
     def _log_plan(self, stage: Stage) -> None:
@@ -375,17 +391,9 @@ class IdentifierNode(Node):
             return [self._paper_stage(stage, identifier_parameters.array(self, 'sweep_factors'),
                                       name=f'sweep_{stage}')]
         if strategy == 'poses':
-            # One run identifies every base parameter: gravity and inertia are not stages.
             return [PoseStage(self._interface_arm(), identifier_parameters.pose_settings(self))]
         wanted = {'identify_gravity': ['gravity'], 'identify_inertia': ['inertia'],
                   'identify': ['gravity', 'inertia']}[name]
-        if strategy == 'model':
-            if self._strategy is None:
-                self._strategy = ModelIdentification(
-                    self.arm, self.displacement, self.center,
-                    identifier_parameters.model_settings(self))
-            return [ModelStage(self._strategy, stage, self.center, p('fall_limit').value)
-                    for stage in wanted]
         return [self._paper_stage(stage) for stage in wanted]
 
     def _paper_stage(self, stage: str, factors=None, name=None) -> PaperStage:
@@ -406,8 +414,6 @@ class IdentifierNode(Node):
                 self.gravity_factors = stage.gravity_factors
             else:
                 self.inertia_factors = stage.inertia_factors
-        elif isinstance(stage, ModelStage) and stage.stage == 'gravity':
-            self.gravity_factors = self._strategy.gravity_factors()
         elif isinstance(stage, PoseStage):
             self._identification = stage.identification
             self.get_logger().info('poses: identified\n' + stage.table())
@@ -420,10 +426,6 @@ class IdentifierNode(Node):
             return response
         self.stage, self._abort, self.experiments_done = name, False, 0
         self._identification = None
-        if name != 'identify_inertia':
-            # A new gravity stage starts from the prior; the inertia stage alone builds on
-            # the gravity stage of the last run.
-            self._strategy = None
         self._stage_count = self.recorder.count
         self.recorder.last_state_wall = time.monotonic()
         summary = []
@@ -447,15 +449,11 @@ class IdentifierNode(Node):
                 except StageFailed as err:
                     raise StageError(str(err)) from None
                 self._adopt(stage)
-            if self._strategy is not None and name != 'sweep':
-                # One line of values for the run: each stage's line says what it fitted.
-                summary.append(self._strategy.summary())
             path = self._write_identified(summary)
             warning = uniform_bars_warning(path)
             if warning:
                 self.get_logger().warning(warning)
-            if (self._strategy is not None or self._identification is not None) and \
-                    name != 'sweep':
+            if self._identification is not None:
                 # The controller now runs on the identified link parameters.
                 await self._set_controller(mode='hold', q0=self.center,
                                            estimates_file=str(path),
@@ -520,10 +518,8 @@ class IdentifierNode(Node):
         folder, arm = self._run_dir, self.arm
         if self._identification is not None:
             return write_pose_results(folder, arm, self._identification, summary)
-        if self._strategy is None or self.stage == 'sweep':
-            return write_paper_results(folder, arm, Factors(self.gravity_factors,
-                                                            self.inertia_factors), summary)
-        return write_model_results(folder, arm, self._strategy, summary)
+        return write_paper_results(folder, arm, Factors(self.gravity_factors,
+                                                        self.inertia_factors), summary)
 
     async def _plots(self, stage: Stage, entries: List[dict]) -> None:
         if not self.get_parameter('plots').value or not entries:
@@ -549,10 +545,19 @@ class IdentifierNode(Node):
     # --- services -------------------------------------------------------------------------
 
     async def _on_identify_gravity(self, request, response):
-        return await self._run('identify_gravity', response)
+        return await self._run_paper_stage('identify_gravity', response)
 
     async def _on_identify_inertia(self, request, response):
-        return await self._run('identify_inertia', response)
+        return await self._run_paper_stage('identify_inertia', response)
+
+    async def _run_paper_stage(self, name: str, response: Trigger.Response):
+        if self.get_parameter('strategy').value != 'paper':
+            response.success = False
+            response.message = (
+                f'{name} runs one stage of strategy paper; the pose strategy identifies '
+                'gravity and inertia together: call ~/identify')
+            return response
+        return await self._run(name, response)
 
     async def _on_identify(self, request, response):
         return await self._run('identify', response)

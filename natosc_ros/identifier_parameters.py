@@ -2,7 +2,7 @@
 The identifier's parameters: declared once, with descriptors, and read into settings.
 
 The node declares them all at start-up (:func:`declare`); the strategies get frozen settings
-objects built from them (:func:`model_settings`, :func:`pose_settings`), so no strategy reads
+objects built from them (:func:`pose_settings`), so no strategy reads
 a ROS parameter itself.
 """
 
@@ -16,11 +16,10 @@ from .core import NatoscError
 from .core.identification.fit import FitSettings
 from .core.identification.planning import PlanSettings
 from .core.identification.strategy import PoseSettings
-from .core.model_strategy import ModelSettings
 from .node_tools import describe
 
 #: The strategies the identifier runs.
-STRATEGIES = ('model', 'paper', 'poses')
+STRATEGIES = ('poses', 'paper')
 
 
 def declare(node: Node) -> None:
@@ -31,10 +30,10 @@ def declare(node: Node) -> None:
     """
     d = node.declare_parameter
     d('arm', 'arm_2dof.yaml', describe("Arm description (as the controller's)"))
-    d('strategy', 'model', describe(
-        'model: planar arms, gravity and inertia stages fitted per link (default); '
-        'poses: any serial arm (URDF), oscillations about planned poses, every base '
-        'parameter fitted; paper: the common-factor search of section III-C'))
+    d('strategy', 'poses', describe(
+        'poses: any serial arm, planar or URDF: oscillations about planned poses, every base '
+        'parameter fitted (default); paper: the common-factor search of the paper, section '
+        'III-C (its Tables I-VI)'))
     d('poses_experiments', 8, describe('poses: experiments in the plan', False))
     d('poses_duration', 3.0, describe('poses: length of each record [s]', False, 0.1,
                                       600.0))
@@ -58,23 +57,6 @@ def declare(node: Node) -> None:
         'tanh(dq / 0.05 rad/s) from the measured velocities, and releases need a pull of 3 '
         'Coulomb frictions, not 25 (gentler laws on light links); false: only if no plan '
         'without it is admissible', False))
-    d('model_gravity_omega', [4.0, 5.7], describe(
-        'model: target omega of the two gravity experiments [rad/s]'))
-    d('model_inertia_omega', [4.0, 5.7], describe(
-        'model: target omega of the two inertia experiments [rad/s]'))
-    d('model_layout', 'all_free', describe(
-        'model: all_free (every joint free in each experiment, whole records fitted; 2 '
-        'experiments per stage) or one_free (one joint free at a time, the others held, '
-        'omegas fitted; 2 per joint and stage)'))
-    d('model_periods', 1.5, describe('model: periods recorded per experiment', False,
-                                     0.6, 100.0))
-    d('model_prior_uncertainty', 0.25, describe(
-        "model: largest relative error of the prior's first moments (the first gravity "
-        'factor stays above it, so the arm never falls) [-]', False, 0.0, 0.95))
-    d('model_hold_kp', 100.0, describe('model: gain of the held joints [1/s^2]', False,
-                                       1.0, 1e5))
-    d('model_hold_kv', 8.0, describe('model: damping of the held joints [1/s]', False,
-                                     0.0, 1e3))
     d('controller', 'controller', describe('Name of the controller node'))
     d('sim_node', 'sim', describe(
         'Name of the simulator node (its ~/reset places the arm exactly); empty on a '
@@ -132,25 +114,6 @@ def _reader(node: Node, overrides: Optional[Mapping[str, Any]]) -> Callable[[str
     return value
 
 
-def model_settings(node: Node, overrides: Optional[Mapping[str, Any]] = None
-                   ) -> ModelSettings:
-    """
-    Build the model strategy's settings from the node's parameters.
-
-    :param node: The identifier node.
-    :param overrides: Values about to be set, which win over the node's.
-    :return: The settings (not yet validated).
-    """
-    p = _reader(node, overrides)
-    return ModelSettings(
-        gravity_omega=tuple(array(node, 'model_gravity_omega', overrides)),
-        inertia_omega=tuple(array(node, 'model_inertia_omega', overrides)),
-        periods=p('model_periods'), layout=p('model_layout'),
-        prior_uncertainty=p('model_prior_uncertainty'),
-        hold_kp=p('model_hold_kp'), hold_kv=p('model_hold_kv'),
-        still_tolerance=p('still_tolerance'))
-
-
 def pose_settings(node: Node, overrides: Optional[Mapping[str, Any]] = None) -> PoseSettings:
     """
     Build the pose strategy's settings from the node's parameters.
@@ -182,5 +145,4 @@ def validate(node: Node, overrides: Optional[Mapping[str, Any]] = None) -> None:
     strategy = _reader(node, overrides)('strategy')
     if strategy not in STRATEGIES:
         raise NatoscError(f'strategy must be one of {STRATEGIES}, got {strategy!r}')
-    model_settings(node, overrides).validated()
     pose_settings(node, overrides).plan.validated()

@@ -16,6 +16,7 @@ import subprocess
 import sys
 import time
 
+from natosc_ros.rig import claim_domain
 import numpy as np
 import rclpy
 from rclpy.executors import SingleThreadedExecutor
@@ -33,6 +34,8 @@ def main() -> int:
     bindir = os.path.dirname(sys.executable)
     os.environ['PATH'] = f'{bindir}{os.pathsep}{os.environ["PATH"]}'
     os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+    # A domain of this demo's own: another run's arm on the same one would answer it too.
+    os.environ.setdefault('ROS_DOMAIN_ID', str(claim_domain()))
     rclpy.init()
     node = Node('demo')
     executor = SingleThreadedExecutor()

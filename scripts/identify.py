@@ -3,18 +3,19 @@
 The main job: identify an arm end to end and print the result.
 
 Starts sim_node (the simulated arm: the only process that knows the true parameters),
-controller and identifier as separate processes, calls ``/identifier/identify`` and prints the
-identified base parameters beside the true ones (read here from the arm file sim_node
-simulates, as only a simulation allows), and where the results are. The default is the
-unequal 2-DOF arm with the model strategy; ``--arm panda`` (or ``iiwa``, or any ``NAME`` with
-``NAME.yaml`` and ``NAME_prior.yaml`` in config/) runs the pose strategy from the prior and
-prints the gravity-torque and mass-matrix errors of the prior and of the estimate over 200
-random poses within the joint limits.
+controller and identifier as separate processes on a ROS domain of their own, calls
+``/identifier/identify`` (the pose strategy) and prints the identified base parameters with
+their standard deviations beside the true ones (read here from the arm file sim_node
+simulates, as only a simulation allows), the gravity-torque and mass-matrix errors of the
+prior and of the estimate over 200 random poses within the joint limits, and where the
+results are. sim_node shows the arm as a real arm's driver would (config/real_arm.yaml in
+lockstep, every command one step late); ``--ideal`` runs it without those effects. The
+default is the unequal 2-DOF arm; ``--arm panda`` (or ``iiwa``, or any ``NAME`` with
+``NAME.yaml`` and ``NAME_prior.yaml`` in config/) another pair.
 """
 
 import argparse
 import json
-import math
 from pathlib import Path
 import shutil
 import sys
@@ -22,12 +23,11 @@ import time
 
 from diagnostic_msgs.msg import DiagnosticArray
 from natosc_ros.conversions import step_timing
-from natosc_ros.core import find_config, load_arm
+from natosc_ros.core import find_config, load_arm, NatoscError
 from natosc_ros.core.base import base_parameters
 from natosc_ros.core.identification.metrics import pose_errors
 from natosc_ros.core.identification.report import errors_line
 from natosc_ros.core.model import build_model, link_parameters, load_estimates
-from natosc_ros.core.model import planar_base_parameters
 from natosc_ros.core.progress import describe
 from natosc_ros.core.stages import ParameterValues
 from natosc_ros.identified_files import write_plots
@@ -67,44 +67,53 @@ def main() -> int:
                         help="arm file sim_node simulates; default: the pair's truth, or "
                              'the --arm file')
     parser.add_argument('--params', default='',
-                        help='identifier parameter file; default: config/identifier.yaml '
-                             '(model strategy) for the default arm, config/identifier_poses.yaml '
-                             '(pose strategy) for every other arm')
+                        help='identifier parameter file; default: config/identifier.yaml')
     parser.add_argument('--results', default=str(ROOT / 'results'), help='results folder')
-    parser.add_argument('--real-arm', action='store_true',
-                        help='sim_node as config/real_arm.yaml (in lockstep, the command one '
-                             'step late) and the identifier told its Coulomb friction')
-    parser.add_argument('--realtime', action='store_true',
-                        help='sim_node as config/real_arm.yaml on the 1 kHz wall clock, with '
-                             'the controller in its cycle (sim_with_controller)')
+    conditions = parser.add_mutually_exclusive_group()
+    conditions.add_argument('--ideal', action='store_true',
+                            help='sim_node without the real-arm effects: exact velocities, '
+                                 'no noise, no friction, no delay (lockstep, 1 kHz on 0.1 ms '
+                                 'physics)')
+    conditions.add_argument('--realtime', action='store_true',
+                            help='sim_node as config/real_arm.yaml on the 1 kHz wall clock, '
+                                 'with the controller in its cycle (sim_with_controller)')
     args = parser.parse_args()
     prior_file, truth_file = resolve(args.arm, args.truth)
     arm = load_arm(find_config(truth_file))
     prior_arm = load_arm(find_config(prior_file))
-    default = parser.get_default('arm')
-    poses = prior_file != default or args.real_arm or args.realtime
-    params = args.params or str(find_config(
-        'identifier_poses.yaml' if poses else 'identifier.yaml'))
+    params = args.params or str(find_config('identifier.yaml'))
+    strategy = ((yaml.safe_load(Path(params).read_text()) or {}).get('identifier', {})
+                .get('ros__parameters', {}).get('strategy', 'poses'))
+    if strategy != 'poses':
+        print(f'{params}: strategy {strategy}: this script runs the pose strategy; the '
+              "paper's search runs with make reproduce, or the nodes by hand (README)",
+              file=sys.stderr)
+        return 2
     identifier_args = ['--params-file', params, '-p', f'results_dir:={args.results}']
-    # The pose strategy replays the continuous arm: the truth must be finer than its model,
-    # a 1 kHz interface on 0.1 ms physics (pybullet at one step of 10 ms is 0.3 rad off the
-    # continuous arm in 3 s). The model strategy was built against the plain simulator.
-    sim_args = ['-p', 'time_step:=0.001', '-p', 'physics_substeps:=10'] if poses else []
-    if args.real_arm:
-        preset = str(find_config('real_arm.yaml'))
+    preset = str(find_config('real_arm.yaml'))
+    if args.ideal:
+        # The pose strategy replays the continuous arm: the truth is finer than its model
+        # even here, a 1 kHz interface on 0.1 ms physics.
+        sim_args = ['-p', 'time_step:=0.001', '-p', 'physics_substeps:=10']
+    else:
+        # A real arm's driver in lockstep, every command one step late; the identifier is
+        # told the Coulomb friction to expect, as a datasheet would.
         sim_args = ['--params-file', preset, '-p', 'step_mode:=lockstep', '-p',
                     'command_delay:=1']
-        identifier_args[2:2] = ['--params-file', preset]
+        # The user's parameter file after the preset's, so that it has the last word.
+        identifier_args[0:0] = ['--params-file', preset]
     if args.realtime:
         # The preset as it is: realtime at 1 kHz, the loop's own latency as the delay.
-        preset = str(find_config('real_arm.yaml'))
         sim_args = ['--params-file', preset]
-        identifier_args[2:2] = ['--params-file', preset]
     start = time.monotonic()
     # The progress line replaces the identifier's log on the terminal (the log of every
     # experiment is in experiments.jsonl); warnings and errors still show.
-    rig = Rig(prior_file, identifier_args, truth=truth_file, sim_args=sim_args,
-              log_level='warn', combined=args.realtime)
+    try:
+        rig = Rig(prior_file, identifier_args, truth=truth_file, sim_args=sim_args,
+                  log_level='warn', combined=args.realtime)
+    except NatoscError as err:
+        print(f'not started: {err}', file=sys.stderr)
+        return 2
     progress = ProgressLine(sys.stdout)
     rig.watch('/identifier/progress', progress.show)
     timing = {}
@@ -124,13 +133,14 @@ def main() -> int:
     folder = Path(response.message.rsplit(' in ', 1)[-1])
     identified = yaml.safe_load((folder / 'identified.yaml').read_text())
     log = [line for line in (folder / 'experiments.jsonl').read_text().splitlines() if line]
-    print(f'\n{arm.name}: {len(log)} experiments, {wall:.0f} s wall\n')
+    phases = progress.last.get('phase_seconds', {})
+    split = ', '.join(f'{name} {phases[key]:.0f} s' for key, name in (
+        ('planning', 'plan'), ('experiment', 'experiments'), ('fitting', 'fit and plots'))
+        if key in phases)
+    print(f'\n{arm.name}: {len(log)} experiments, {wall:.0f} s wall ({split})\n')
     if args.realtime:
         print(realtime_line(timing, [json.loads(line) for line in log]) + '\n')
-    if 'report' in identified:
-        print_report(identified, arm, prior_arm, folder)
-    else:
-        print_planar(identified, arm, prior_arm)
+    print_report(identified, arm, prior_arm, folder)
     plot_with_truth(identified, arm, prior_arm, folder)
     print(f'\ntrue values from {truth_file} (sim_node); prior {prior_file}')
     kept = [name for name in ('experiments.jsonl', 'identified.yaml', 'identified.urdf',
@@ -171,6 +181,7 @@ class ProgressLine:
         :param stream: Where (``sys.stdout``).
         """
         self.stream, self.tty, self.shown = stream, stream.isatty(), ''
+        self.last: dict = {}
 
     def show(self, text: str) -> None:
         """
@@ -178,7 +189,8 @@ class ProgressLine:
 
         :param text: The message (JSON).
         """
-        line = describe(json.loads(text))
+        self.last = json.loads(text)
+        line = describe(self.last)
         if line == self.shown:
             return
         if self.tty:
@@ -203,38 +215,15 @@ def relative(value: float, true: float) -> str:
     return f'{(value - true) / abs(true):+.1e}'
 
 
-def print_planar(identified: dict, arm, prior_arm) -> None:
-    """Print the model strategy's base parameters beside the prior and the planar truth."""
-    truth = planar_base_parameters(arm) if arm.is_planar else {}
-    prior = planar_base_parameters(prior_arm) if prior_arm.is_planar else {}
-    solved = set(identified.get('identified', identified['base_parameters']))
-    print(f'{"parameter":<10} {"unit":<7} {"prior":>10} {"identified":>10} {"true":>10} '
-          f'{"rel. error":>12}  source')
-    for name, value in identified['base_parameters'].items():
-        unit = 'kg.m^2' if name.startswith('ZZR') else 'kg.m'
-        true = truth.get(name, math.nan)
-        error = relative(value, true) if math.isfinite(true) else ''
-        source = 'identified' if name in solved else 'prior (not identified)'
-        print(f'{name:<10} {unit:<7} {prior.get(name, math.nan) + 0.0:10.6f} '
-              f'{value + 0.0:10.6f} {true + 0.0:10.6f} {error:>12}  {source}')
-
-
 def plot_with_truth(identified: dict, arm, prior_arm, folder: Path) -> None:
     """Redraw plots/parameters.png with the true values, which only a simulation knows."""
     names = list(identified['base_parameters'])
-    if 'report' in identified:
-        rows = identified['report']
-        model = build_model(arm)
-        base = base_parameters(build_model(prior_arm), planar=prior_arm.is_planar)
-        truth = base.as_dict(base.of(link_parameters(model)))
-        units = [rows[n]['unit'] for n in names]
-        prior = [rows[n]['prior'] for n in names]
-        std = [rows[n]['std'] for n in names]
-    else:
-        truth = planar_base_parameters(arm)
-        units = ['kg.m^2' if n.startswith('ZZR') else 'kg.m' for n in names]
-        prior = [planar_base_parameters(prior_arm)[n] for n in names]
-        std = None
+    rows = identified['report']
+    base = base_parameters(build_model(prior_arm), planar=prior_arm.is_planar)
+    truth = base.as_dict(base.of(link_parameters(build_model(arm))))
+    units = [rows[n]['unit'] for n in names]
+    prior = [rows[n]['prior'] for n in names]
+    std = [rows[n]['std'] for n in names]
     values = ParameterValues(tuple(names), tuple(units), prior,
                              [identified['base_parameters'][n] for n in names],
                              std, tuple(identified.get('from_prior', [])))
@@ -243,7 +232,7 @@ def plot_with_truth(identified: dict, arm, prior_arm, folder: Path) -> None:
 
 
 def print_report(identified: dict, arm, prior_arm, folder: Path) -> None:
-    """Print the pose strategy's report and the pose-based errors of prior and estimate."""
+    """Print the report with the truth beside it, and the pose errors of prior and estimate."""
     model = build_model(arm)
     truth = link_parameters(model)
     base = base_parameters(build_model(prior_arm), planar=prior_arm.is_planar)

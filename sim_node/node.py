@@ -215,6 +215,9 @@ class SimulatorNode(Node):
             self._peers = (0, 0)
             self.timer = self.create_timer(min(0.1, self._watchdog_period),
                                            self._on_watchdog_timer)
+            # lockstep_rate > 0: the state of a step goes out when this one-shot timer ends.
+            self._pace_timer = None
+            self._pace(get('lockstep_rate').value)
         self.get_logger().info(
             f'arm {self.arm.name!r} ({self.arm.dof} joints {list(self.arm.joint_names)}) '
             f'from {self.arm.source}, time step {self.world.time_step} s, {self.step_mode}')
@@ -264,6 +267,11 @@ class SimulatorNode(Node):
         self.declare_parameter('effort_noise', 0.0, describe(
             'Standard deviation of the torque ripple on the applied torque [N.m] (not in '
             'joint_states.effort); 0: none', low=0.0, high=100.0))
+        self.declare_parameter('lockstep_rate', 0.0, describe(
+            'lockstep: most steps per second of wall time; 0: a step per command, as fast as '
+            'they come. A client that only holds the arm for a while (the identifier while '
+            'it plans or fits) sets it low, so that the loop leaves the cores to it [1/s]',
+            read_only=False, low=0.0, high=1e6))
         self.declare_parameter('command_delay', 0, _integers(describe(
             'Steps a command waits before it acts (lockstep: commands; realtime: timer '
             'ticks); 0: the next step'), 0, 1000))
@@ -285,6 +293,8 @@ class SimulatorNode(Node):
 
     def _on_set_parameters(self, parameters: List[Parameter]) -> SetParametersResult:
         for parameter in parameters:
+            if parameter.name == 'lockstep_rate' and self.step_mode == 'lockstep':
+                self._pace(parameter.value)
             if parameter.name == 'initial_positions':
                 try:
                     self._initial_positions = self._check_initial(parameter.value)
@@ -326,7 +336,31 @@ class SimulatorNode(Node):
         self._take(tau)
         if self.step_mode == 'lockstep':
             self._state = self.world.step(tau)
-            self._publish_state()
+            if self._pace_timer is None:
+                self._publish_state()
+            else:
+                self._pace_timer.reset()
+
+    def _pace(self, rate: float) -> None:
+        """
+        Publish each lockstep state at most ``rate`` times per wall second.
+
+        :param rate: Steps per second of wall time [1/s]; 0: at once.
+        """
+        if self._pace_timer is not None:
+            waiting = not self._pace_timer.is_canceled()
+            self.destroy_timer(self._pace_timer)
+            self._pace_timer = None
+            if waiting:
+                # The step is done: its state must not wait for a timer that is gone.
+                self._publish_state()
+        if rate > 0.0:
+            self._pace_timer = self.create_timer(1.0 / rate, self._on_pace_timer)
+            self._pace_timer.cancel()
+
+    def _on_pace_timer(self) -> None:
+        self._pace_timer.cancel()
+        self._publish_state()
 
     def _run_cycle(self) -> None:
         _raise_priority(self.get_logger())

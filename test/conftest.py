@@ -5,36 +5,16 @@ DESIGN.md section 8: isolate with ROS_DOMAIN_ID and localhost discovery, give ev
 own Context, and destroy every node explicitly (a stale service stays discoverable otherwise).
 """
 
-import fcntl
 import os
-import random
 import time
 from typing import Callable, List
 
+from natosc_ros.rig import claim_domain
 import pytest
 import rclpy
 from rclpy.context import Context
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
-
-_DOMAIN_LOCK = None
-
-
-def _claim_domain() -> int:
-    """Take a ROS domain id no other test session on this machine holds (a file lock)."""
-    global _DOMAIN_LOCK
-    ids = list(range(1, 233))
-    random.Random(os.getpid()).shuffle(ids)
-    for domain in ids:
-        handle = open(f'/tmp/natosc_ros_domain_{domain}.lock', 'w')
-        try:
-            fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except OSError:
-            handle.close()
-            continue
-        _DOMAIN_LOCK = handle
-        return domain
-    raise RuntimeError('no free ROS_DOMAIN_ID in 1..232')
 
 
 def pytest_configure(config):
@@ -42,7 +22,7 @@ def pytest_configure(config):
     # Each pytest-xdist worker is a session of its own: it inherits the controller's
     # environment, so it claims a domain of its own rather than share one with its peers.
     if 'NATOSC_TEST_DOMAIN' not in os.environ or 'PYTEST_XDIST_WORKER' in os.environ:
-        os.environ['NATOSC_TEST_DOMAIN'] = str(_claim_domain())
+        os.environ['NATOSC_TEST_DOMAIN'] = str(claim_domain())
     os.environ['ROS_DOMAIN_ID'] = os.environ['NATOSC_TEST_DOMAIN']
     os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
     os.environ.pop('ROS_LOCALHOST_ONLY', None)

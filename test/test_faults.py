@@ -195,7 +195,9 @@ class Processes:
     def start(self, name):
         args = {'sim_node': [],
                 'controller': ['-p', 'mode:=hold'],
-                'identifier': ['-p', 'gravity_updates:=1000', '-p', 'gravity_start:=1.03',
+                # The paper's gravity search, short: 1.02 down to the first fall in 5 s records.
+                'identifier': ['-p', 'strategy:=paper', '-p', 'gravity_updates:=500',
+                               '-p', 'gravity_start:=1.02',
                                # Twice the simulator's 2 s re-send period: a state lost
                                # while a restarted node is matched is not a dead arm.
                                '-p', 'settle_updates:=100', '-p', 'state_timeout:=4.0',

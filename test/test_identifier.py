@@ -155,61 +155,16 @@ def test_sweep_logs_one_line_per_factor(ros, tmp_path):
     assert log[0]['omega'] > log[1]['omega']
 
 
-# The model strategy's goals (issue 5): clean 1e-4 on gravity, 1e-3 on inertia; with 1e-4 rad
-# of position noise and viscous friction 1e-3 and 5e-3. all_free runs 2 experiments per stage,
-# one_free 2 per joint and stage.
-@pytest.mark.parametrize('layout, noisy, experiments', [
-    ('all_free', False, 4), ('all_free', True, 4), ('one_free', False, 8)])
-def test_model_strategy_finds_every_base_parameter_of_unequal_links(ros, tmp_path, layout,
-                                                                    noisy, experiments):
-    """From a prior 10-25 % off, the experiments of either layout find the truth."""
-    sim = [Parameter('position_noise', value=1e-4), Parameter('noise_seed', value=3),
-           Parameter('viscous_friction', value=[0.02, 0.01])] if noisy else []
-    rig = Rig(ros, tmp_path, 'arm_2dof_unequal_prior.yaml', truth='arm_2dof_unequal.yaml',
-              sim=sim, quick={'settle_updates': 50}, still_tolerance=1e-3 if noisy else 1e-5,
-              model_layout=layout)
-    response = rig.call('identify')
-    assert response.success, response.message
-    folder = tmp_path / results_dir(response).split('/')[-1]
-    identified = yaml.safe_load((folder / 'identified.yaml').read_text())
-    truth = true_base_parameters('arm_2dof_unequal.yaml')
-    prior = true_base_parameters('arm_2dof_unequal_prior.yaml')
-    gravity, inertia = (1e-3, 5e-3) if noisy else (1e-4, 1e-3)
-    for name, value in truth.items():
-        assert abs(prior[name] / value - 1.0) > 0.05
-        tolerance = gravity if name.startswith('MZR') else inertia
-        assert identified['base_parameters'][name] == pytest.approx(value, rel=tolerance)
-    log = read_jsonl(folder / 'experiments.jsonl')
-    assert len(log) == experiments and not any(r['fell'] for r in log)
-    assert rig.controller.get_parameter('estimates_file').value.endswith('identified.yaml')
-
-
-def test_model_strategy_finds_every_base_parameter_of_a_3dof_arm(ros, tmp_path):
-    """Three unequal links from a prior 10-25 % off: 4 experiments, within the clean goals."""
-    rig = Rig(ros, tmp_path, 'arm_3dof_unequal_prior.yaml', truth='arm_3dof_unequal.yaml',
-              quick={'settle_updates': 50})
-    response = rig.call('identify')
-    assert response.success, response.message
-    folder = tmp_path / results_dir(response).split('/')[-1]
-    identified = yaml.safe_load((folder / 'identified.yaml').read_text())
-    for name, value in true_base_parameters('arm_3dof_unequal.yaml').items():
-        tolerance = 1e-4 if name.startswith('MZR') else 1e-3
-        assert identified['base_parameters'][name] == pytest.approx(value, rel=tolerance)
-    log = read_jsonl(folder / 'experiments.jsonl')
-    assert len(log) == 4 and not any(r['fell'] for r in log)
-    assert sum(r['simulated_seconds'] for r in log) <= 30.0
-
-
 def test_every_trace_is_the_true_arm_under_the_experiment_law(tmp_path):
     """Each saved trace, from its first sample on, is the truth's closed loop to 1e-9 rad."""
     # Separate processes, as `make identify` runs them: there the identifier reads the
     # states later than the loop makes them, and must still cut each record at the release.
     rig = ProcessRig('arm_2dof_unequal_prior.yaml', [
-        '-p', 'settle_updates:=50', '-p', f'results_dir:={tmp_path}',
-        '-p', 'model_layout:=one_free'],
+        '-p', 'strategy:=paper', '-p', 'settle_updates:=50', '-p', f'results_dir:={tmp_path}',
+        '-p', 'gravity_updates:=400', '-p', 'sweep_factors:=[1.3, 1.1, 1.2, 1.4]'],
         log_level='warn', truth='arm_2dof_unequal.yaml')
     try:
-        response = rig.call('/identifier/identify_gravity', timeout=300.0)
+        response = rig.call('/identifier/sweep', timeout=300.0)
     finally:
         rig.close()
     assert response.success, response.message
@@ -231,11 +186,10 @@ def closed_loop(truth, controller, record, q, dq, samples, dt=0.01):
     """Integrate the truth (Pinocchio, semi-implicit Euler as pybullet) under the law."""
     controller.update(None, Factors(np.array(record['gravity_factors']),
                                     np.array(record['inertia_factors'])))
-    free = np.array([name in record['free_joints'] for name in controller.arm.joint_names])
     center = np.zeros(len(q))
     config = ControlConfig(mode=record['mode'], kp=record['kp'] or 0.0, kv=0.0,
-                           hold_kp=record['hold_kp'], hold_kv=record['hold_kv'], q0=center,
-                           free=free, fall_limit=1.0)
+                           hold_kp=0.0, hold_kv=0.0, q0=center,
+                           free=np.ones(len(q), dtype=bool), fall_limit=1.0)
     data = truth.model.createData()
     limits = np.array(controller.arm.effort_limits)
     out = [q]
@@ -348,15 +302,24 @@ def test_an_unplannable_arm_is_refused_before_any_experiment(ros, tmp_path):
     assert not list(tmp_path.glob('identify-*'))
 
 
+def test_a_paper_stage_under_the_pose_strategy_is_refused_naming_the_call(ros, tmp_path):
+    """By default (poses) identify_gravity is refused, naming ~/identify; nothing runs."""
+    rig = Rig(ros, tmp_path, 'arm_1dof.yaml', quick={})
+    assert rig.identifier.get_parameter('strategy').value == 'poses'
+    response = rig.call('identify_gravity')
+    assert not response.success and 'call ~/identify' in response.message
+    assert not list(tmp_path.iterdir())
+
+
 def test_an_unknown_parameter_name_is_named_with_the_closest_known_ones(ros, tmp_path):
-    """A misspelt override (model_layot) is reported with model_layout as a suggestion."""
+    """A misspelt override (poses_experiment) is reported with poses_experiments beside it."""
     node = ros.add(IdentifierNode(context=ros.context, parameter_overrides=[
-        Parameter('arm', value='arm_2dof.yaml'), Parameter('model_layot', value='one_free'),
+        Parameter('arm', value='arm_2dof.yaml'), Parameter('poses_experiment', value=4),
         Parameter('results_dir', value=str(tmp_path))]))
-    assert warn_unknown_parameters(node) == ['model_layot']
-    assert node.get_parameter('model_layout').value == 'all_free'
-    assert 'model_layout' in difflib.get_close_matches(
-        'model_layot', node.list_parameters([], 0).names)
+    assert warn_unknown_parameters(node) == ['poses_experiment']
+    assert node.get_parameter('poses_experiments').value == 8
+    assert 'poses_experiments' in difflib.get_close_matches(
+        'poses_experiment', node.list_parameters([], 0).names)
 
 
 @pytest.mark.slow

@@ -2,14 +2,20 @@
 
 import json
 
+from natosc_ros.core import default_initial_positions
 from natosc_ros.core.results import read_jsonl
 import numpy as np
 from rclpy.parameter import Parameter
 from std_msgs.msg import String
 from test_identifier import results_dir, Rig
 
-UNEQUAL = {'arm': 'arm_2dof_unequal_prior.yaml', 'truth': 'arm_2dof_unequal.yaml',
-           'quick': {'settle_updates': 50}}
+UNEQUAL = {'arm': 'arm_2dof_unequal_prior.yaml', 'truth': 'arm_2dof_unequal.yaml'}
+#: The paper's sweep of two over-compensated gravity factors: two short records, no fit.
+SWEEP = dict(UNEQUAL, quick={'strategy': 'paper', 'settle_updates': 50, 'gravity_updates': 300,
+                             'sweep_factors': [1.05, 1.02]})
+#: The pose strategy, as short as it plans on this arm: a plan, three records, a fit.
+POSES = {'arm': 'arm_2dof_offaxis_prior.yaml', 'truth': 'arm_2dof_offaxis.yaml',
+         'quick': {'settle_updates': 50, 'poses_experiments': 3, 'poses_duration': 2.0}}
 WALL = ('wall_seconds', 'record_wall_seconds')
 
 
@@ -23,10 +29,10 @@ def folder_of(tmp_path, response):
 
 def test_two_lockstep_runs_give_the_same_log_and_traces(ros, tmp_path):
     """In lockstep a second call repeats the first to the last bit, wall times apart."""
-    rig = Rig(ros, tmp_path, **UNEQUAL)
+    rig = Rig(ros, tmp_path, **SWEEP)
     folders = []
     for _ in range(2):
-        response = rig.call('identify_gravity')
+        response = rig.call('sweep')
         assert response.success, response.message
         folders.append(folder_of(tmp_path, response))
     first, second = (read_jsonl(folder / 'experiments.jsonl') for folder in folders)
@@ -40,21 +46,21 @@ def test_two_lockstep_runs_give_the_same_log_and_traces(ros, tmp_path):
 
 
 def test_every_record_starts_at_rest_at_its_start(ros, tmp_path):
-    """The first sample of each trace is the reset's: the logged start, zero velocity."""
-    rig = Rig(ros, tmp_path, **UNEQUAL)
-    response = rig.call('identify_gravity')
+    """The first sample of each trace is the reset's: the displacement, zero velocity."""
+    rig = Rig(ros, tmp_path, **SWEEP)
+    response = rig.call('sweep')
     assert response.success, response.message
     folder = folder_of(tmp_path, response)
-    for k, entry in enumerate(read_jsonl(folder / 'experiments.jsonl'), start=1):
+    for k in range(1, 3):
         data = np.loadtxt(folder / 'traces' / f'experiment_{k:03d}.csv', delimiter=',',
                           skiprows=1)
-        np.testing.assert_allclose(data[0, 1:3], entry['start'], atol=1e-12)
+        np.testing.assert_allclose(data[0, 1:3], default_initial_positions(2), atol=1e-12)
         np.testing.assert_array_equal(data[0, 3:5], [0.0, 0.0])
 
 
 def test_progress_counts_the_planned_experiments_to_done(ros, tmp_path):
-    """~/progress says experiment k of the n planned, in order, then done."""
-    rig = Rig(ros, tmp_path, **UNEQUAL)
+    """~/progress says experiment k of the n planned, in order, then done with its phases."""
+    rig = Rig(ros, tmp_path, **POSES)
     progress = []
     rig.client.create_subscription(String, '/identifier/progress',
                                    lambda m: progress.append(json.loads(m.data)), 100)
@@ -62,31 +68,33 @@ def test_progress_counts_the_planned_experiments_to_done(ros, tmp_path):
     assert response.success, response.message
     assert rig.ros.spin_until(lambda: progress and progress[-1]['phase'] == 'done', 10.0)
     running = [p for p in progress if p['phase'] == 'experiment']
-    assert [(p['experiment'], p['planned']) for p in running] == [
-        (1, 2), (2, 2), (3, 4), (4, 4)]
-    assert [p['stage'] for p in running] == ['gravity', 'gravity', 'inertia', 'inertia']
-    assert progress[-1]['experiment'] == 4 and progress[-1]['simulated_seconds'] > 0.0
+    assert [(p['experiment'], p['planned']) for p in running] == [(1, 3), (2, 3), (3, 3)]
+    assert {p['stage'] for p in running} == {'poses'}
+    assert progress[-1]['experiment'] == 3 and progress[-1]['simulated_seconds'] > 0.0
+    phases = progress[-1]['phase_seconds']
+    assert all(phases[name] > 0.0 for name in ('planning', 'experiment', 'fitting'))
+    assert sum(phases.values()) <= progress[-1]['wall_seconds']
     log = read_jsonl(folder_of(tmp_path, response) / 'experiments.jsonl')
-    assert [entry['planned'] for entry in log] == [2, 2, 4, 4]
+    assert [entry['planned'] for entry in log] == [3, 3, 3]
 
 
 def test_the_plots_show_each_record_with_its_fit_and_the_parameters(ros, tmp_path):
     """plots/ has one fit plot per experiment and the parameters, and no empty plot."""
-    rig = Rig(ros, tmp_path, **UNEQUAL)
-    response = rig.call('identify_gravity')
+    rig = Rig(ros, tmp_path, **POSES)
+    response = rig.call('identify')
     assert response.success, response.message
     plots = folder_of(tmp_path, response) / 'plots'
     names = sorted(path.name for path in plots.iterdir())
-    assert names == [f'experiment_{k:03d}_fit.png' for k in range(1, 3)] + ['parameters.png']
+    assert names == [f'experiment_{k:03d}_fit.png' for k in range(1, 4)] + ['parameters.png']
     # An axes with lines on it is tens of kB; an empty one a few.
     assert all((plots / name).stat().st_size > 15000 for name in names)
 
 
 def test_plots_turned_off_at_run_time_apply_to_the_next_call(ros, tmp_path):
     """A writable parameter set between calls is used by the next call."""
-    rig = Rig(ros, tmp_path, **UNEQUAL)
+    rig = Rig(ros, tmp_path, **SWEEP)
     assert rig.identifier.set_parameters([Parameter('plots', value=False)])[0].successful
-    response = rig.call('identify_gravity')
+    response = rig.call('sweep')
     assert response.success, response.message
     assert not (folder_of(tmp_path, response) / 'plots').exists()
 
@@ -107,12 +115,11 @@ def test_a_read_only_parameter_is_refused_at_run_time(ros, tmp_path):
     assert rig.identifier.arm.dof == 2
 
 
-def test_a_strategy_error_in_the_analysis_thread_fails_the_call_and_keeps_serving(ros,
-                                                                                  tmp_path):
-    """Released at the centre the arm does not move: the call says so, the next is served."""
-    rig = Rig(ros, tmp_path, **UNEQUAL, displacement=[0.0, 0.0])
+def test_a_stage_without_an_answer_fails_the_call_and_keeps_serving(ros, tmp_path):
+    """Under-compensated, the arm falls at the first factor: the call says so, the next runs."""
+    rig = Rig(ros, tmp_path, **SWEEP, gravity_start=0.6)
     for _ in range(2):
         response = rig.call('identify_gravity')
-        assert not response.success and 'did not move' in response.message
+        assert not response.success and 'fell at every factor' in response.message
         assert '1 experiments kept in' in response.message
     assert rig.controller.get_parameter('mode').value == 'hold'

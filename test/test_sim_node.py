@@ -2,6 +2,7 @@
 
 import math
 from pathlib import Path
+import time
 
 from diagnostic_msgs.msg import DiagnosticArray
 from natosc_ros.controller import ControllerNode
@@ -344,3 +345,17 @@ def test_a_controller_in_the_arms_cycle_answers_every_state(ros):
         expected = control_torque(model, config, q, dq, np.zeros(2), np.full(2, 10.0))
         np.testing.assert_allclose(after.effort, expected, rtol=1e-12, atol=1e-12)
     assert controller._subscription is None
+
+
+def test_a_paced_lockstep_arm_answers_every_command_at_most_at_its_rate(ros):
+    """With lockstep_rate 20 ten steps take at least 0.45 s of wall time; 0 lifts the limit."""
+    sim, arm = start_sim(ros, initial_positions=[0.0], watchdog_period=5.0)
+    sim.set_parameters([Parameter('lockstep_rate', value=20.0)])
+    start = time.monotonic()
+    for _ in range(10):
+        arm.step([0.0])
+    # Ten steps at 20 per second take at least 9 periods of 50 ms, whatever the machine.
+    assert time.monotonic() - start >= 0.45
+    sim.set_parameters([Parameter('lockstep_rate', value=0.0)])
+    assert sim._pace_timer is None
+    arm.step([0.0])

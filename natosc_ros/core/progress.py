@@ -33,7 +33,21 @@ class Progress:
     planned: Optional[int] = None
     simulated: float = 0.0
     experiment_wall: float = 0.0
+    #: Wall seconds spent in each phase so far (``planning``, ``experiment``, ``fitting``) [s].
+    phase_seconds: dict = field(default_factory=dict)
     _stage_start: int = 0
+    _phase_start: float = field(default_factory=time.monotonic)
+
+    def switch(self, phase: str) -> None:
+        """
+        Enter a phase; the one before gets the wall time since it was entered.
+
+        :param phase: ``planning``, ``experiment``, ``fitting``, ``done`` or ``failed``.
+        """
+        now = time.monotonic()
+        self.phase_seconds[self.phase] = (self.phase_seconds.get(self.phase, 0.0)
+                                          + now - self._phase_start)
+        self.phase, self._phase_start = phase, now
 
     def enter(self, stage: str) -> None:
         """
@@ -83,14 +97,16 @@ class Progress:
         :return: ``call``, ``stage``, ``stage_index``, ``stages``, ``phase`` (``planning``,
             ``experiment``, ``fitting``, ``done`` or ``failed``), ``experiment`` (the one under
             way or just done), ``planned`` (or None), ``simulated_seconds`` [s],
-            ``wall_seconds`` [s], ``seconds_left`` [s] (or None).
+            ``wall_seconds`` [s], ``seconds_left`` [s] (or None), ``phase_seconds`` (wall
+            seconds of each phase so far, the current one not yet counted) [s].
         """
         return {'call': self.call, 'stage': self.stage, 'stage_index': self.stage_index,
                 'stages': self.stages, 'phase': self.phase,
                 'experiment': self.done + (1 if self.phase == 'experiment' else 0),
                 'planned': self.planned, 'simulated_seconds': self.simulated,
                 'wall_seconds': time.monotonic() - self.started,
-                'seconds_left': self.seconds_left()}
+                'seconds_left': self.seconds_left(),
+                'phase_seconds': dict(self.phase_seconds)}
 
     def line(self) -> str:
         """

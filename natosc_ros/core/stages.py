@@ -12,8 +12,7 @@ each run's :class:`~natosc_ros.core.identification.experiments.Record`, and give
 
 The identifier node drives it over ROS (each wait an ``await``, the heavy jobs in a worker
 process), the benchmark in-process (:func:`drive`); the strategies themselves are the paper's
-searches (:class:`PaperStage`), the model strategy (:class:`ModelStage`) and the pose strategy
-(:class:`PoseStage`).
+searches (:class:`PaperStage`) and the pose strategy (:class:`PoseStage`).
 """
 
 from dataclasses import dataclass, field
@@ -28,7 +27,6 @@ from .identification.experiments import PoseExperiment, Record
 from .identification.report import report_rows, summary_table
 from .identification.strategy import (Identification, identify_records, Plan, plan_for,
                                       PoseSettings, PoseStrategy)
-from .model_strategy import Experiment, ModelIdentification, StrategyError
 from .oscillation import analyse
 from .strategy import PaperGravitySearch, PaperInertiaSearch, Trial
 
@@ -405,125 +403,6 @@ def paper_search(stage: str, kp: float, start: float, coarse: float, fine: float
     if stage == 'gravity':
         return PaperGravitySearch(start=start, coarse=coarse, fine=fine)
     return PaperInertiaSearch(kp=kp, start=inertia_start, step=inertia_step)
-
-
-class ModelStage(Stage):
-    """One stage of the model strategy (planar arms, per-link base parameters)."""
-
-    def __init__(self, strategy: ModelIdentification, stage: str, center: np.ndarray,
-                 fall_limit: float = 1.0):
-        """
-        Set the stage up.
-
-        :param strategy: The model strategy (it may carry an earlier stage's estimate).
-        :param stage: ``gravity`` or ``inertia``.
-        :param center: The oscillation centre, where a fallen arm is held [rad].
-        :param fall_limit: Excursion of a free joint that is a fall [rad].
-        """
-        self.strategy, self.stage, self.name = strategy, stage, stage
-        self.center, self.fall_limit = center, fall_limit
-
-    def propose(self) -> Optional[Run]:
-        """
-        Give the strategy's next experiment.
-
-        :return: The run, or None when the stage has its experiments.
-        :raises StageFailed: If the strategy cannot plan one.
-        """
-        try:
-            experiment: Optional[Experiment] = self.strategy.propose(self.stage)
-        except StrategyError as err:
-            raise StageFailed(str(err)) from None
-        if experiment is None:
-            return None
-        hold = (experiment.hold_kp, experiment.hold_kv)
-        return Run(label=experiment.label, stage=self.stage, mode=experiment.mode,
-                   q0=experiment.center, start=experiment.start,
-                   seconds=experiment.updates * self.strategy.arm.time_step,
-                   kp=experiment.kp, gravity_factors=experiment.gravity_factors,
-                   inertia_factors=experiment.inertia_factors, free=experiment.free_mask(),
-                   fall_center=self.center, fall_limit=self.fall_limit, hold_gains=hold,
-                   hold_after_fall=self.center, experiment=experiment)
-
-    def tell(self, run: Run, record: Record) -> Tuple[dict, str]:
-        """
-        Hand the record to the strategy (it solves a joint when its pair is complete).
-
-        :param run: The run.
-        :param record: What it recorded.
-        :return: (log fields, log line).
-        :raises StageFailed: If the strategy cannot use it.
-        """
-        experiment = run.experiment
-        try:
-            observation = self.strategy.tell(experiment, record.t, record.q, record.dq,
-                                             record.fell)
-        except StrategyError as err:
-            raise StageFailed(str(err)) from None
-        o = observation.oscillation
-        names = [n for n, on in zip(self.strategy.arm.joint_names, run.free) if on]
-        entry = {
-            'strategy': 'model', 'mode': experiment.mode, 'free_joints': names,
-            'factor': (float(experiment.gravity_factors[experiment.joint])
-                       if self.stage == 'gravity' else None),
-            'gravity_factors': experiment.gravity_factors,
-            'inertia_factors': experiment.inertia_factors,
-            'kp': experiment.kp if experiment.mode == 'proportional' else None,
-            'hold_kp': experiment.hold_kp, 'hold_kv': experiment.hold_kv,
-            'start': experiment.start, 'updates_asked': experiment.updates,
-            'omega': o.omega, 'omega_std': o.omega_std, 'damping': o.damping,
-            'period': o.period, 'periods': o.periods, 'periods_crude': o.periods_crude,
-            'still': o.still, 'reason': o.reason, 'estimate': self.strategy.base_values()}
-        line = 'fell' if record.fell else f'omega {o.omega:.5f} rad/s, {o.periods:.2f} periods'
-        return entry, line
-
-    def result(self) -> str:
-        """
-        Fit the stage's unknowns to every experiment so far.
-
-        :return: The summary line (the stage's base parameters).
-        :raises StageFailed: If the fit fails.
-        """
-        try:
-            return self.strategy.finish(self.stage)
-        except StrategyError as err:
-            raise StageFailed(str(err)) from None
-
-    @property
-    def planned(self) -> int:
-        """
-        Give the stage's experiments: two, or two per joint with one joint free at a time.
-
-        :return: The count (a fall adds one).
-        """
-        return 2 if self.strategy.settings.layout == 'all_free' else 2 * self.strategy.dof
-
-    def fitted_records(self) -> Tuple[FittedRecord, ...]:
-        """
-        Replay every standing record so far on the estimate, as the fit compared them.
-
-        :return: One per record that did not fall, in every stage so far (a later stage
-            refits the earlier stages' records too).
-        """
-        fitted = []
-        for o in self.strategy.observations:
-            if not o.oscillation.fell:
-                t, q = self.strategy.fitted(o)
-                fitted.append(FittedRecord(o.experiment.label, o.t, o.q, t, q))
-        return tuple(fitted)
-
-    def parameter_values(self) -> ParameterValues:
-        """
-        Give the base parameters so far; those no stage fitted are the prior's.
-
-        :return: The values (no standard deviations: the model strategy gives none).
-        """
-        strategy = self.strategy
-        solved = set().union(*strategy.solved.values())
-        return ParameterValues(
-            names=tuple(strategy.base.names), units=tuple(strategy.base.units),
-            prior=strategy.base.of(strategy.prior), identified=strategy.base.of(strategy.theta),
-            std=None, from_prior=tuple(n for n in strategy.base.names if n not in solved))
 
 
 class PoseStage(Stage):
