@@ -263,9 +263,12 @@ class IdentifierNode(Node):
         """Place the arm, release it into the run's mode, record it; save the trace."""
         publishers = self.count_publishers('/joint_states')
         if publishers > 1:
-            # Two arms (or a second run's simulator) on one topic: the record would mix them.
-            raise StageError(f'/joint_states has {publishers} publishers: another arm or '
-                             'simulator is on this ROS domain; stop it before identifying')
+            # Not a refusal: a killed arm's publisher stays in the graph for a while after a
+            # restart. Two live arms show in the states: a record refuses a clock that goes
+            # back (StateRecorder).
+            self.get_logger().warning(
+                f'/joint_states has {publishers} publishers: if another arm or simulator is '
+                'on this ROS domain, stop it', throttle_duration_sec=10.0)
         await self._place(run.gravity_factors, run.inertia_factors, run.kp, start=run.start,
                           estimates_file='', **({} if run.hold_gains is None else {
                               'hold_kp': run.hold_gains[0], 'hold_kv': run.hold_gains[1]}))

@@ -99,6 +99,13 @@ class StateRecorder:
             # state while no command comes, and a dead controller would then never be seen.
             self.last_state_wall = time.monotonic()
         if self._history and stamp < self._history[-1][0]:
+            if self._recording is not None:
+                # Within a record a clock that goes back is two arms on one topic (or one
+                # restarted): the record would mix them.
+                self.resolve(f'joint states went back in time during the record, from '
+                             f'{self._history[-1][0]:.3f} s to {stamp:.3f} s: a second '
+                             'publisher of /joint_states (another arm or simulator on this '
+                             'ROS domain), or the arm restarted')
             # The arm's clock went back: a restarted arm. Its old states are no longer it.
             self._history.clear()
             self._stamps.clear()

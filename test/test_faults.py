@@ -301,6 +301,22 @@ def test_a_resent_state_is_not_the_arm_moving_on():
     assert recorder.last_state_wall > first
 
 
+def test_a_second_arm_on_the_topic_ends_the_record_with_the_reason():
+    """States whose clock goes back during a record (two publishers) end it, saying so."""
+    recorder = StateRecorder(['joint_1'], rclpy.logging.get_logger('test_faults'))
+
+    def state(stamp):
+        return joint_state_message(['joint_1'], stamp, np.zeros(1), np.zeros(1), np.zeros(1))
+
+    recorder.on_joint_state(state(5.0))
+    recorder.start(1.0, np.ones(1, dtype=bool), np.zeros(1), 1.0, first=5.0)
+    ended = recorder.wait(math.inf)
+    recorder.on_joint_state(state(5.001))
+    assert not ended.done()
+    recorder.on_joint_state(state(2.0))
+    assert ended.done() and 'second publisher of /joint_states' in ended.result()
+
+
 @pytest.mark.parametrize('victim', ['sim_node', 'controller'])
 def test_a_node_killed_mid_stage_fails_the_stage_clearly_and_keeps_the_results(
         ros, processes, victim):

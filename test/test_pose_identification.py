@@ -6,12 +6,13 @@ from natosc_ros.core import arm_from_dict, find_config, load_arm
 from natosc_ros.core.control import control_torque
 from natosc_ros.core.identification.consistency import is_physically_consistent
 from natosc_ros.core.identification.experiments import PoseExperiment, Record
-from natosc_ros.core.identification.fit import correlation_time, FitSettings, information
+from natosc_ros.core.identification.fit import (correlation_time, fit_records, FitSettings,
+                                                information)
 from natosc_ros.core.identification.metrics import pose_errors
 from natosc_ros.core.identification.planning import PlanningError, PlanSettings
 from natosc_ros.core.identification.replay import compensation_of
 from natosc_ros.core.identification.strategy import PoseSettings, PoseStrategy
-from natosc_ros.core.identification.timing import estimate_delay
+from natosc_ros.core.identification.timing import estimate_delay, sample_interval
 from natosc_ros.core.model import ArmModel, build_model, link_parameters
 import numpy as np
 from pose_rig import assert_planar_goals, identify, planar_truth, run_on
@@ -72,6 +73,33 @@ def clean_offaxis():
     """Identify the 2-DOF off-axis arm, clean, with 4 experiments (once for the module)."""
     return identify('arm_2dof_offaxis.yaml', 'arm_2dof_offaxis_prior.yaml',
                     settings=PoseSettings(plan=PlanSettings(experiments=4)))
+
+
+def test_the_fit_split_over_worker_processes_is_the_fit_in_one(clean_offaxis):
+    """The same records fitted in two worker processes and in this one agree to 1e-9."""
+    strategy, result = clean_offaxis
+    dt = sample_interval(strategy.records)
+    fits = [fit_records(strategy.loop, strategy.records, strategy.x_prior, strategy.prior_std,
+                        dt, FitSettings(workers=count, iterations=2, coulomb_widths=(0.01,)))
+            for count in (1, 2)]
+    np.testing.assert_allclose(fits[1].theta_b, fits[0].theta_b, rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(fits[1].std, fits[0].std, rtol=1e-9)
+    assert fits[1].rms == pytest.approx(fits[0].rms, rel=1e-9)
+
+
+def test_a_plan_judged_in_worker_processes_is_the_plan_judged_in_one():
+    """Two workers choose the same poses, releases and gains as this process alone."""
+    prior = load_arm(find_config('arm_2dof_unequal_prior.yaml'))
+    plans = [PoseStrategy(prior, PoseSettings(plan=PlanSettings(
+        experiments=4, candidates=6, workers=count))).planned() for count in (1, 2)]
+    pairs = list(zip(plans[0].experiments + plans[0].reserve,
+                     plans[1].experiments + plans[1].reserve))
+    assert len(pairs) == len(plans[0].experiments + plans[0].reserve) >= 4
+    for one, two in pairs:
+        np.testing.assert_array_equal(one.q0, two.q0)
+        np.testing.assert_array_equal(one.start, two.start)
+        assert one.kp == two.kp
+    assert plans[0].rejected == plans[1].rejected
 
 
 def test_planar_offaxis_arm_is_identified_within_the_clean_goals(clean_offaxis):

@@ -499,7 +499,12 @@ class PoseStage(Stage):
 
         :param value: The fit's result.
         :return: The summary line: how many base parameters the records determined.
+        :raises StageFailed: If no physically consistent link set was found: a controller
+            could not run on the estimate (the records stay for a refit).
         """
+        if value.consistency.status == 'failed':
+            raise StageFailed(f'the estimate has no physical link set: '
+                              f'{value.consistency.message}')
         self.identification = value
         fit = value.fit
         nb = len(value.base.names)

@@ -31,6 +31,7 @@ import numpy as np
 
 from .experiments import Record
 from .replay import ClosedLoop, compensation_of, COULOMB_WIDTH, piece_bounds
+from .workers import default_workers, LoopWorkers
 from ..exceptions import NatoscError
 
 
@@ -67,7 +68,13 @@ class FitSettings:
         larger than this: without friction to hold a joint, the width changes nothing but the
         fit's time [N.m].
     :ivar tolerance: Stop when no scaled step is larger [-].
+    :ivar converged: Stop when no step is larger than this share of its unknown's posterior
+        standard deviation (before the residuals' correlation time, which makes the reported
+        ones about 7 times larger): more iterations would move the estimate by about a
+        hundredth of its uncertainty [-].
     :ivar worst_rms: A fit that leaves more than this is refused [rad].
+    :ivar workers: Processes the replays are split over; 0: one per core, at most 4; 1: none
+        (the replays in this process).
     """
 
     segment: float = 0.25
@@ -84,7 +91,9 @@ class FitSettings:
     coulomb_widths: Tuple[float, ...] = (0.01, 0.004)
     narrow_above: float = 1e-3
     tolerance: float = 1e-9
+    converged: float = 0.1
     worst_rms: float = 5e-3
+    workers: int = 0
 
 
 @dataclass(frozen=True, eq=False)
@@ -304,9 +313,50 @@ def _local_inverse(h_ll: np.ndarray, damping: float) -> np.ndarray:
                          + 1e-12 * (np.trace(h_ll) + 1.0) * np.eye(len(h_ll)))
 
 
+def piece_terms(loop: ClosedLoop, records: Sequence[Record], pieces: Sequence[Piece],
+                starts: Sequence[np.ndarray], x: np.ndarray, dt: float,
+                delay: int = 0) -> list:
+    """
+    Replay pieces from their starts and give each piece's terms of the normal equations.
+
+    :param loop: The closed loop.
+    :param records: The records the pieces are cut from.
+    :param pieces: The pieces.
+    :param starts: Each piece's start state (``q [rad], dq [rad/s]``).
+    :param x: Base parameters, viscous then Coulomb frictions.
+    :param dt: Time step [s].
+    :param delay: Steps between the state a command answers and the step it acts in.
+    :return: Per piece ``(residual [rad], J_l^T J_l, J_l^T J_g, J_l^T r, J_g^T J_g,
+        J_g^T r)``, with ``J_g`` the sensitivities to ``x`` and ``J_l`` to the start.
+    """
+    nb, n, p = len(loop.base.names), loop.dof, len(x)
+    loop.set_candidate(x[:nb])
+    terms = []
+    for piece, start in zip(pieces, starts):
+        record = records[piece.record]
+        trajectory = loop.run(record.experiment, start[:n], start[n:], piece.steps, dt,
+                              x[nb:], sensitivity=True, delay=delay, applied=piece.applied,
+                              start_sensitivity=True, compensation=piece.compensation)
+        residuals = trajectory.q[piece.index] - record.q[piece.first:piece.last + 1]
+        residual = residuals.reshape(-1)
+        jacobian = trajectory.sensitivity[piece.index].reshape(residual.size, -1)
+        j_g, j_l = jacobian[:, :p], jacobian[:, p:]
+        terms.append((residuals, j_l.T @ j_l, j_l.T @ j_g, j_l.T @ residual, j_g.T @ j_g,
+                      j_g.T @ residual))
+    return terms
+
+
+def _piece_term(loop: ClosedLoop, records: Sequence[Record], x: np.ndarray, width: float,
+                piece: Piece, start: np.ndarray, dt: float, delay: int) -> tuple:
+    # One piece in a worker (LoopWorkers.each): the width is the caller's pass's.
+    loop.coulomb_width = width
+    return piece_terms(loop, records, [piece], [start], x, dt, delay)[0]
+
+
 def information(loop: ClosedLoop, records: Sequence[Record], x: np.ndarray,
                 segment: float, dt: float, delay: int = 0,
-                starts: Optional[list] = None, still: float = 0.0) -> Normal:
+                starts: Optional[list] = None, still: float = 0.0,
+                workers: Optional[LoopWorkers] = None) -> Normal:
     """
     Accumulate the normal equations of the records at ``x``.
 
@@ -319,55 +369,50 @@ def information(loop: ClosedLoop, records: Sequence[Record], x: np.ndarray,
     :param starts: Start state of each piece (``q [rad], dq [rad/s]``); default: the
         measured ones.
     :param still: A record is used up to where it moves less than this in 0.1 s [rad].
+    :param workers: Worker processes for the replays, their context these records; None:
+        the replays here.
     :return: The normal equations.
     """
     nb = len(loop.base.names)
-    n = loop.dof
-    loop.set_candidate(x[:nb])
     p = len(x)
     pieces = cut_pieces(records, segment, dt, delay, still)
     if starts is None:
         starts = initial_starts(records, pieces)
+    if workers is None:
+        terms = piece_terms(loop, records, pieces, starts, x, dt, delay)
+    else:
+        terms = workers.each(_piece_term, [(x, loop.coulomb_width, piece, start, dt, delay)
+                                           for piece, start in zip(pieces, starts)])
+        # The callers read the candidate off the loop (the planner's next checks).
+        loop.set_candidate(x[:nb])
     hessian, gradient, cost, count, local = np.zeros((p, p)), np.zeros(p), 0.0, 0, []
     direct_hessian, direct_gradient = np.zeros((p, p)), np.zeros(p)
-    residuals = []
-    for piece, start in zip(pieces, starts):
-        record = records[piece.record]
-        trajectory = loop.run(record.experiment, start[:n], start[n:], piece.steps, dt,
-                              x[nb:], sensitivity=True, delay=delay, applied=piece.applied,
-                              start_sensitivity=True, compensation=piece.compensation)
-        residuals.append(trajectory.q[piece.index] - record.q[piece.first:piece.last + 1])
-        residual = residuals[-1].reshape(-1)
-        jacobian = trajectory.sensitivity[piece.index].reshape(residual.size, -1)
-        j_g, j_l = jacobian[:, :p], jacobian[:, p:]
-        h_ll = j_l.T @ j_l
+    for residuals, h_ll, h_lg, g_l, a_gg, b_g in terms:
         inverse = _local_inverse(h_ll, 0.0)
-        h_lg = j_l.T @ j_g
-        g_l = j_l.T @ residual
-        a_gg, b_g = j_g.T @ j_g, j_g.T @ residual
         direct_hessian += a_gg
         direct_gradient += b_g
         hessian += a_gg - h_lg.T @ inverse @ h_lg
         gradient += b_g - h_lg.T @ inverse @ g_l
-        cost += float(residual @ residual)
-        count += residual.size
+        cost += float(np.sum(residuals ** 2))
+        count += residuals.size
         local.append((h_ll, h_lg, g_l))
     return Normal(hessian=hessian, gradient=gradient, cost=cost, count=count,
                   starts=list(starts), local=local, direct=(direct_hessian, direct_gradient),
-                  residuals=tuple(residuals))
+                  residuals=tuple(t[0] for t in terms))
 
 
 def _gauss_newton(loop: ClosedLoop, records: Sequence[Record], x: np.ndarray,
                   x_prior: np.ndarray, weight: np.ndarray, dt: float, delay: int,
                   segment: float, most: int, settings: FitSettings,
                   progress: Optional[Callable[[int, float], None]],
-                  starts: Optional[list] = None) -> Tuple[np.ndarray, Normal, int]:
+                  starts: Optional[list] = None,
+                  workers: Optional[LoopWorkers] = None) -> Tuple[np.ndarray, Normal, int]:
     """Minimise the misfit from ``x`` with pieces of ``segment`` seconds (Levenberg steps)."""
     iterations, damping = 0, 0.0
 
     def normal_at(point, starts=None):
         return information(loop, records, point, segment, dt, delay, starts,
-                           settings.still)
+                           settings.still, workers)
 
     current = normal_at(x, starts)
     for iterations in range(1, most + 1):
@@ -382,6 +427,9 @@ def _gauss_newton(loop: ClosedLoop, records: Sequence[Record], x: np.ndarray,
             normal = hessian / sigma2 + np.diag(weight)
             rhs = -(gradient / sigma2 + weight * (x - x_prior))
             step = np.linalg.solve(normal + damping * np.diag(np.diag(normal)), rhs)
+            # The posterior standard deviations without the residuals' correlation time:
+            # smaller than the reported ones, so the test is the stricter for it.
+            posterior = np.sqrt(np.diag(np.linalg.inv(normal)))
             trial = x + step
             candidate = normal_at(trial, current.start_steps(step, inverses))
             trial_total = candidate.cost / sigma2 + float(weight @ (trial - x_prior) ** 2)
@@ -398,7 +446,8 @@ def _gauss_newton(loop: ClosedLoop, records: Sequence[Record], x: np.ndarray,
         x, current = trial, candidate
         if progress is not None:
             progress(iterations, math.sqrt(current.cost / current.count))
-        if np.max(np.abs(step) * np.sqrt(weight)) < settings.tolerance:
+        if np.max(np.abs(step) * np.sqrt(weight)) < settings.tolerance or \
+                np.max(np.abs(step) / posterior) < settings.converged:
             break
     return x, current, iterations
 
@@ -439,27 +488,35 @@ def fit_records(loop: ClosedLoop, records: Sequence[Record], x_prior: np.ndarray
     if 0.0 < settings.warm_segment < settings.segment:
         segments.insert(0, settings.warm_segment)
     iterations, width = 0, widths[0]
-    with loop.coulomb_width_of(width):
-        for segment in segments:
-            x, current, taken = _gauss_newton(loop, records, x, x_prior, weight, dt, delay,
-                                              segment, settings.iterations, settings, progress)
+    count = settings.workers or default_workers()
+    workers = LoopWorkers(loop, tuple(records), count) if count > 1 else None
+    try:
+        with loop.coulomb_width_of(width):
+            for segment in segments:
+                x, current, taken = _gauss_newton(
+                    loop, records, x, x_prior, weight, dt, delay, segment,
+                    settings.iterations, settings, progress, workers=workers)
+                iterations += taken
+        for narrower in widths[1:]:
+            if np.max(np.abs(x[nb + n:]), initial=0.0) <= settings.narrow_above:
+                # No friction to hold a joint (a clean arm): a narrower tanh only costs time.
+                break
+            # Narrowing the friction changes the replay, not the pieces: their fitted starts
+            # stay the best guess (a measured velocity is a poor one).
+            with loop.coulomb_width_of(narrower):
+                trial_x, trial, taken = _gauss_newton(
+                    loop, records, x, x_prior, weight, dt, delay, settings.segment,
+                    settings.refine_iterations, settings, progress, current.starts,
+                    workers=workers)
             iterations += taken
-    for narrower in widths[1:]:
-        if np.max(np.abs(x[nb + n:]), initial=0.0) <= settings.narrow_above:
-            # No friction to hold a joint (a clean arm): a narrower tanh only costs time.
-            break
-        # Narrowing the friction changes the replay, not the pieces: their fitted starts stay
-        # the best guess (a measured velocity is a poor one).
-        with loop.coulomb_width_of(narrower):
-            trial_x, trial, taken = _gauss_newton(
-                loop, records, x, x_prior, weight, dt, delay, settings.segment,
-                settings.refine_iterations, settings, progress, current.starts)
-        iterations += taken
-        if trial.cost > current.cost:
-            # The narrow tanh's misfit is rougher; where its descent ends higher than the
-            # wide one's, the wide one is the better model of these records.
-            break
-        x, current, width = trial_x, trial, narrower
+            if trial.cost > current.cost:
+                # The narrow tanh's misfit is rougher; where its descent ends higher than the
+                # wide one's, the wide one is the better model of these records.
+                break
+            x, current, width = trial_x, trial, narrower
+    finally:
+        if workers is not None:
+            workers.close()
     rms = math.sqrt(current.cost / current.count)
     if not math.isfinite(rms) or rms > settings.worst_rms:
         raise FitError(f'the records are not reproduced: {rms:.3g} rad rms after the fit')

@@ -22,6 +22,7 @@ import pinocchio as pin
 from .experiments import PoseExperiment, Record
 from .fit import information
 from .replay import ClosedLoop
+from .workers import default_workers, LoopWorkers
 from ..control import control_torque
 from ..exceptions import NatoscError
 
@@ -66,6 +67,8 @@ class PlanSettings:
         measured velocity [-].
     :ivar coulomb_velocity: Width of the compensation [rad/s]: wider than the noise of the
         measured velocities, narrower than a swing's speed.
+    :ivar workers: Processes the candidates are judged in; 0: one per core, at most 4; 1:
+        none (in this process). The plan is the same whatever the count.
     """
 
     experiments: int = 8
@@ -88,6 +91,7 @@ class PlanSettings:
     compensate: bool = False
     compensated_ratio: float = 3.0
     coulomb_velocity: float = 0.05
+    workers: int = 0
 
     def validated(self) -> 'PlanSettings':
         """
@@ -104,6 +108,7 @@ class PlanSettings:
                   ('torque_share', 0.0 < self.torque_share <= 1.0),
                   ('prior_uncertainty', 0.0 <= self.prior_uncertainty < 1.0),
                   ('candidates', self.candidates >= self.experiments),
+                  ('workers', self.workers >= 0),
                   ('expected_noise', self.expected_noise > 0.0),
                   ('fall_limit', self.fall_limit > self.amplitude),
                   ('offset_share', 0.0 < self.offset_share < 1.0),
@@ -420,49 +425,44 @@ def plan_experiments(loop: ClosedLoop, x_prior: np.ndarray, prior_std: np.ndarra
         perturbed.append(np.concatenate([loop.base.of(theta), np.zeros(n)]))
     compensated = settings.coulomb if settings.compensate else 0.0
     ratio = settings.compensated_ratio if compensated > 0.0 else settings.friction_ratio
+    context = _Candidates(settings, tuple(perturbed), x_prior, tuple(names), dt, kp, ratio,
+                          compensated, sigma2, lower, upper)
+    count = settings.workers or default_workers()
+    workers = LoopWorkers(loop, context, count) if count > 1 else None
     pool: List[Tuple[PoseExperiment, np.ndarray]] = []
     rejected = {}
     drawn = 0
-    for k in range(EXTRA_DRAWS * settings.candidates):
-        if k >= settings.candidates and len(pool) >= settings.experiments:
-            break
-        # Past the first draws only while too few are admissible: a heavy arm near its
-        # effort limits may need more poses tried.
-        drawn = k + 1
-        q0 = rng.uniform(lower + settings.amplitude, upper - settings.amplitude)
-        balanced = release_displacement(loop, q0, settings.amplitude,
-                                        rng.choice([-1.0, 1.0], n))
-        gain = max(kp, 2.0 * stiffness_spread(loop, q0, settings.prior_uncertainty),
-                   offset_gain(loop, q0, settings.prior_uncertainty
-                               * np.abs(loop.controller.gravity(q0)),
-                               settings.offset_share * settings.fall_limit))
-        first_gain = gain
-        for _ in range(4):
-            # A stiffer law against friction: the same pull, a narrower release.
-            gain, displacement = outlast_friction(loop, q0, gain, balanced, settings.coulomb,
-                                                  settings.friction_amplitude, first_gain,
-                                                  ratio)
-            start = q0 + displacement
-            experiment = PoseExperiment(f'pose {k + 1}', q0, start, gain, settings.duration,
-                                        settings.fall_limit, compensated,
-                                        settings.coulomb_velocity)
-            reason, predicted = admissible(loop, experiment, settings, names, dt)
-            if reason is None:
-                reason = robust(loop, experiment, settings, perturbed, x_prior, dt, names)
-                # A stiffer law holds an arm the prior has wrong closer to the pose.
-                gain *= 2.0
-            if reason is None or 'falls' not in reason:
+    try:
+        while drawn < EXTRA_DRAWS * settings.candidates:
+            # The first draws, then more only while too few are admissible: a heavy arm
+            # near its effort limits may need more poses tried. The poses are drawn in
+            # batches (judged in the workers), but taken one by one as if drawn so.
+            size = settings.candidates if not drawn else max(count, 2)
+            draws = []
+            for k in range(drawn, drawn + size):
+                q0 = rng.uniform(lower + settings.amplitude, upper - settings.amplitude)
+                draws.append((k, q0, rng.choice([-1.0, 1.0], n)))
+            results = (workers.each(evaluate_candidate, draws) if workers is not None else
+                       [evaluate_candidate(loop, context, *draw) for draw in draws])
+            enough = False
+            for (k, _, _), (experiment, found) in zip(draws, results):
+                if k >= settings.candidates and len(pool) >= settings.experiments:
+                    enough = True
+                    break
+                drawn = k + 1
+                if experiment is not None:
+                    pool.append((experiment, found))
+                    continue
+                # Reasons differ in their numbers only: count them by their words, and
+                # keep the first one whole.
+                key = ' '.join(w for w in found.split() if not any(c.isdigit() for c in w))
+                seen, first = rejected.get(key, (0, found))
+                rejected[key] = (seen + 1, first)
+            if enough or len(pool) >= settings.experiments:
                 break
-        if reason is not None:
-            # Reasons differ in their numbers only: count them by their words, and keep the
-            # first one whole.
-            key = ' '.join(w for w in reason.split() if not any(c.isdigit() for c in w))
-            count, first = rejected.get(key, (0, reason))
-            rejected[key] = (count + 1, first)
-            continue
-        hessian = information(loop, [predicted], x_prior, settings.segment, dt).hessian
-        # information() set the candidate to x_prior again: the next checks see the prior.
-        pool.append((experiment, hessian / sigma2))
+    finally:
+        if workers is not None:
+            workers.close()
     reasons = tuple(sorted(((first, count) for count, first in rejected.values()),
                            key=lambda item: -item[1]))
     if len(pool) < settings.experiments:
@@ -503,6 +503,66 @@ def plan_experiments(loop: ClosedLoop, x_prior: np.ndarray, prior_std: np.ndarra
     return Plan(experiments=tuple(_relabel(pool[i][0], k) for k, i in enumerate(chosen)),
                 reserve=tuple(pool[i][0] for i in rest), rank=rank, condition=condition,
                 predicted_std=predicted_std, rejected=reasons)
+
+
+@dataclass(frozen=True, eq=False)
+class _Candidates:
+    """What judging a candidate pose needs beside the loop (sent to each worker once)."""
+
+    settings: PlanSettings
+    perturbed: Tuple[np.ndarray, ...]
+    x_prior: np.ndarray
+    names: Tuple[str, ...]
+    dt: float
+    kp: float
+    ratio: float
+    compensated: float
+    sigma2: float
+    lower: np.ndarray
+    upper: np.ndarray
+
+
+def evaluate_candidate(loop: ClosedLoop, context: _Candidates, k: int, q0: np.ndarray,
+                       signs: np.ndarray) -> Tuple[Optional[PoseExperiment], object]:
+    """
+    Judge one candidate pose: size its release and gain, check it, give its information.
+
+    :param loop: The closed loop; its candidate is the prior, and is again on return.
+    :param context: The plan's settings and what every candidate shares.
+    :param k: The candidate's number (from 0).
+    :param q0: The pose [rad].
+    :param signs: The sign of each joint's release [-].
+    :return: (the experiment, its information matrix) if admissible, else (None, the
+        reason).
+    """
+    settings, dt, names = context.settings, context.dt, context.names
+    balanced = release_displacement(loop, q0, settings.amplitude, signs)
+    gain = max(context.kp, 2.0 * stiffness_spread(loop, q0, settings.prior_uncertainty),
+               offset_gain(loop, q0, settings.prior_uncertainty
+                           * np.abs(loop.controller.gravity(q0)),
+                           settings.offset_share * settings.fall_limit))
+    first_gain = gain
+    for _ in range(4):
+        # A stiffer law against friction: the same pull, a narrower release.
+        gain, displacement = outlast_friction(loop, q0, gain, balanced, settings.coulomb,
+                                              settings.friction_amplitude, first_gain,
+                                              context.ratio)
+        experiment = PoseExperiment(f'pose {k + 1}', q0, q0 + displacement, gain,
+                                    settings.duration, settings.fall_limit,
+                                    context.compensated, settings.coulomb_velocity)
+        reason, predicted = admissible(loop, experiment, settings, names, dt)
+        if reason is None:
+            reason = robust(loop, experiment, settings, context.perturbed, context.x_prior,
+                            dt, names)
+            # A stiffer law holds an arm the prior has wrong closer to the pose.
+            gain *= 2.0
+        if reason is None or 'falls' not in reason:
+            break
+    if reason is not None:
+        return None, reason
+    hessian = information(loop, [predicted], context.x_prior, settings.segment, dt).hessian
+    # information() set the candidate to x_prior again: the next checks see the prior.
+    return experiment, hessian / context.sigma2
 
 
 def _relabel(experiment: PoseExperiment, k: int) -> PoseExperiment:

@@ -1,0 +1,80 @@
+"""
+Worker processes with a copy of the closed loop, for work that splits into independent items.
+
+Multiple shooting cuts the records into pieces that each start from a state of their own, so
+a Gauss-Newton iteration's replays (and their sensitivities) split across processes with
+nothing shared but the candidate; the planner's candidate poses are independent too. Each
+worker gets the closed loop and a context (the records, or the planner's settings) once, at
+its start; a call sends it a function and its share of the items, and gets back each item's
+result, in the items' order. On a machine of two cores, with the arm only held meanwhile, the
+work takes about half the time.
+"""
+
+from concurrent.futures import ProcessPoolExecutor
+import multiprocessing
+import os
+from typing import Any, Callable, List, Sequence
+
+import numpy as np
+
+from .replay import ClosedLoop
+
+#: The worker's own copy of the loop and the context (set by its initializer).
+_STATE: tuple = ()
+
+
+def _adopt(loop: ClosedLoop, context: Any) -> None:
+    global _STATE
+    _STATE = (loop, context)
+
+
+def _run(function: Callable, items: Sequence[tuple]) -> list:
+    loop, context = _STATE
+    return [function(loop, context, *item) for item in items]
+
+
+def default_workers() -> int:
+    """
+    Say how many worker processes a fit or a plan uses by default.
+
+    :return: The cores this process may run on, at most 4; 1 means none (work in-process).
+    """
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, 'sched_getaffinity') else (
+        os.cpu_count() or 1)
+    return max(1, min(4, cores))
+
+
+class LoopWorkers:
+    """Worker processes, each with its own copy of a closed loop and a context."""
+
+    def __init__(self, loop: ClosedLoop, context: Any, count: int):
+        """
+        Start the workers.
+
+        :param loop: The closed loop, copied to each worker as it is now (its candidate).
+        :param context: What every item needs beside the loop (the records, settings).
+        :param count: How many processes (2 or more).
+        """
+        self.count = count
+        # spawn, not fork: the caller may be a node with DDS threads, which fork would copy
+        # in whatever state they are.
+        self._pool = ProcessPoolExecutor(
+            max_workers=count, mp_context=multiprocessing.get_context('spawn'),
+            initializer=_adopt, initargs=(loop, context))
+
+    def each(self, function: Callable, items: Sequence[tuple]) -> List[Any]:
+        """
+        Call ``function(loop, context, *item)`` for every item, split over the workers.
+
+        :param function: A module-level function (it is sent by name).
+        :param items: The arguments of each call.
+        :return: The results, in the items' order.
+        """
+        bounds = np.linspace(0, len(items), self.count + 1).round().astype(int)
+        jobs = [self._pool.submit(_run, function, list(items[a:b]))
+                for a, b in zip(bounds[:-1], bounds[1:]) if b > a]
+        return [result for job in jobs for result in job.result()]
+
+    def close(self) -> None:
+        """Stop the workers."""
+        self._pool.shutdown(wait=True, cancel_futures=True)
