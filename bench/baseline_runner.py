@@ -19,10 +19,10 @@ import time
 from typing import Optional
 
 from natosc_ros.core import ArmDescription, find_config, load_arm
-from natosc_ros.core.base import base_parameters
 from natosc_ros.core.baseline import (fourier_excitation, FourierExcitation, least_squares,
                                       tracking_torque)
-from natosc_ros.core.model import ArmModel, build_model
+from natosc_ros.core.dynamics.base import base_parameters
+from natosc_ros.core.dynamics.model import ArmModel, build_model
 import numpy as np
 from sim_node.world import ArmWorld, WorldOptions
 
@@ -157,7 +157,7 @@ def main(argv=None) -> int:
     :param argv: Command line arguments; default ``sys.argv[1:]``.
     :return: Exit status.
     """
-    from natosc_ros.core.model import planar_base_parameters
+    from natosc_ros.core.dynamics.model import planar_base_parameters
 
     parser = argparse.ArgumentParser(description=__doc__.split('\n\n')[0].strip())
     parser.add_argument('--arm', default='arm_2dof', help='arm file or config name')

@@ -23,16 +23,16 @@ import time
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE))
 
-from baseline_runner import run_least_squares  # noqa: E402 (beside this script)
+from baseline_runner import (run_least_squares)  # noqa: E402 (beside this script)
 from direct import identify_paper, identify_poses  # noqa: E402
 from natosc_ros.core import ArmDescription, find_config, load_arm  # noqa: E402
-from natosc_ros.core.base import base_parameters, link_scales  # noqa: E402
-from natosc_ros.core.base import nearest_parameters  # noqa: E402
+from natosc_ros.core.dynamics.base import base_parameters, link_scales  # noqa: E402
+from natosc_ros.core.dynamics.base import nearest_parameters  # noqa: E402
+from natosc_ros.core.dynamics.model import build_model, link_parameters  # noqa: E402
+from natosc_ros.core.dynamics.model import planar_base_parameters  # noqa: E402
 from natosc_ros.core.identification.metrics import pose_errors  # noqa: E402
 from natosc_ros.core.identification.planning import PlanSettings  # noqa: E402
 from natosc_ros.core.identification.strategy import PoseSettings  # noqa: E402
-from natosc_ros.core.model import build_model, link_parameters  # noqa: E402
-from natosc_ros.core.model import planar_base_parameters  # noqa: E402
 from sim_node.world import WorldOptions  # noqa: E402
 
 ARMS = [('arm_1dof.yaml', 'arm_1dof.yaml'), ('arm_2dof.yaml', 'arm_2dof.yaml'),

@@ -229,8 +229,8 @@ def compute_time(arm_file: str, repeats: int = 20000):
     from natosc_ros.conversions import (EffortCommandWriter, joint_state_message,
                                         JointStateReader)
     from natosc_ros.core import find_config, load_arm
-    from natosc_ros.core.control import control_torque, ControlConfig, fallen_joint
-    from natosc_ros.core.model import ArmModel
+    from natosc_ros.core.dynamics.control import control_torque, ControlConfig, fallen_joint
+    from natosc_ros.core.dynamics.model import ArmModel
     import numpy as np
 
     arm = load_arm(find_config(arm_file))

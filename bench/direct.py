@@ -14,14 +14,15 @@ from pathlib import Path
 import time
 from typing import Optional
 
-from natosc_ros.core import (ArmDescription, default_initial_positions, find_config,
-                             NatoscError)
-from natosc_ros.core.control import control_torque, ControlConfig
+from natosc_ros.core import ArmDescription, default_initial_positions, find_config, NatoscError
+from natosc_ros.core.dynamics.control import control_torque, ControlConfig
+from natosc_ros.core.dynamics.model import ArmModel, Factors
 from natosc_ros.core.identification.experiments import Record
+from natosc_ros.core.identification.stage import PoseStage
 from natosc_ros.core.identification.strategy import PoseSettings
-from natosc_ros.core.model import ArmModel, Factors
-from natosc_ros.core.results import identified_parameters
-from natosc_ros.core.stages import drive, paper_search, PaperStage, PoseStage, Run, StageFailed
+from natosc_ros.core.paper.stage import paper_search, PaperStage
+from natosc_ros.core.results.files import identified_parameters
+from natosc_ros.core.stages import drive, Run, StageFailed
 import numpy as np
 from sim_node.world import ArmWorld, WorldOptions
 import yaml

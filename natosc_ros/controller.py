@@ -25,8 +25,8 @@ from std_msgs.msg import Float64MultiArray, String
 
 from .conversions import EffortCommandWriter, JointStateReader
 from .core import find_config, load_arm, NatoscError
-from .core.control import (control_torque, ControlConfig, fallen_joint, MODES)
-from .core.model import ArmModel, Factors, load_estimates
+from .core.dynamics.control import control_torque, ControlConfig, fallen_joint, MODES
+from .core.dynamics.model import ArmModel, Factors, load_estimates
 from .node_tools import (describe, quiet_publisher, quiet_subscription, run_node,
                          warn_unknown_parameters)
 

@@ -15,13 +15,13 @@ from typing import Mapping, Optional, Sequence, Tuple
 import yaml
 
 from .core import ArmDescription
-from .core.base import planar_link_values
+from .core.dynamics.base import planar_link_values
+from .core.dynamics.model import Factors
 from .core.identification.report import report_dict
 from .core.identification.strategy import Identification
 from .core.identification.urdf_export import identified_urdf
-from .core.model import Factors
-from .core.plots import plot_fit, plot_parameters, plot_sweep
-from .core.results import identified_parameters, links_of, write_atomic, write_identified
+from .core.results.files import identified_parameters, links_of, write_atomic, write_identified
+from .core.results.plots import plot_fit, plot_parameters, plot_sweep
 from .core.stages import FittedRecord, ParameterValues
 
 #: Relative gap between the identified ZZR and a uniform bar's that contradicts the bars [-].

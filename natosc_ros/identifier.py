@@ -32,13 +32,15 @@ from std_srvs.srv import Trigger
 from . import identifier_parameters
 from .arm_client import Aborted, ArmClient, DISCOVERY_TIMEOUT, StageError
 from .core import default_initial_positions, find_config, load_arm, NatoscError
+from .core.dynamics.model import Factors
 from .core.identification.experiments import Record
+from .core.identification.stage import PoseStage
 from .core.identification.strategy import Identification
 from .core.identification.timing import sample_interval
-from .core.model import Factors
-from .core.progress import Progress
-from .core.results import append_jsonl, new_run_directory, to_json, write_trace
-from .core.stages import paper_search, PaperStage, PoseStage, Run, Stage, StageFailed
+from .core.paper.stage import paper_search, PaperStage
+from .core.results.files import append_jsonl, new_run_directory, to_json, write_trace
+from .core.results.progress import Progress
+from .core.stages import Run, Stage, StageFailed
 from .identified_files import (uniform_bars_warning, write_paper_results, write_plots,
                                write_pose_results)
 from .node_tools import run_node, warn_unknown_parameters

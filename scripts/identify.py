@@ -24,11 +24,11 @@ import time
 from diagnostic_msgs.msg import DiagnosticArray
 from natosc_ros.conversions import step_timing
 from natosc_ros.core import find_config, load_arm, NatoscError
-from natosc_ros.core.base import base_parameters
+from natosc_ros.core.dynamics.base import base_parameters
+from natosc_ros.core.dynamics.model import build_model, link_parameters, load_estimates
 from natosc_ros.core.identification.metrics import pose_errors
 from natosc_ros.core.identification.report import errors_line
-from natosc_ros.core.model import build_model, link_parameters, load_estimates
-from natosc_ros.core.progress import describe
+from natosc_ros.core.results.progress import describe
 from natosc_ros.core.stages import ParameterValues
 from natosc_ros.identified_files import write_plots
 from natosc_ros.rig import Rig

@@ -18,7 +18,7 @@ from pathlib import Path
 import sys
 import time
 
-from natosc_ros.core.results import plot_sweep
+from natosc_ros.core.results.files import plot_sweep
 from natosc_ros.rig import Rig
 from rclpy.executors import ExternalShutdownException
 

@@ -24,6 +24,9 @@ def pytest_configure(config):
     if 'NATOSC_TEST_DOMAIN' not in os.environ or 'PYTEST_XDIST_WORKER' in os.environ:
         os.environ['NATOSC_TEST_DOMAIN'] = str(claim_domain())
     os.environ['ROS_DOMAIN_ID'] = os.environ['NATOSC_TEST_DOMAIN']
+    if 'PYTEST_XDIST_WORKER' in os.environ:
+        # Every core runs a test already: fits and plans stay in their own process.
+        os.environ.setdefault('NATOSC_WORKERS', '1')
     os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
     os.environ.pop('ROS_LOCALHOST_ONLY', None)
     config.addinivalue_line('markers', 'linter: the ament linters')

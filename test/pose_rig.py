@@ -3,10 +3,10 @@
 import dataclasses
 
 from natosc_ros.core import find_config, load_arm
-from natosc_ros.core.control import control_torque
+from natosc_ros.core.dynamics.control import control_torque
+from natosc_ros.core.dynamics.model import ArmModel, Factors
 from natosc_ros.core.identification.experiments import PoseExperiment, Record
 from natosc_ros.core.identification.strategy import PoseSettings, PoseStrategy
-from natosc_ros.core.model import ArmModel, Factors
 import numpy as np
 from physics import planar_bar_base_parameters
 from sim_node.world import ArmWorld, WorldOptions

@@ -1,8 +1,8 @@
 """Base parameters of the URDF arms (Panda, iiwa): they reproduce the full regressor's torques."""
 
 from natosc_ros.core import find_config, load_arm
-from natosc_ros.core.base import base_parameters, link_scales, nearest_parameters
-from natosc_ros.core.model import build_model, link_parameters
+from natosc_ros.core.dynamics.base import base_parameters, link_scales, nearest_parameters
+from natosc_ros.core.dynamics.model import build_model, link_parameters
 import numpy as np
 import pinocchio as pin
 import pytest

@@ -4,9 +4,9 @@ import importlib.util
 from pathlib import Path
 
 from natosc_ros.core import arm_from_dict, find_config, load_arm
-from natosc_ros.core.base import base_parameters
 from natosc_ros.core.baseline import fourier_excitation, least_squares, tracking_torque
-from natosc_ros.core.model import ArmModel, build_model
+from natosc_ros.core.dynamics.base import base_parameters
+from natosc_ros.core.dynamics.model import ArmModel, build_model
 import numpy as np
 import pytest
 from sim_node.world import ArmWorld, WorldOptions

@@ -1,10 +1,11 @@
 """Physical consistency of identified link parameters: pseudo-inertia and the SDP projection."""
 
 from natosc_ros.core import find_config, load_arm, NatoscError
-from natosc_ros.core.base import base_parameters, link_scales, nearest_parameters
-from natosc_ros.core.identification.consistency import (
-    ConsistencyReport, is_physically_consistent, physically_consistent, pseudo_inertia)
-from natosc_ros.core.model import build_model, link_parameters
+from natosc_ros.core.dynamics.base import base_parameters, link_scales, nearest_parameters
+from natosc_ros.core.dynamics.model import build_model, link_parameters
+from natosc_ros.core.identification.consistency import (ConsistencyReport,
+                                                        is_physically_consistent,
+                                                        physically_consistent, pseudo_inertia)
 import numpy as np
 import pinocchio as pin
 import pytest

@@ -7,8 +7,8 @@ import time
 from natosc_ros.controller import ControllerNode
 from natosc_ros.conversions import command_stamp, from_time, joint_state_message, stamp_key
 from natosc_ros.core import find_config, load_arm
-from natosc_ros.core.model import Factors
-from natosc_ros.core.results import identified_parameters, write_identified
+from natosc_ros.core.dynamics.model import Factors
+from natosc_ros.core.results.files import identified_parameters, write_identified
 import numpy as np
 from physics import bar_inertia_about_joint, measured_period, planar_holding_torque
 import pytest

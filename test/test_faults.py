@@ -18,7 +18,7 @@ from hypothesis import strategies as st
 from natosc_ros.controller import ControllerNode
 from natosc_ros.conversions import command_stamp, from_time, joint_state_message
 from natosc_ros.core import arm_from_dict, ArmFileError, load_arm, NatoscError
-from natosc_ros.core.results import read_jsonl
+from natosc_ros.core.results.files import read_jsonl
 from natosc_ros.recorder import StateRecorder
 import numpy as np
 import pytest

@@ -5,9 +5,10 @@ import json
 
 from natosc_ros.controller import ControllerNode
 from natosc_ros.core import find_config, load_arm
-from natosc_ros.core.control import control_torque, ControlConfig
-from natosc_ros.core.model import ArmModel, Factors, load_estimates, planar_base_parameters
-from natosc_ros.core.results import read_jsonl
+from natosc_ros.core.dynamics.control import control_torque, ControlConfig
+from natosc_ros.core.dynamics.model import (ArmModel, Factors, load_estimates,
+                                            planar_base_parameters)
+from natosc_ros.core.results.files import read_jsonl
 from natosc_ros.identifier import IdentifierNode
 from natosc_ros.node_tools import warn_unknown_parameters
 from natosc_ros.rig import Rig as ProcessRig

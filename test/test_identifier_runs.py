@@ -3,7 +3,7 @@
 import json
 
 from natosc_ros.core import default_initial_positions
-from natosc_ros.core.results import read_jsonl
+from natosc_ros.core.results.files import read_jsonl
 import numpy as np
 from rclpy.parameter import Parameter
 from std_msgs.msg import String

@@ -4,8 +4,8 @@ import math
 from pathlib import Path
 
 from natosc_ros.core import find_config, load_arm, NatoscError
-from natosc_ros.core.model import (ArmModel, Factors, link_parameters, load_estimates,
-                                   planar_base_parameters)
+from natosc_ros.core.dynamics.model import (ArmModel, Factors, link_parameters, load_estimates,
+                                            planar_base_parameters)
 import numpy as np
 import pinocchio as pin
 import pybullet

@@ -2,7 +2,7 @@
 
 import math
 
-from natosc_ros.core.oscillation import analyse, crossing_period, crossing_times
+from natosc_ros.core.paper.oscillation import analyse, crossing_period, crossing_times
 import numpy as np
 import pytest
 

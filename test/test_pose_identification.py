@@ -3,7 +3,8 @@
 import dataclasses
 
 from natosc_ros.core import arm_from_dict, find_config, load_arm
-from natosc_ros.core.control import control_torque
+from natosc_ros.core.dynamics.control import control_torque
+from natosc_ros.core.dynamics.model import ArmModel, build_model, link_parameters
 from natosc_ros.core.identification.consistency import is_physically_consistent
 from natosc_ros.core.identification.experiments import PoseExperiment, Record
 from natosc_ros.core.identification.fit import (correlation_time, fit_records, FitSettings,
@@ -13,7 +14,6 @@ from natosc_ros.core.identification.planning import PlanningError, PlanSettings
 from natosc_ros.core.identification.replay import compensation_of
 from natosc_ros.core.identification.strategy import PoseSettings, PoseStrategy
 from natosc_ros.core.identification.timing import estimate_delay, sample_interval
-from natosc_ros.core.model import ArmModel, build_model, link_parameters
 import numpy as np
 from pose_rig import assert_planar_goals, identify, planar_truth, run_on
 import pytest

@@ -3,11 +3,11 @@
 import dataclasses
 
 from natosc_ros.core import arm_from_dict, find_config, load_arm
+from natosc_ros.core.dynamics.model import ArmModel
 from natosc_ros.core.identification.experiments import PoseExperiment
 from natosc_ros.core.identification.fit import FitSettings
 from natosc_ros.core.identification.planning import PlanningError, PlanSettings
 from natosc_ros.core.identification.strategy import PoseSettings, PoseStrategy
-from natosc_ros.core.model import ArmModel
 import numpy as np
 from pose_rig import assert_planar_goals, identify, planar_truth, run_on
 import pytest

@@ -5,9 +5,9 @@ import os
 import stat
 
 from natosc_ros.core import find_config, load_arm
-from natosc_ros.core.model import ArmModel, Factors, load_estimates
-from natosc_ros.core.results import (append_jsonl, identified_parameters, read_jsonl, write_atomic,
-                                     write_identified, write_trace)
+from natosc_ros.core.dynamics.model import ArmModel, Factors, load_estimates
+from natosc_ros.core.results.files import (append_jsonl, identified_parameters, read_jsonl,
+                                           write_atomic, write_identified, write_trace)
 import numpy as np
 import pytest
 import yaml

@@ -8,8 +8,8 @@ from diagnostic_msgs.msg import DiagnosticArray
 from natosc_ros.controller import ControllerNode
 from natosc_ros.conversions import effort_command_message, from_time, step_timing
 from natosc_ros.core import find_config, load_arm
-from natosc_ros.core.control import control_torque, ControlConfig
-from natosc_ros.core.model import ArmModel
+from natosc_ros.core.dynamics.control import control_torque, ControlConfig
+from natosc_ros.core.dynamics.model import ArmModel
 import numpy as np
 from physics import bar_inertia_about_joint, planar_holding_torque
 import pytest

@@ -8,8 +8,8 @@ import sys
 import xml.etree.ElementTree as ET
 
 from natosc_ros.core import load_arm
+from natosc_ros.core.dynamics.model import build_model, link_parameters
 from natosc_ros.core.identification.metrics import pose_errors, PoseErrors, sample_poses
-from natosc_ros.core.model import build_model, link_parameters
 import numpy as np
 import pinocchio as pin
 import pytest

@@ -2,7 +2,7 @@
 
 import math
 
-from natosc_ros.core.strategy import PaperGravitySearch, PaperInertiaSearch, Trial
+from natosc_ros.core.paper.search import PaperGravitySearch, PaperInertiaSearch, Trial
 import pytest
 
 

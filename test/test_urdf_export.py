@@ -6,8 +6,8 @@ import sysconfig
 import xml.etree.ElementTree as ET
 
 from natosc_ros.core import find_config, load_arm, NatoscError
+from natosc_ros.core.dynamics.model import build_model, link_parameters, set_link_parameters
 from natosc_ros.core.identification.urdf_export import identified_urdf
-from natosc_ros.core.model import build_model, link_parameters, set_link_parameters
 import numpy as np
 import pinocchio as pin
 import pybullet

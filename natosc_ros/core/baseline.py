@@ -3,8 +3,8 @@ The standard baseline: least-squares identification on a periodic excitation.
 
 The arm tracks a Fourier trajectory (Swevers et al. 1997) with computed torque on the prior
 model; the base parameters then follow from ordinary least squares on the stacked base
-regressor, ``tau = Y_b(q, dq, ddq) theta_b`` (:mod:`natosc_ros.core.base`), with velocities
-and accelerations differentiated from the measured positions only.
+regressor, ``tau = Y_b(q, dq, ddq) theta_b`` (:mod:`natosc_ros.core.dynamics.base`), with
+velocities and accelerations differentiated from the measured positions only.
 
 Time alignment. The simulator integrates with semi-implicit Euler: from state ``k`` the torque
 ``tau_k`` gives ``dq_{k+1} = dq_k + dt ddq_k`` and then ``q_{k+1} = q_k + dt dq_{k+1}``, with
@@ -22,9 +22,9 @@ import numpy as np
 import pinocchio as pin
 from scipy import signal
 
-from .base import BaseParameters
+from .dynamics.base import BaseParameters
+from .dynamics.model import ArmModel
 from .exceptions import NatoscError
-from .model import ArmModel
 
 # Points per period of the highest harmonic when checking the excursion: the maximum between
 # grid points then exceeds the grid's by at most amplitude * (pi / 1000)^2 / 2, 5e-6 relative.

@@ -25,7 +25,7 @@ import warnings
 import cvxpy as cp
 import numpy as np
 
-from ..base import BaseParameters
+from ..dynamics.base import BaseParameters
 from ..exceptions import NatoscError
 
 #: Default margin of the projection on each link's scaled pseudo-inertia [-] (see

@@ -19,7 +19,7 @@ from typing import Any, Optional
 
 import numpy as np
 
-from ..control import ControlConfig
+from ..dynamics.control import ControlConfig
 from ..exceptions import NatoscError
 
 

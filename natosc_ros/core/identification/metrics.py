@@ -16,7 +16,7 @@ from typing import Optional
 import numpy as np
 import pinocchio as pin
 
-from ..model import set_link_parameters
+from ..dynamics.model import set_link_parameters
 
 # A pose where the true gravity torque is this small relative to the largest one holds the
 # arm balanced; a relative gravity error means nothing there.
@@ -103,7 +103,7 @@ def pose_errors(model: pin.Model, theta_true: np.ndarray, theta_est: np.ndarray,
 
     :param model: The Pinocchio model of the arm.
     :param theta_true: True link parameters, 10 per joint ([kg], [kg.m], [kg.m^2] about
-        each joint frame, as :func:`natosc_ros.core.model.link_parameters` gives them).
+        each joint frame, as :func:`natosc_ros.core.dynamics.model.link_parameters` gives them).
     :param theta_est: Estimated link parameters, the same way.
     :param poses: Joint positions, shape (k, nq) [rad]; default: :func:`sample_poses`.
     :param count: Number of poses to sample when none are given.

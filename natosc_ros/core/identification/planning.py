@@ -23,7 +23,7 @@ from .experiments import PoseExperiment, Record
 from .fit import information
 from .replay import ClosedLoop
 from .workers import default_workers, LoopWorkers
-from ..control import control_torque
+from ..dynamics.control import control_torque
 from ..exceptions import NatoscError
 
 

@@ -37,10 +37,10 @@ import numpy as np
 import pinocchio as pin
 
 from .experiments import PoseExperiment
-from ..base import BaseParameters
-from ..control import control_torque, coulomb_compensation
+from ..dynamics.base import BaseParameters
+from ..dynamics.control import control_torque, coulomb_compensation
+from ..dynamics.model import ArmModel
 from ..exceptions import NatoscError
-from ..model import ArmModel
 
 
 #: Longest integration step of the replay [s]: 1 ms keeps its error at the arms' oscillations

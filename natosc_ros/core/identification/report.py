@@ -15,7 +15,7 @@ import numpy as np
 
 from .metrics import PoseErrors
 from .strategy import Identification
-from ..arm import ArmDescription
+from ..dynamics.arm import ArmDescription
 
 
 @dataclass(frozen=True)

@@ -23,15 +23,14 @@ import numpy as np
 
 from .consistency import ConsistencyReport, physically_consistent
 from .experiments import PoseExperiment, Record
-from .fit import (fit_records, FitError, FitResult, FitSettings, fitted_traces,
-                  parameter_scales)
+from .fit import fit_records, FitError, FitResult, FitSettings, fitted_traces, parameter_scales
 from .planning import Plan, plan_experiments, PlanningError, PlanSettings
 from .replay import ClosedLoop
 from .timing import estimate_delay, sample_interval
-from ..arm import ArmDescription
-from ..base import base_parameters, BaseParameters, link_scales
+from ..dynamics.arm import ArmDescription
+from ..dynamics.base import base_parameters, BaseParameters, link_scales
+from ..dynamics.model import ArmModel
 from ..exceptions import NatoscError
-from ..model import ArmModel
 
 
 #: The pull, in Coulomb frictions, a plan falls back to when the settings' cannot be planned.

@@ -13,8 +13,8 @@ from typing import Optional, Sequence, Tuple
 import numpy as np
 
 from .experiments import PoseExperiment, Record
-from ..control import control_torque
-from ..model import ArmModel
+from ..dynamics.control import control_torque
+from ..dynamics.model import ArmModel
 
 
 def sample_interval(records: Sequence[Record]) -> float:

@@ -22,7 +22,7 @@ from xml.parsers import expat
 
 import numpy as np
 
-from ..arm import ArmDescription
+from ..dynamics.arm import ArmDescription
 from ..exceptions import NatoscError
 
 _DECLARATION = re.compile(rb'\s*<\?xml\b.*?\?>', re.DOTALL)
@@ -44,7 +44,7 @@ def identified_urdf(arm: ArmDescription, theta: np.ndarray) -> str:
 
     :param arm: The arm the parameters were identified on.
     :param theta: Link parameters, 10 per joint, as
-        :func:`natosc_ros.core.model.link_parameters` orders them: [kg], [kg.m], [kg.m^2]
+        :func:`natosc_ros.core.dynamics.model.link_parameters` orders them: [kg], [kg.m], [kg.m^2]
         about each joint frame's origin.
     :return: URDF text.
     :raises NatoscError: If theta has the wrong size, a value is not finite or a mass is not

@@ -37,8 +37,12 @@ def default_workers() -> int:
     """
     Say how many worker processes a fit or a plan uses by default.
 
-    :return: The cores this process may run on, at most 4; 1 means none (work in-process).
+    :return: ``NATOSC_WORKERS`` if set (a test suite that already runs a process per core
+        sets 1), else the cores this process may run on, at most 4; 1 means none (the work
+        in this process).
     """
+    if os.environ.get('NATOSC_WORKERS', '').strip():
+        return max(1, int(os.environ['NATOSC_WORKERS']))
     cores = len(os.sched_getaffinity(0)) if hasattr(os, 'sched_getaffinity') else (
         os.cpu_count() or 1)
     return max(1, min(4, cores))

@@ -31,7 +31,7 @@ import pinocchio as pin
 import yaml
 
 from .arm import ArmDescription
-from .exceptions import ArmFileError, NatoscError
+from ..exceptions import ArmFileError, NatoscError
 
 
 @dataclass(frozen=True, eq=False)

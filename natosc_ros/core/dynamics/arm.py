@@ -21,7 +21,7 @@ from xml.sax.saxutils import quoteattr
 import numpy as np
 import yaml
 
-from .exceptions import ArmFileError
+from ..exceptions import ArmFileError
 
 #: Position limit written into generated URDF joints [rad]: wide enough never to bind
 #: before the fall guard does, finite because a revolute joint needs one.
@@ -151,7 +151,7 @@ def load_arm(path: str | Path) -> ArmDescription:
 
 def _not_found() -> str:
     """Say where an arm file was looked for, and which arms the package ships."""
-    from .resources import share_directories
+    from ..resources import share_directories
 
     folders = [share / 'config' for share in share_directories()]
     shipped = sorted({f.stem for folder in folders for f in folder.glob('*.yaml')

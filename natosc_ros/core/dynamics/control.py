@@ -15,8 +15,8 @@ from typing import Optional
 
 import numpy as np
 
-from .exceptions import NatoscError
 from .model import ArmModel
+from ..exceptions import NatoscError
 
 #: off: no torque; gravity: u = 0 (eq. 11, the gravity stage); proportional: u = -kp (q - q0),
 #: kv = 0 (eq. 17, the inertia stage); hold: stiff PD to the hold target; tracking: PD to q0

@@ -22,7 +22,7 @@ import numpy as np
 import pinocchio as pin
 
 from .arm import ArmDescription
-from .exceptions import NatoscError
+from ..exceptions import NatoscError
 
 #: Pinocchio's dynamic parameters of one link, in order.
 PARAMETER_LABELS = ('M', 'MX', 'MY', 'MZ', 'XX', 'XY', 'YY', 'XZ', 'YZ', 'ZZ')

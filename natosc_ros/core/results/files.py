@@ -4,7 +4,7 @@ Result files: the experiments log, the identified parameters, the traces.
 The log gets one JSON line per finished experiment, written whole and flushed to disk before
 the next one starts, so a crash loses at most the experiment under way. Every other file is
 written to a temporary file and renamed, so it is either the old or the new one, never half.
-The plots are in :mod:`natosc_ros.core.plots`.
+The plots are in :mod:`natosc_ros.core.results.plots`.
 """
 
 import datetime
@@ -19,8 +19,8 @@ import numpy as np
 import pinocchio as pin
 import yaml
 
-from .arm import ArmDescription
-from .model import apply_factors, ArmModel, Factors, lumped_moments, set_link_parameters
+from ..dynamics.arm import ArmDescription
+from ..dynamics.model import apply_factors, ArmModel, Factors, lumped_moments, set_link_parameters
 
 
 def new_run_directory(results_dir: str | Path, stage: str) -> Path:

@@ -1,0 +1,165 @@
+"""The pose strategy as a stage of the one protocol (:mod:`natosc_ros.core.stages`)."""
+
+from typing import Optional, Tuple
+
+import numpy as np
+
+from .experiments import PoseExperiment, Record
+from .report import report_rows, summary_table
+from .strategy import Identification, identify_records, Plan, plan_for, PoseSettings, PoseStrategy
+from ..dynamics.arm import ArmDescription
+from ..exceptions import NatoscError
+from ..stages import FittedRecord, Job, ParameterValues, Run, Stage, StageFailed
+
+
+class PoseStage(Stage):
+    """The pose strategy: every base parameter of any arm, in one stage."""
+
+    name = 'poses'
+
+    def __init__(self, arm: ArmDescription, settings: PoseSettings):
+        """
+        Set the stage up (the plan is the prepare job).
+
+        :param arm: The arm (the prior).
+        :param settings: The pose strategy's settings.
+        """
+        self.arm, self.settings = arm, settings
+        self.strategy = PoseStrategy(arm, settings)
+        self.identification: Optional[Identification] = None
+
+    def prepare_job(self) -> Job:
+        """
+        Plan in a worker: replaying every candidate on the prior takes seconds on 7 joints.
+
+        :return: (:func:`plan_for`, its arguments).
+        """
+        return plan_for, (self.arm, self.settings)
+
+    def prepared(self, value: Plan) -> None:
+        """
+        Take the plan.
+
+        :param value: The plan.
+        """
+        self.strategy.adopt(value)
+
+    @property
+    def plan(self) -> Optional[Plan]:
+        """
+        Give the plan, once prepared.
+
+        :return: The plan or None.
+        """
+        return self.strategy.plan
+
+    def propose(self) -> Optional[Run]:
+        """
+        Give the next pose experiment.
+
+        :return: The run, or None when every planned pose has a record.
+        """
+        experiment: Optional[PoseExperiment] = self.strategy.propose()
+        if experiment is None:
+            return None
+        n = self.arm.dof
+        return Run(label=experiment.label, stage='poses', mode=experiment.mode,
+                   q0=experiment.q0, start=experiment.start, seconds=experiment.duration,
+                   kp=experiment.kp, gravity_factors=np.ones(n), inertia_factors=np.ones(n),
+                   free=np.ones(n, dtype=bool), fall_center=experiment.q0,
+                   fall_limit=experiment.fall_limit, experiment=experiment,
+                   coulomb_compensation=experiment.compensation(),
+                   coulomb_velocity=experiment.coulomb_velocity)
+
+    def tell(self, run: Run, record: Record) -> Tuple[dict, str]:
+        """
+        Hand the record to the strategy (a fall is replaced by the next candidate).
+
+        :param run: The run.
+        :param record: What it recorded.
+        :return: (log fields, log line).
+        :raises StageFailed: If the arm fell too often.
+        """
+        experiment = run.experiment
+        try:
+            self.strategy.tell(record)
+        except NatoscError as err:
+            raise StageFailed(str(err)) from None
+        entry = {'strategy': 'poses', **experiment.to_dict(),
+                 'mean_offset': (np.mean(record.q, axis=0) - experiment.q0).tolist()}
+        line = (f'kp {experiment.kp:.3g} 1/s^2: '
+                + ('fell' if record.fell else f'{record.t[-1] - record.t[0]:.2f} s recorded'))
+        return entry, line
+
+    def result_job(self) -> Job:
+        """
+        Fit in a worker: every base parameter from every record.
+
+        :return: (:func:`identify_records`, its arguments).
+        """
+        return identify_records, (self.arm, self.settings, self.strategy.plan,
+                                  tuple(self.strategy.records))
+
+    def finished(self, value: Identification) -> str:
+        """
+        Take the identification.
+
+        :param value: The fit's result.
+        :return: The summary line: how many base parameters the records determined.
+        :raises StageFailed: If no physically consistent link set was found: a controller
+            could not run on the estimate (the records stay for a refit).
+        """
+        if value.consistency.status == 'failed':
+            raise StageFailed(f'the estimate has no physical link set: '
+                              f'{value.consistency.message}')
+        self.identification = value
+        fit = value.fit
+        nb = len(value.base.names)
+        return (f'poses: {int(fit.determined[:nb].sum())} of {nb} base parameters determined,'
+                f' fit {fit.rms:.2g} rad rms ({len(value.records)} experiments, '
+                f'{value.simulated_seconds:.1f} s simulated)')
+
+    def table(self) -> str:
+        """
+        Give the identifiability report as text.
+
+        :return: One line per base parameter.
+        """
+        return summary_table(self.identification) if self.identification else ''
+
+    @property
+    def planned(self) -> Optional[int]:
+        """
+        Give the plan's experiments, once planned.
+
+        :return: The count (a fall adds a replacement), or None before the plan.
+        """
+        plan = self.strategy.plan
+        return None if plan is None else len(plan.experiments)
+
+    def fitted_records(self) -> Tuple[FittedRecord, ...]:
+        """
+        Give each fitted record with the fit's replay of its pieces.
+
+        :return: One per record fitted.
+        """
+        if self.identification is None:
+            return ()
+        return tuple(FittedRecord(r.experiment.label, r.t, r.q, t, q) for r, (t, q)
+                     in zip(self.identification.records, self.identification.fitted))
+
+    def parameter_values(self) -> Optional[ParameterValues]:
+        """
+        Give the report's base parameters with their standard deviations.
+
+        :return: The values, or None before the fit.
+        """
+        if self.identification is None:
+            return None
+        rows = report_rows(self.identification)
+        return ParameterValues(
+            names=tuple(r.name for r in rows), units=tuple(r.unit for r in rows),
+            prior=np.array([r.prior for r in rows]),
+            identified=np.array([r.estimate for r in rows]),
+            std=np.array([r.std for r in rows]),
+            from_prior=tuple(r.name for r in rows if not r.determined))
