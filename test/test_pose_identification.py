@@ -102,6 +102,16 @@ def test_a_plan_judged_in_worker_processes_is_the_plan_judged_in_one():
     assert plans[0].rejected == plans[1].rejected
 
 
+def test_a_one_joint_bar_is_identified():
+    """The paper's 1-DOF bar (one joint: Pinocchio's regressor is a vector) within 1e-4."""
+    strategy, result = identify('arm_1dof.yaml', 'arm_1dof.yaml', settings=PoseSettings(
+        plan=PlanSettings(experiments=2, duration=1.0)))
+    values = strategy.base.as_dict(result.fit.theta_b)
+    truth = planar_truth('arm_1dof.yaml')
+    for name in ('MZR_1', 'ZZR_1'):
+        assert values[name] == pytest.approx(truth[name], rel=1e-4)
+
+
 def test_planar_offaxis_arm_is_identified_within_the_clean_goals(clean_offaxis):
     """Every MZR and MXR within 1e-4 and every ZZR within 1e-3 of the arm file's values."""
     strategy, result = clean_offaxis

@@ -287,7 +287,8 @@ class ClosedLoop:
             return pin.aba(pm, pd, q, dq, torque), None
         ddq_dq, ddq_dv, minv = pin.computeABADerivatives(pm, pd, q, dq, torque)
         ddq = pd.ddq.copy()
-        y = pin.computeJointTorqueRegressor(pm, pd, q, dq, ddq)[:, self.base.kept]
+        # One joint's regressor comes back as a vector: it is a row.
+        y = np.atleast_2d(pin.computeJointTorqueRegressor(pm, pd, q, dq, ddq))[:, self.base.kept]
         # The friction torque follows the velocity the plant moves at.
         f_v = ddq_dv - minv * (b + c * (1.0 - slip ** 2) / width)
         s_acceleration = ddq_dq @ s_q + f_v @ s_v
