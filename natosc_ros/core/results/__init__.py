@@ -1,0 +1,1 @@
+"""What a run leaves and says: result files, plots and progress."""
