@@ -12,8 +12,10 @@ from natosc_ros.core.identification.fit import (correlation_time, fit_records, F
 from natosc_ros.core.identification.metrics import pose_errors
 from natosc_ros.core.identification.planning import PlanningError, PlanSettings
 from natosc_ros.core.identification.replay import compensation_of
+from natosc_ros.core.identification.stage import PoseStage
 from natosc_ros.core.identification.strategy import PoseSettings, PoseStrategy
 from natosc_ros.core.identification.timing import estimate_delay, sample_interval
+from natosc_ros.core.stages import StageFailed
 import numpy as np
 from pose_rig import assert_planar_goals, identify, planar_truth, run_on
 import pytest
@@ -102,14 +104,31 @@ def test_a_plan_judged_in_worker_processes_is_the_plan_judged_in_one():
     assert plans[0].rejected == plans[1].rejected
 
 
-def test_a_one_joint_bar_is_identified():
-    """The paper's 1-DOF bar (one joint: Pinocchio's regressor is a vector) within 1e-4."""
-    strategy, result = identify('arm_1dof.yaml', 'arm_1dof.yaml', settings=PoseSettings(
+@pytest.fixture(scope='module')
+def one_joint():
+    """Identify the paper's 1-DOF bar with 2 short experiments (once for the module)."""
+    return identify('arm_1dof.yaml', 'arm_1dof.yaml', settings=PoseSettings(
         plan=PlanSettings(experiments=2, duration=1.0)))
+
+
+def test_a_one_joint_bar_is_identified(one_joint):
+    """The paper's 1-DOF bar (one joint: Pinocchio's regressor is a vector) within 1e-4."""
+    strategy, result = one_joint
     values = strategy.base.as_dict(result.fit.theta_b)
     truth = planar_truth('arm_1dof.yaml')
     for name in ('MZR_1', 'ZZR_1'):
         assert values[name] == pytest.approx(truth[name], rel=1e-4)
+
+
+def test_an_estimate_without_a_physical_link_set_fails_the_stage_with_the_reason(one_joint):
+    """A failed consistency projection ends the stage with its message, not a result."""
+    strategy, result = one_joint
+    failed = dataclasses.replace(result, consistency=dataclasses.replace(
+        result.consistency, status='failed', message='the consistency projection failed'))
+    stage = PoseStage(strategy.arm, strategy.settings)
+    with pytest.raises(StageFailed, match='no physical link set: the consistency projection'):
+        stage.finished(failed)
+    assert stage.identification is None
 
 
 def test_planar_offaxis_arm_is_identified_within_the_clean_goals(clean_offaxis):
