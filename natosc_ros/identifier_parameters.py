@@ -1,9 +1,9 @@
 """
 The identifier's parameters: declared once, with descriptors, and read into settings.
 
-The node declares them all at start-up (:func:`declare`); the strategies get frozen settings
-objects built from them (:func:`pose_settings`), so no strategy reads
-a ROS parameter itself.
+The node declares them all at start-up (:func:`declare`); the pose strategy gets frozen
+settings built from them (:func:`pose_settings`), so no strategy reads a ROS parameter
+itself.
 """
 
 import math
