@@ -295,6 +295,44 @@ def realtime_loop(seconds: float, combined: bool):
     return steps, late, missed, time.perf_counter() - started
 
 
+def held_cpu(seconds: float, rate: float):
+    """
+    Measure what a lockstep arm held by the controller costs, as during a plan or a fit.
+
+    :param seconds: Wall seconds to measure over [s].
+    :param rate: sim_node's ``lockstep_rate`` (0: as fast as commands come) [1/s].
+    :return: (sim_node's, the controller's CPU use [cores]).
+    """
+    bindir = os.path.dirname(sys.executable)
+    preset = str(ROOT / 'config' / 'real_arm.yaml')
+    commands = [[os.path.join(bindir, 'sim_node'), '--ros-args', '--params-file', preset,
+                 '-p', 'step_mode:=lockstep', '-p', 'command_delay:=1', '-p',
+                 f'lockstep_rate:={float(rate)}', '-p', 'arm:=arm_2dof_unequal.yaml'],
+                [os.path.join(bindir, 'controller'), '--ros-args', '-p',
+                 'arm:=arm_2dof_unequal_prior.yaml', '-p', 'mode:=hold']]
+    processes = [subprocess.Popen(c + ['--log-level', 'warn'], start_new_session=True)
+                 for c in commands]
+
+    def cpu(process):
+        # utime and stime, the 14th and 15th fields of /proc/<pid>/stat [clock ticks].
+        fields = Path(f'/proc/{process.pid}/stat').read_text().rsplit(')', 1)[1].split()
+        return (int(fields[11]) + int(fields[12])) / os.sysconf('SC_CLK_TCK')
+
+    try:
+        # Start-up and discovery first: the loop runs once the controller answers.
+        time.sleep(5.0)
+        before, started = [cpu(p) for p in processes], time.perf_counter()
+        time.sleep(seconds)
+        used = [cpu(p) - b for p, b in zip(processes, before)]
+        wall = time.perf_counter() - started
+    finally:
+        for process in processes:
+            os.killpg(process.pid, signal.SIGINT)
+        for process in processes:
+            process.wait(timeout=20)
+    return used[0] / wall, used[1] / wall
+
+
 def median_run(runs):
     """Return the run with the median rate (runs are tuples, rate first)."""
     return sorted(runs, key=lambda run: run[0])[len(runs) // 2]
@@ -382,6 +420,15 @@ def main() -> int:
                     f'| {steps * 1e-3:.1f} | {wall:.2f} | {steps / wall:,.0f} steps/s: '
                     f'{100.0 * (1.0 - late / max(steps, 1)):.1f} % on time, {late} late, '
                     f'{missed} missed, wall / simulated {(steps + missed) / max(steps, 1):.3f} |')
+        print(rows[-1], flush=True)
+    # What holding the arm costs while the identifier plans or fits in its worker: the loop
+    # as fast as it goes, and paced as the identifier asks (IDLE_RATE).
+    for rate in (0.0, 100.0):
+        sim_cores, controller_cores = held_cpu(10.0, rate)
+        pace = 'as fast as commands come' if rate == 0.0 else f'lockstep_rate {rate:g}'
+        rows.append(f'| lockstep arm held (hold mode), real_arm.yaml, {pace} | 2-DOF unequal '
+                    f'| - | - | 10.0 | CPU: sim_node {sim_cores:.2f} cores, controller '
+                    f'{controller_cores:.2f} cores |')
         print(rows[-1], flush=True)
     for arm_file, label in arms:
         micros = compute_time(arm_file)
