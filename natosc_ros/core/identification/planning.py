@@ -426,7 +426,7 @@ def plan_experiments(loop: ClosedLoop, x_prior: np.ndarray, prior_std: np.ndarra
     compensated = settings.coulomb if settings.compensate else 0.0
     ratio = settings.compensated_ratio if compensated > 0.0 else settings.friction_ratio
     context = _Candidates(settings, tuple(perturbed), x_prior, tuple(names), dt, kp, ratio,
-                          compensated, sigma2, lower, upper)
+                          compensated, sigma2)
     count = settings.workers or default_workers()
     workers = LoopWorkers(loop, context, count) if count > 1 else None
     pool: List[Tuple[PoseExperiment, np.ndarray]] = []
@@ -437,7 +437,9 @@ def plan_experiments(loop: ClosedLoop, x_prior: np.ndarray, prior_std: np.ndarra
             # The first draws, then more only while too few are admissible: a heavy arm
             # near its effort limits may need more poses tried. The poses are drawn in
             # batches (judged in the workers), but taken one by one as if drawn so.
-            size = settings.candidates if not drawn else max(count, 2)
+            # No draw past the last one the poses were ever drawn up to.
+            size = min(settings.candidates if not drawn else max(count, 2),
+                       EXTRA_DRAWS * settings.candidates - drawn)
             draws = []
             for k in range(drawn, drawn + size):
                 q0 = rng.uniform(lower + settings.amplitude, upper - settings.amplitude)
@@ -518,8 +520,6 @@ class _Candidates:
     ratio: float
     compensated: float
     sigma2: float
-    lower: np.ndarray
-    upper: np.ndarray
 
 
 def evaluate_candidate(loop: ClosedLoop, context: _Candidates, k: int, q0: np.ndarray,
