@@ -17,7 +17,8 @@ from typing import Optional
 from natosc_ros.core import ArmDescription, default_initial_positions, find_config, NatoscError
 from natosc_ros.core.dynamics.control import control_torque, ControlConfig
 from natosc_ros.core.dynamics.model import ArmModel, Factors
-from natosc_ros.core.identification.experiments import Record
+from natosc_ros.core.identification.experiments import (Record, stands_still, STILL_EVERY,
+                                                        STILL_WINDOW)
 from natosc_ros.core.identification.stage import PoseStage
 from natosc_ros.core.identification.strategy import PoseSettings
 from natosc_ros.core.paper.stage import paper_search, PaperStage
@@ -62,6 +63,7 @@ class DirectRig:
         state = self.world.reset(run.start)
         t, q, dq, effort = [state.time], [state.position], [state.velocity], [state.effort]
         fell = False
+        window = int(round(STILL_WINDOW / self.world.time_step))
         for _ in range(int(round(run.seconds / self.world.time_step))):
             tau = control_torque(self.model, config, state.position, state.velocity, run.q0,
                                  self.limits)
@@ -72,6 +74,11 @@ class DirectRig:
             effort.append(state.effort)
             if np.any(np.abs(state.position - run.fall_center)[run.free] > run.fall_limit):
                 fell = True
+                break
+            # As the identifier's recorder: a record ends once stiction holds the arm.
+            if run.still > 0.0 and t[-1] - t[0] >= 2.0 * STILL_WINDOW and \
+                    len(t) % STILL_EVERY == 0 and stands_still(
+                        np.array(q[-1 - window:])[:, run.free], run.still):
                 break
         self.simulated += t[-1] - t[0]
         self.experiments += 1

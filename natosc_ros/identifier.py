@@ -197,12 +197,12 @@ class IdentifierNode(Node):
 
     async def _record_seconds(self, seconds: float, label: str, watched: np.ndarray,
                               fall_center: np.ndarray, fall_limit: float,
-                              first: Optional[float] = None):
+                              first: Optional[float] = None, still: float = 0.0):
         """Record a released experiment: (t [s], q [rad], dq [rad/s], effort [N.m] or None)."""
         # Recording starts when the controller has confirmed the release, so that no state
         # of the hold is taken for part of the oscillation (the answer can take a while), and
         # lasts `seconds` of the arm's time (its stamps), however many messages that is.
-        self.recorder.start(seconds, watched, fall_center, fall_limit, first)
+        self.recorder.start(seconds, watched, fall_center, fall_limit, first, still)
         started = time.monotonic()
         try:
             await self._wait_states(math.inf)
@@ -286,7 +286,8 @@ class IdentifierNode(Node):
         # the same in every run (the wall time the release took no longer shifts it).
         first = await self.client.reset_arm()
         t, q, dq, effort = await self._record_seconds(run.seconds, run.label, run.free,
-                                                      run.fall_center, run.fall_limit, first)
+                                                      run.fall_center, run.fall_limit, first,
+                                                      run.still)
         self.experiments_done += 1
         self._save_trace(t, q, dq)
         return run.record(t, q, dq, self.recorder.fell, effort=effort)

@@ -7,9 +7,10 @@ change, and only later states are kept (the identifier may read them a second or
 loop made them). On a simulator the identifier resets the arm after the release and the record
 starts at the reset's own state instead, the same in every run. The latest states are kept in
 a history, so that the states between the release and the start of the recording are not
-lost. It lasts a span of the arm's own time (its stamps), however many messages that
-is, and ends early when a watched joint leaves the fall limit. Waiters (``wait``) are resolved
-by state counts, so that the node's coroutines never block the executor.
+lost. It lasts a span of the arm's own time (its stamps), however many messages that is, and
+ends early when a watched joint leaves the fall limit, or, if asked, once the arm has stood
+still for a while (stiction holds it, and a fit has no use for the rest). Waiters (``wait``)
+are resolved by state counts, so that the node's coroutines never block the executor.
 """
 
 from collections import deque
@@ -25,6 +26,7 @@ from std_msgs.msg import String
 
 from .conversions import JointStateReader
 from .core import NatoscError
+from .core.identification.experiments import stands_still, STILL_EVERY, STILL_WINDOW
 
 #: How long a release may go unconfirmed by the controller's ``configured`` event [s].
 RELEASE_TIMEOUT = 2.0
@@ -60,6 +62,8 @@ class StateRecorder:
         self._stamps: deque = deque(maxlen=201)
         self._history: deque = deque(maxlen=HISTORY)
         self._seeded = False
+        self._still = 0.0
+        self.stopped_early = False
 
     def period(self) -> Optional[float]:
         """
@@ -132,7 +136,22 @@ class StateRecorder:
             if span >= self._span - 1e-9:
                 self.resolve(None)
                 return
+            if self._still > 0.0 and span >= 2.0 * STILL_WINDOW and \
+                    len(self._recording) % STILL_EVERY == 0 and self._stood_still():
+                self.stopped_early = True
+                self.resolve(None)
+                return
         self.resolve(None, due_only=True)
+
+    def _stood_still(self) -> bool:
+        # The samples of the last window, newest first, until one is older than the window.
+        last = self._recording[-1][0]
+        window = []
+        for sample in reversed(self._recording):
+            if sample[0] < last - STILL_WINDOW - 1e-9:
+                break
+            window.append(sample[1])
+        return stands_still(np.array(window)[:, self._watched], self._still)
 
     def _take(self, sample: tuple, after: float) -> None:
         # By stamp: a re-sent state is not a new sample, and a state the controller
@@ -176,7 +195,7 @@ class StateRecorder:
         self._release_after = None
 
     def start(self, seconds: float, watched: np.ndarray, fall_center: np.ndarray,
-              fall_limit: float, first: Optional[float] = None) -> None:
+              fall_limit: float, first: Optional[float] = None, still: float = 0.0) -> None:
         """
         Start recording the states after the release.
 
@@ -186,8 +205,12 @@ class StateRecorder:
         :param fall_limit: Excursion from it that is a fall [rad].
         :param first: Stamp of the first state to record (a reset's) [s]; default: the first
             state after the release.
+        :param still: End the record early once no watched joint has moved more than this
+            over the last :data:`STILL_WINDOW` [rad]; 0: never.
         """
         self._recording, self.fell, self._seeded = [], False, False
+        self.stopped_early = False
+        self._still = float(still)
         if first is not None:
             # Half a nanosecond below: the stamp came as text, the states as sec + nanosec.
             self._release_after = first - 0.5e-9

@@ -317,6 +317,31 @@ def test_a_second_arm_on_the_topic_ends_the_record_with_the_reason():
     assert ended.done() and 'second publisher of /joint_states' in ended.result()
 
 
+def test_a_record_ends_once_stiction_holds_the_arm():
+    """A swing that stops ends its record within 0.1 s, every state up to then kept."""
+    recorder = StateRecorder(['joint_1'], rclpy.logging.get_logger('test_faults'))
+
+    def state(k):
+        # A 2 Hz swing for 0.5 s, then the joint stuck where it stopped (encoder noise only).
+        t = 0.001 * k
+        q = 0.1 * np.cos(4.0 * np.pi * min(t, 0.5)) + (1e-4 if k % 2 else 0.0)
+        return joint_state_message(['joint_1'], t, np.array([q]), np.zeros(1), np.zeros(1))
+
+    recorder.on_joint_state(state(0))
+    recorder.start(3.0, np.ones(1, dtype=bool), np.zeros(1), 1.0, first=0.0, still=1e-3)
+    ended = recorder.wait(math.inf)
+    k = 0
+    while not ended.done() and k < 3000:
+        k += 1
+        recorder.on_joint_state(state(k))
+    trace = recorder.stop()
+    assert ended.result() is None and recorder.stopped_early and not recorder.fell
+    # Stuck at 0.5 s (its last 10 ms of swing moved it less than 1e-3 rad already): the
+    # record ends within a 0.1 s window after, looked at every 10 states.
+    assert 0.5 < trace[-1][0] <= 0.611
+    assert len(trace) == k + 1
+
+
 @pytest.mark.parametrize('victim', ['sim_node', 'controller'])
 def test_a_node_killed_mid_stage_fails_the_stage_clearly_and_keeps_the_results(
         ros, processes, victim):

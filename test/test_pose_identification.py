@@ -11,7 +11,7 @@ from natosc_ros.core.identification.fit import (correlation_time, fit_records, F
                                                 information)
 from natosc_ros.core.identification.metrics import pose_errors
 from natosc_ros.core.identification.planning import PlanningError, PlanSettings
-from natosc_ros.core.identification.replay import compensation_of
+from natosc_ros.core.identification.replay import compensation_of, Shot
 from natosc_ros.core.identification.stage import PoseStage
 from natosc_ros.core.identification.strategy import PoseSettings, PoseStrategy
 from natosc_ros.core.identification.timing import estimate_delay, sample_interval
@@ -68,6 +68,38 @@ def test_sensitivities_equal_finite_differences():
         shifted[i] += h
         np.testing.assert_allclose((run(shifted).q - exact.q) / h, exact.sensitivity[:, :, i],
                                    atol=1e-4 * np.abs(exact.sensitivity[:, :, i]).max() + 1e-9)
+
+
+def test_pieces_replayed_side_by_side_are_each_the_piece_replayed_alone():
+    """Pieces of other lengths, laws, starts and arms replayed at once are each replayed alone."""
+    prior = load_arm(find_config('arm_3dof_offaxis_prior.yaml'))
+    strategy = PoseStrategy(prior)
+    loop = strategy.loop
+    nb = len(strategy.base.names)
+    heavier = strategy.x_prior[:nb] * 1.2
+    shots = [Shot(PoseExperiment('a', [0.3, -0.6, 0.8], [0.35, -0.65, 0.85], 40.0, 1.0),
+                  np.array([0.35, -0.65, 0.85]), np.zeros(3), 120, np.full((2, 3), 0.1)),
+             Shot(PoseExperiment('b', [-0.5, 0.4, 0.2], [-0.45, 0.35, 0.3], 60.0, 1.0, 2.0,
+                                 0.3), np.array([-0.45, 0.35, 0.3]), np.array([0.1, 0, -0.1]),
+                  70, None, np.full((70, 3), 0.05)),
+             Shot(PoseExperiment('c', [0.1, 0.2, -0.3], [0.15, 0.25, -0.35], 50.0, 1.0, 2.0,
+                                 0.3), np.array([0.15, 0.25, -0.35]), np.zeros(3), 100)]
+    friction = np.full(6, 0.05)
+    loop.set_candidate(strategy.x_prior[:nb])
+    plants = [(loop.plant, loop.data), loop.plant_of(heavier), (loop.plant, loop.data)]
+    together = loop.run_many(shots, 0.01, friction, sensitivity=True, delay=2,
+                             start_sensitivity=True, plants=plants)
+    for shot, theta_b, replayed in zip(shots, [strategy.x_prior[:nb], heavier,
+                                               strategy.x_prior[:nb]], together):
+        loop.set_candidate(theta_b)
+        alone = loop.run(shot.experiment, shot.q, shot.dq, shot.steps, 0.01, friction,
+                         sensitivity=True, delay=2, applied=shot.applied,
+                         start_sensitivity=True, compensation=shot.compensation)
+        assert replayed.q.shape == (shot.steps + 1, 3)
+        np.testing.assert_allclose(replayed.q, alone.q, rtol=1e-12, atol=1e-14)
+        np.testing.assert_allclose(replayed.sensitivity, alone.sensitivity, rtol=1e-12,
+                                   atol=1e-12)
+        np.testing.assert_allclose(replayed.tau, alone.tau, rtol=1e-12, atol=1e-14)
 
 
 @pytest.fixture(scope='module')

@@ -96,6 +96,9 @@ class Run:
     :ivar coulomb_compensation: Coulomb friction the law compensates per joint [N.m], or
         None.
     :ivar coulomb_velocity: Width of that compensation [rad/s].
+    :ivar still: The record ends before ``seconds`` once no free joint has moved more than
+        this over the last :data:`.identification.experiments.STILL_WINDOW` (stiction holds
+        the arm: the fit uses nothing after it) [rad]; 0: it never ends early.
     """
 
     label: str
@@ -115,6 +118,7 @@ class Run:
     experiment: Any = field(default=None)
     coulomb_compensation: Optional[np.ndarray] = None
     coulomb_velocity: float = 0.05
+    still: float = 0.0
 
     def record(self, t: np.ndarray, q: np.ndarray, dq: np.ndarray, fell: bool,
                effort: Optional[np.ndarray] = None) -> Record:

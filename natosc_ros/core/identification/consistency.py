@@ -19,14 +19,16 @@ so the nearest consistent link set is a small semidefinite program
 """
 
 from dataclasses import dataclass
-from typing import List, Optional, Sequence, Tuple
+from typing import List, Optional, Sequence, Tuple, TYPE_CHECKING
 import warnings
 
-import cvxpy as cp
 import numpy as np
 
 from ..dynamics.base import BaseParameters
 from ..exceptions import NatoscError
+
+if TYPE_CHECKING:
+    import cvxpy as cp
 
 #: Default margin of the projection on each link's scaled pseudo-inertia [-] (see
 #: :func:`physically_consistent`). Well below the smallest scaled eigenvalue of real links
@@ -248,6 +250,9 @@ class _Problem:
     def solve(self, hard_determined: bool,
               hard_undetermined: bool) -> Tuple[Optional[np.ndarray], str]:
         """Solve one variant of the SDP: the link parameters (or None) and the status."""
+        # Here, not at the top: cvxpy takes a second to import, and every process that
+        # plans or fits imports this module (the identifier's workers among them).
+        import cvxpy as cp
         d = cp.Variable(self.prior.size)
         objective = cp.sum_squares(d)
         constraints = []
@@ -280,7 +285,7 @@ class _Problem:
                 return None, problem.status
         return theta, problem.status
 
-    def _psd(self, d: cp.Variable) -> list:
+    def _psd(self, d: 'cp.Variable') -> list:
         """Give the margin constraints on each link's scaled pseudo-inertia."""
         constraints = []
         for k in range(self.prior.size // 10):

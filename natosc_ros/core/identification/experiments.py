@@ -22,6 +22,25 @@ import numpy as np
 from ..dynamics.control import ControlConfig
 from ..exceptions import NatoscError
 
+#: The span over which an arm that moves less than a record's ``still`` stands still [s].
+STILL_WINDOW = 0.1
+
+#: A record is looked at for standing still every so many samples (not at every one: at
+#: 1 kHz that would cost the recorder a window's worth of work per state) [-].
+STILL_EVERY = 10
+
+
+def stands_still(q: np.ndarray, motion: float) -> bool:
+    """
+    Tell whether an arm stood still over some samples: stiction holds it.
+
+    :param q: Joint positions over the span looked at, one row per sample [rad].
+    :param motion: A joint that moves less than this over the span stands still [rad].
+    :return: True if no joint moved more than ``motion``.
+    """
+    q = np.asarray(q, dtype=float)
+    return len(q) > 1 and float(np.ptp(q, axis=0).max()) <= motion
+
 
 @dataclass(frozen=True, eq=False)
 class PoseExperiment:

@@ -24,13 +24,14 @@ correlated samples carry about as much as one.
 """
 
 from dataclasses import dataclass
+from functools import partial
 import math
 from typing import Callable, Optional, Sequence, Tuple
 
 import numpy as np
 
-from .experiments import Record
-from .replay import ClosedLoop, compensation_of, COULOMB_WIDTH, piece_bounds
+from .experiments import Record, STILL_WINDOW
+from .replay import ClosedLoop, compensation_of, COULOMB_WIDTH, piece_bounds, Shot
 from .workers import default_workers, LoopWorkers
 from ..exceptions import NatoscError
 
@@ -70,11 +71,11 @@ class FitSettings:
     :ivar tolerance: Stop when no scaled step is larger [-].
     :ivar converged: Stop when no step is larger than this share of its unknown's posterior
         standard deviation (before the residuals' correlation time, which makes the reported
-        ones about 7 times larger): more iterations would move the estimate by about a
-        hundredth of its uncertainty [-].
+        ones about 7 times larger): more iterations would move the estimate by less than a
+        tenth of its reported uncertainty [-].
     :ivar worst_rms: A fit that leaves more than this is refused [rad].
-    :ivar workers: Processes the replays are split over; 0: one per core, at most 4; 1: none
-        (the replays in this process).
+    :ivar workers: Processes the replays are split over; 0: as many as pay for the arm
+        (:func:`.workers.default_workers`); 1: none (the replays in this process).
     """
 
     segment: float = 0.25
@@ -91,7 +92,7 @@ class FitSettings:
     coulomb_widths: Tuple[float, ...] = (0.01, 0.004)
     narrow_above: float = 1e-3
     tolerance: float = 1e-9
-    converged: float = 0.1
+    converged: float = 0.5
     worst_rms: float = 5e-3
     workers: int = 0
 
@@ -172,7 +173,7 @@ class Piece:
     compensation: Optional[np.ndarray] = None
 
 
-def moving_until(record: Record, still: float, window: float) -> int:
+def moving_until(record: Record, still: float, window: float = STILL_WINDOW) -> int:
     """
     Find where a record's motion ends.
 
@@ -199,7 +200,7 @@ def moving_until(record: Record, still: float, window: float) -> int:
 
 
 def cut_pieces(records: Sequence[Record], segment: float, dt: float, delay: int,
-               still: float = 0.0, window: float = 0.1) -> Tuple[Piece, ...]:
+               still: float = 0.0, window: float = STILL_WINDOW) -> Tuple[Piece, ...]:
     """
     Cut records into pieces, each up to where it stops moving.
 
@@ -331,12 +332,13 @@ def piece_terms(loop: ClosedLoop, records: Sequence[Record], pieces: Sequence[Pi
     """
     nb, n, p = len(loop.base.names), loop.dof, len(x)
     loop.set_candidate(x[:nb])
+    shots = [Shot(records[piece.record].experiment, start[:n], start[n:], piece.steps,
+                  piece.applied, piece.compensation) for piece, start in zip(pieces, starts)]
+    trajectories = loop.run_many(shots, dt, x[nb:], sensitivity=True, delay=delay,
+                                 start_sensitivity=True)
     terms = []
-    for piece, start in zip(pieces, starts):
+    for piece, trajectory in zip(pieces, trajectories):
         record = records[piece.record]
-        trajectory = loop.run(record.experiment, start[:n], start[n:], piece.steps, dt,
-                              x[nb:], sensitivity=True, delay=delay, applied=piece.applied,
-                              start_sensitivity=True, compensation=piece.compensation)
         residuals = trajectory.q[piece.index] - record.q[piece.first:piece.last + 1]
         residual = residuals.reshape(-1)
         jacobian = trajectory.sensitivity[piece.index].reshape(residual.size, -1)
@@ -346,17 +348,19 @@ def piece_terms(loop: ClosedLoop, records: Sequence[Record], pieces: Sequence[Pi
     return terms
 
 
-def _piece_term(loop: ClosedLoop, records: Sequence[Record], x: np.ndarray, width: float,
-                piece: Piece, start: np.ndarray, dt: float, delay: int) -> tuple:
-    # One piece in a worker (LoopWorkers.each): the width is the caller's pass's.
+def _piece_terms(loop: ClosedLoop, records: Sequence[Record], items: Sequence[tuple],
+                 x: np.ndarray, width: float, dt: float, delay: int) -> list:
+    # A worker's share of the pieces (LoopWorkers.each): the width is the caller's pass's.
     loop.coulomb_width = width
-    return piece_terms(loop, records, [piece], [start], x, dt, delay)[0]
+    pieces, starts = zip(*items)
+    return piece_terms(loop, records, pieces, starts, x, dt, delay)
 
 
 def information(loop: ClosedLoop, records: Sequence[Record], x: np.ndarray,
                 segment: float, dt: float, delay: int = 0,
                 starts: Optional[list] = None, still: float = 0.0,
-                workers: Optional[LoopWorkers] = None) -> Normal:
+                workers: Optional[LoopWorkers] = None,
+                pieces: Optional[Sequence[Piece]] = None) -> Normal:
     """
     Accumulate the normal equations of the records at ``x``.
 
@@ -371,18 +375,21 @@ def information(loop: ClosedLoop, records: Sequence[Record], x: np.ndarray,
     :param still: A record is used up to where it moves less than this in 0.1 s [rad].
     :param workers: Worker processes for the replays, their context these records; None:
         the replays here.
+    :param pieces: The records cut already (:func:`cut_pieces` with ``segment``, ``delay``
+        and ``still``); default: cut here.
     :return: The normal equations.
     """
     nb = len(loop.base.names)
     p = len(x)
-    pieces = cut_pieces(records, segment, dt, delay, still)
+    if pieces is None:
+        pieces = cut_pieces(records, segment, dt, delay, still)
     if starts is None:
         starts = initial_starts(records, pieces)
     if workers is None:
         terms = piece_terms(loop, records, pieces, starts, x, dt, delay)
     else:
-        terms = workers.each(_piece_term, [(x, loop.coulomb_width, piece, start, dt, delay)
-                                           for piece, start in zip(pieces, starts)])
+        terms = workers.shares(partial(_piece_terms, x=x, width=loop.coulomb_width, dt=dt,
+                                       delay=delay), list(zip(pieces, starts)))
         # The callers read the candidate off the loop (the planner's next checks).
         loop.set_candidate(x[:nb])
     hessian, gradient, cost, count, local = np.zeros((p, p)), np.zeros(p), 0.0, 0, []
@@ -409,10 +416,12 @@ def _gauss_newton(loop: ClosedLoop, records: Sequence[Record], x: np.ndarray,
                   workers: Optional[LoopWorkers] = None) -> Tuple[np.ndarray, Normal, int]:
     """Minimise the misfit from ``x`` with pieces of ``segment`` seconds (Levenberg steps)."""
     iterations, damping = 0, 0.0
+    # Where each record stops moving is the records', not the candidate's: cut them once.
+    pieces = cut_pieces(records, segment, dt, delay, settings.still)
 
     def normal_at(point, starts=None):
         return information(loop, records, point, segment, dt, delay, starts,
-                           settings.still, workers)
+                           settings.still, workers, pieces)
 
     current = normal_at(x, starts)
     for iterations in range(1, most + 1):
@@ -488,7 +497,7 @@ def fit_records(loop: ClosedLoop, records: Sequence[Record], x_prior: np.ndarray
     if 0.0 < settings.warm_segment < settings.segment:
         segments.insert(0, settings.warm_segment)
     iterations, width = 0, widths[0]
-    count = settings.workers or default_workers()
+    count = settings.workers or default_workers(loop.dof)
     workers = LoopWorkers(loop, tuple(records), count) if count > 1 else None
     try:
         with loop.coulomb_width_of(width):
@@ -585,14 +594,14 @@ def fitted_traces(loop: ClosedLoop, records: Sequence[Record], fit: FitResult, d
     pieces = cut_pieces(records, fit.segment, dt, fit.delay, still)
     times = [[] for _ in records]
     positions = [[] for _ in records]
+    shots = [Shot(records[piece.record].experiment, start[:n], start[n:], piece.steps,
+                  piece.applied, piece.compensation) for piece, start in zip(pieces, fit.starts)]
     with loop.coulomb_width_of(fit.coulomb_width):
-        for piece, start in zip(pieces, fit.starts):
-            record = records[piece.record]
-            trajectory = loop.run(record.experiment, start[:n], start[n:], piece.steps, dt,
-                                  frictions, delay=fit.delay, applied=piece.applied,
-                                  compensation=piece.compensation)
-            times[piece.record] += [record.t[piece.first] + dt * np.arange(piece.steps + 1),
-                                    [np.nan]]
-            positions[piece.record] += [trajectory.q, np.full((1, n), np.nan)]
+        trajectories = loop.run_many(shots, dt, frictions, delay=fit.delay)
+    for piece, trajectory in zip(pieces, trajectories):
+        record = records[piece.record]
+        times[piece.record] += [record.t[piece.first] + dt * np.arange(piece.steps + 1),
+                                [np.nan]]
+        positions[piece.record] += [trajectory.q, np.full((1, n), np.nan)]
     return tuple((np.concatenate(t), np.concatenate(q)) if t else
                  (np.empty(0), np.empty((0, n))) for t, q in zip(times, positions))

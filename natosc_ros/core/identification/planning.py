@@ -21,7 +21,7 @@ import pinocchio as pin
 
 from .experiments import PoseExperiment, Record
 from .fit import information
-from .replay import ClosedLoop
+from .replay import ClosedLoop, Shot
 from .workers import default_workers, LoopWorkers
 from ..dynamics.control import control_torque
 from ..exceptions import NatoscError
@@ -67,8 +67,9 @@ class PlanSettings:
         measured velocity [-].
     :ivar coulomb_velocity: Width of the compensation [rad/s]: wider than the noise of the
         measured velocities, narrower than a swing's speed.
-    :ivar workers: Processes the candidates are judged in; 0: one per core, at most 4; 1:
-        none (in this process). The plan is the same whatever the count.
+    :ivar workers: Processes the candidates are judged in; 0: as many as pay for the arm
+        (:func:`.workers.default_workers`); 1: none (in this process). The plan is the same
+        whatever the count.
     """
 
     experiments: int = 8
@@ -295,15 +296,18 @@ def planned_friction(experiment: PoseExperiment) -> np.ndarray:
 
 
 def admissible(loop: ClosedLoop, experiment: PoseExperiment, settings: PlanSettings,
-               names: Sequence[str], dt: float) -> Tuple[Optional[str], Optional[Record]]:
+               names: Sequence[str], dt: float, perturbed: Sequence[np.ndarray] = ()
+               ) -> Tuple[Optional[str], Optional[Record]]:
     """
-    Check a candidate on the prior; predict its record.
+    Check a candidate on the prior and on arms the prior may be wrong about; predict its record.
 
     :param loop: The closed loop; its candidate must be the prior.
     :param experiment: The candidate.
     :param settings: The plan settings.
     :param names: Joint names, for the reasons.
     :param dt: Time step [s].
+    :param perturbed: Base parameters (then frictions) of arms within the prior's
+        uncertainty: the candidate is refused if one of them falls.
     :return: (None, the predicted record) if admissible, else (the reason, None).
     """
     controller, limits = loop.controller, loop.limits
@@ -320,8 +324,13 @@ def admissible(loop: ClosedLoop, experiment: PoseExperiment, settings: PlanSetti
         return (f'the release needs {abs(tau[worst]):.3g} N.m on {names[worst]}, above '
                 f'{settings.torque_share:.0%} of its {limits[worst]:.3g} N.m limit'), None
     steps = int(round(experiment.duration / dt))
-    trajectory = loop.run(experiment, experiment.start, zeros, steps, dt,
-                          planned_friction(experiment))
+    nb = len(loop.base.names)
+    shot = Shot(experiment, np.asarray(experiment.start, dtype=float), zeros, steps)
+    # The prior and every perturbed arm side by side, each a model of its own.
+    plants = [(loop.plant, loop.data)] + [loop.plant_of(x[:nb]) for x in perturbed]
+    with np.errstate(all='ignore'):
+        trajectory, *others = loop.run_many([shot] * len(plants), dt,
+                                            planned_friction(experiment), plants=plants)
     if trajectory.saturated:
         return 'the predicted swing saturates an effort limit', None
     excursion = np.abs(trajectory.q - experiment.q0).max(axis=0)
@@ -337,41 +346,13 @@ def admissible(loop: ClosedLoop, experiment: PoseExperiment, settings: PlanSetti
     if outside.any():
         worst = int(np.argmax(outside.any(axis=0)))
         return (f'twice the predicted swing leaves the joint limits of {names[worst]}'), None
-    t = dt * np.arange(steps + 1)
-    return None, Record(experiment, t, trajectory.q, trajectory.dq)
-
-
-def robust(loop: ClosedLoop, experiment: PoseExperiment, settings: PlanSettings,
-           candidates: Sequence[np.ndarray], x_prior: np.ndarray, dt: float,
-           names: Sequence[str]) -> Optional[str]:
-    """
-    Replay a candidate on arms the prior may be wrong about; say if one of them falls.
-
-    :param loop: The closed loop.
-    :param experiment: The candidate experiment.
-    :param settings: The plan settings.
-    :param candidates: Base parameters then frictions of the arms to try.
-    :param x_prior: The prior's, to restore afterwards.
-    :param dt: Time step [s].
-    :param names: Joint names, for the reason.
-    :return: None if every arm stays within the fall limit, else the reason.
-    """
-    nb = len(loop.base.names)
-    zeros = np.zeros(len(experiment.q0))
-    steps = int(round(experiment.duration / dt))
-    reason = None
-    for x in candidates:
-        loop.set_candidate(x[:nb])
-        with np.errstate(all='ignore'):
-            trajectory = loop.run(experiment, experiment.start, zeros, steps, dt,
-                                  planned_friction(experiment))
-        excursion = np.abs(trajectory.q - experiment.q0).max(axis=0)
+    for other in others:
+        excursion = np.abs(other.q - experiment.q0).max(axis=0)
         if not np.all(np.isfinite(excursion)) or excursion.max() > settings.fall_limit:
             worst = int(np.argmax(np.nan_to_num(excursion, nan=np.inf)))
-            reason = (f'{names[worst]} falls on an arm within the prior uncertainty')
-            break
-    loop.set_candidate(x_prior[:nb])
-    return reason
+            return f'{names[worst]} falls on an arm within the prior uncertainty', None
+    t = dt * np.arange(steps + 1)
+    return None, Record(experiment, t, trajectory.q, trajectory.dq)
 
 
 def plan_experiments(loop: ClosedLoop, x_prior: np.ndarray, prior_std: np.ndarray,
@@ -427,7 +408,7 @@ def plan_experiments(loop: ClosedLoop, x_prior: np.ndarray, prior_std: np.ndarra
     ratio = settings.compensated_ratio if compensated > 0.0 else settings.friction_ratio
     context = _Candidates(settings, tuple(perturbed), x_prior, tuple(names), dt, kp, ratio,
                           compensated, sigma2)
-    count = settings.workers or default_workers()
+    count = settings.workers or default_workers(loop.dof)
     workers = LoopWorkers(loop, context, count) if count > 1 else None
     pool: List[Tuple[PoseExperiment, np.ndarray]] = []
     rejected = {}
@@ -550,14 +531,12 @@ def evaluate_candidate(loop: ClosedLoop, context: _Candidates, k: int, q0: np.nd
         experiment = PoseExperiment(f'pose {k + 1}', q0, q0 + displacement, gain,
                                     settings.duration, settings.fall_limit,
                                     context.compensated, settings.coulomb_velocity)
-        reason, predicted = admissible(loop, experiment, settings, names, dt)
-        if reason is None:
-            reason = robust(loop, experiment, settings, context.perturbed, context.x_prior,
-                            dt, names)
-            # A stiffer law holds an arm the prior has wrong closer to the pose.
-            gain *= 2.0
+        reason, predicted = admissible(loop, experiment, settings, names, dt,
+                                       context.perturbed)
         if reason is None or 'falls' not in reason:
             break
+        # A stiffer law holds an arm the prior has wrong closer to the pose.
+        gain *= 2.0
     if reason is not None:
         return None, reason
     hessian = information(loop, [predicted], context.x_prior, settings.segment, dt).hessian

@@ -27,11 +27,10 @@ command answers, so one pass gives the Jacobian a Gauss-Newton fit needs, with n
 differences.
 """
 
-from collections import deque
 from contextlib import contextmanager
 from dataclasses import dataclass
 import math
-from typing import Iterator, Optional, Tuple
+from typing import Iterator, List, Optional, Sequence, Tuple
 
 import numpy as np
 import pinocchio as pin
@@ -154,6 +153,19 @@ class ClosedLoop:
             self.plant.inertias[j] = pin.Inertia.FromDynamicParameters(
                 theta[10 * (j - 1):10 * j])
 
+    def plant_of(self, theta_b: np.ndarray) -> Tuple[pin.Model, pin.Data]:
+        """
+        Give a candidate arm of its own, beside the loop's (to replay several at once).
+
+        :param theta_b: Base parameters ([kg], [kg.m], [kg.m^2]).
+        :return: Its Pinocchio model and data.
+        """
+        plant = self.plant.copy()
+        theta = self.link_parameters(theta_b)
+        for j in range(1, plant.njoints):
+            plant.inertias[j] = pin.Inertia.FromDynamicParameters(theta[10 * (j - 1):10 * j])
+        return plant, plant.createData()
+
     def run(self, experiment: PoseExperiment, q_start: np.ndarray, dq_start: np.ndarray,
             steps: int, dt: float, friction: np.ndarray, sensitivity: bool = False,
             delay: int = 0, applied: Optional[np.ndarray] = None,
@@ -182,122 +194,268 @@ class ClosedLoop:
             step [N.m]; default: computed from the replay's own velocities.
         :return: The trajectory.
         """
+        shot = Shot(experiment, np.asarray(q_start, dtype=float),
+                    np.asarray(dq_start, dtype=float), int(steps), applied, compensation)
+        return self.run_many([shot], dt, friction, sensitivity, delay, start_sensitivity,
+                             substeps)[0]
+
+    def run_many(self, shots: Sequence['Shot'], dt: float, friction: np.ndarray,
+                 sensitivity: bool = False, delay: int = 0, start_sensitivity: bool = False,
+                 substeps: Optional[int] = None,
+                 plants: Optional[Sequence[Tuple[pin.Model, pin.Data]]] = None
+                 ) -> List[Trajectory]:
+        """
+        Replay several pieces side by side, each as :meth:`run` would on its own.
+
+        The pieces step together, so the numpy work of a step is done once for all of them;
+        only the dynamics (Pinocchio) is called piece by piece. Each piece's trajectory is
+        the one it would have alone.
+
+        :param shots: The pieces: law, start state, steps, first applied torques,
+            compensation.
+        :param dt: Time step [s].
+        :param friction: Viscous friction per joint [N.m.s/rad], optionally followed by
+            Coulomb friction per joint [N.m].
+        :param sensitivity: Propagate ``dq/d(theta_b, b, c)`` too.
+        :param delay: Steps between the state a command answers and the step it acts in.
+        :param start_sensitivity: Propagate ``dq/d(q_start, dq_start)`` too.
+        :param substeps: Integration steps per time step (:meth:`run`).
+        :param plants: Per piece, the candidate arm it runs on (:meth:`plant_of`); default:
+            the loop's candidate for all.
+        :return: One trajectory per piece, in their order.
+        """
         if self.controller._scaled:
             raise NatoscError('the replay needs the controller without inertia factors')
+        if not shots:
+            return []
         n, nb = self.dof, len(self.base.names)
-        config = experiment.config()
-        kp = experiment.kp
-        q, dq = np.array(q_start, dtype=float), np.array(dq_start, dtype=float)
+        count = len(shots)
         friction = np.asarray(friction, dtype=float)
         b = friction[:n]
         c = friction[n:] if len(friction) > n else np.zeros(n)
-        qs, dqs, taus = np.empty((steps + 1, n)), np.empty((steps + 1, n)), \
-            np.empty((steps + 1, n))
-        qs[0], dqs[0] = q, dq
-        p = nb + 2 * n
-        width = p + (2 * n if start_sensitivity else 0)
-        sens = s_q = s_v = None
-        if sensitivity:
-            sens = np.zeros((steps + 1, n, width))
-            s_q, s_v = np.zeros((n, width)), np.zeros((n, width))
-            if start_sensitivity:
-                s_q[:, p:p + n] = np.eye(n)
-                s_v[:, p + n:] = np.eye(n)
-                sens[0] = s_q
-        head = None
-        if delay:
-            head = np.asarray(applied, dtype=float) if applied is not None else np.tile(
-                control_torque(self.controller, config, q, dq, experiment.q0, self.limits),
-                (delay, 1))
-            if head.shape != (delay, n):
-                raise NatoscError(f'the first {delay} applied torques must be ({delay}, {n}), '
-                                  f'got {head.shape}')
-        # Commands on their way to the motors, oldest first, with their sensitivities.
-        pending = deque()
-        saturated = False
-        cm, cd = self.controller.model, self.controller.data
+        if plants is None:
+            plants = [(self.plant, self.data)] * count
         if substeps is None:
             substeps = math.ceil(dt / MAX_SUBSTEP - 1e-9)
         substeps = max(1, int(substeps))
         h = dt / substeps
-        if compensation is not None and np.shape(compensation) != (steps, n):
-            raise NatoscError(f'the compensation must be ({steps}, {n}), got '
-                              f'{np.shape(compensation)}')
-        # The law's own compensation follows the replay's velocities (planning); a record's
-        # is what the controller computed from the velocities it measured.
-        own = config.coulomb is not None and compensation is None
-        for k in range(steps):
-            command = control_torque(self.controller, config, q, dq, experiment.q0,
-                                     self.limits,
-                                     None if compensation is None else compensation[k])
-            clipped = np.abs(command) >= self.limits
-            saturated = saturated or bool(clipped.any())
-            gain = None
-            if sensitivity:
-                u = -kp * (q - experiment.q0)
-                dtau_dq, dtau_dv, mass = pin.computeRNEADerivatives(cm, cd, q, dq, u)
-                dtau_dq = dtau_dq - kp * mass
-                dtau_dv = dtau_dv.copy()
-                if own:
-                    slip = np.tanh(dq / config.coulomb_velocity)
-                    dtau_dv[np.diag_indices(n)] += (config.coulomb * (1.0 - slip ** 2)
-                                                    / config.coulomb_velocity)
-                # A clamped command no longer follows the state.
-                dtau_dq[clipped] = 0.0
-                dtau_dv[clipped] = 0.0
-                gain = dtau_dq @ s_q + dtau_dv @ s_v
+        # Longest first: the pieces still running at a step are always the first ones.
+        order = sorted(range(count), key=lambda i: -shots[i].steps)
+        shots = [shots[i] for i in order]
+        plants = [plants[i] for i in order]
+        lengths = np.array([s.steps for s in shots])
+        longest = int(lengths[0])
+        running = np.searchsorted(-lengths, -np.arange(longest), side='left').tolist()
+        batch = _Law(self, shots, longest, delay)
+        q = np.array([s.q for s in shots], dtype=float).reshape(count, n)
+        dq = np.array([s.dq for s in shots], dtype=float).reshape(count, n)
+        qs, dqs = np.empty((count, longest + 1, n)), np.empty((count, longest + 1, n))
+        taus = np.zeros((count, longest + 1, n))
+        qs[:, 0], dqs[:, 0] = q, dq
+        p = nb + 2 * n
+        width = p + (2 * n if start_sensitivity else 0)
+        sens = s_q = s_v = None
+        if sensitivity:
+            sens = np.zeros((count, longest + 1, n, width))
+            s_q, s_v = np.zeros((count, n, width)), np.zeros((count, n, width))
+            if start_sensitivity:
+                s_q[:, :, p:p + n] = np.eye(n)
+                s_v[:, :, p + n:] = np.eye(n)
+                sens[:, 0] = s_q
+        saturated = np.zeros((count, n), dtype=bool)
+        # Commands on their way to the motors, with their sensitivities, by step.
+        sent = []
+        for k in range(longest):
+            m = running[k]
+            command, gain, clipped = batch.command(k, q[:m], dq[:m],
+                                                   s_q[:m] if sensitivity else None,
+                                                   s_v[:m] if sensitivity else None)
+            saturated[:m] |= clipped
             if delay:
-                pending.append((command, gain))
-                tau, gain = (head[k], None) if k < delay else pending.popleft()
+                sent.append((command, gain))
+                if k < delay:
+                    tau, gain = batch.head[:m, k], None
+                else:
+                    tau, gain = sent[k - delay]
+                    tau = tau[:m]
+                    gain = None if gain is None else gain[:m]
+                    sent[k - delay] = None
             else:
                 tau = command
-            taus[k] = tau
+            taus[:m, k] = tau
+            qm, dqm = q[:m], dq[:m]
+            sqm = s_q[:m] if sensitivity else None
+            svm = s_v[:m] if sensitivity else None
             # The motors hold the torque over the step while the arm moves on (a zero-order
             # hold): velocity Verlet integrates that exactly for a constant acceleration, and
             # the arm's own forces (gravity, Coriolis, friction) to second order.
             for _ in range(substeps):
-                acceleration, s_acceleration = self._acceleration(
-                    q, dq, tau, b, c, gain, s_q, s_v, sensitivity)
-                dq = dq + 0.5 * h * acceleration
-                q = q + h * dq
+                acceleration, s_acceleration = self._accelerations(
+                    plants, qm, dqm, tau, b, c, gain, sqm, svm, sensitivity)
+                dqm = dqm + 0.5 * h * acceleration
+                qm = qm + h * dqm
                 if sensitivity:
-                    s_v = s_v + 0.5 * h * s_acceleration
-                    s_q = s_q + h * s_v
-                acceleration, s_acceleration = self._acceleration(
-                    q, dq, tau, b, c, gain, s_q, s_v, sensitivity)
-                dq = dq + 0.5 * h * acceleration
+                    svm = svm + 0.5 * h * s_acceleration
+                    sqm = sqm + h * svm
+                acceleration, s_acceleration = self._accelerations(
+                    plants, qm, dqm, tau, b, c, gain, sqm, svm, sensitivity)
+                dqm = dqm + 0.5 * h * acceleration
                 if sensitivity:
-                    s_v = s_v + 0.5 * h * s_acceleration
+                    svm = svm + 0.5 * h * s_acceleration
+            q[:m], dq[:m] = qm, dqm
+            qs[:m, k + 1], dqs[:m, k + 1] = qm, dqm
             if sensitivity:
-                sens[k + 1] = s_q
-            qs[k + 1], dqs[k + 1] = q, dq
-        taus[steps] = taus[steps - 1] if steps else 0.0
-        return Trajectory(q=qs, dq=dqs, tau=taus, sensitivity=sens, saturated=saturated)
+                s_q[:m], s_v[:m] = sqm, svm
+                sens[:m, k + 1] = sqm
+        trajectories = [None] * count
+        for i, length in enumerate(lengths):
+            tau = taus[i, :length + 1]
+            tau[length] = tau[length - 1] if length else 0.0
+            trajectories[order[i]] = Trajectory(
+                q=qs[i, :length + 1], dq=dqs[i, :length + 1], tau=tau,
+                sensitivity=None if sens is None else sens[i, :length + 1],
+                saturated=bool(saturated[i].any()))
+        return trajectories
 
-    def _acceleration(self, q: np.ndarray, dq: np.ndarray, tau: np.ndarray, b: np.ndarray,
-                      c: np.ndarray, gain: Optional[np.ndarray], s_q: Optional[np.ndarray],
-                      s_v: Optional[np.ndarray], sensitivity: bool):
-        """Give the candidate's ``ddq`` [rad/s^2] under ``tau``, and its sensitivity."""
-        pm, pd = self.plant, self.data
-        n, nb = self.dof, len(self.base.names)
+    def _accelerations(self, plants: Sequence[Tuple[pin.Model, pin.Data]], q: np.ndarray,
+                       dq: np.ndarray, tau: np.ndarray, b: np.ndarray, c: np.ndarray,
+                       gain: Optional[np.ndarray], s_q: Optional[np.ndarray],
+                       s_v: Optional[np.ndarray], sensitivity: bool):
+        """Give each piece's ``ddq`` [rad/s^2] under ``tau``, and its sensitivity."""
+        m, n, nb = len(q), self.dof, len(self.base.names)
         width = self.coulomb_width
         slip = np.tanh(dq / width)
         torque = tau - b * dq - c * slip
+        acceleration = np.empty((m, n))
         if not sensitivity:
-            return pin.aba(pm, pd, q, dq, torque), None
-        ddq_dq, ddq_dv, minv = pin.computeABADerivatives(pm, pd, q, dq, torque)
-        ddq = pd.ddq.copy()
-        # One joint's regressor comes back as a vector: it is a row.
-        y = np.atleast_2d(pin.computeJointTorqueRegressor(pm, pd, q, dq, ddq))[:, self.base.kept]
+            for i in range(m):
+                acceleration[i] = pin.aba(*plants[i], q[i], dq[i], torque[i])
+            return acceleration, None
+        ddq_dq, ddq_dv, minv = np.empty((m, n, n)), np.empty((m, n, n)), np.empty((m, n, n))
+        regressor = np.empty((m, n, 10 * n))
+        for i in range(m):
+            model, data = plants[i]
+            ddq_dq[i], ddq_dv[i], minv[i] = pin.computeABADerivatives(
+                model, data, q[i], dq[i], torque[i])
+            acceleration[i] = data.ddq
+            # One joint's regressor comes back as a vector: it fills the row.
+            regressor[i] = pin.computeJointTorqueRegressor(model, data, q[i], dq[i],
+                                                           acceleration[i])
+        y = regressor[:, :, self.base.kept]
         # The friction torque follows the velocity the plant moves at.
-        f_v = ddq_dv - minv * (b + c * (1.0 - slip ** 2) / width)
+        f_v = ddq_dv - minv * (b + c * (1.0 - slip ** 2) / width)[:, None, :]
         s_acceleration = ddq_dq @ s_q + f_v @ s_v
-        s_acceleration[:, :nb] -= minv @ y
-        s_acceleration[:, nb:nb + n] -= minv * dq
-        s_acceleration[:, nb + n:nb + 2 * n] -= minv * slip
+        s_acceleration[:, :, :nb] -= minv @ y
+        s_acceleration[:, :, nb:nb + n] -= minv * dq[:, None, :]
+        s_acceleration[:, :, nb + n:nb + 2 * n] -= minv * slip[:, None, :]
         if gain is not None:
             s_acceleration += minv @ gain
-        return ddq, s_acceleration
+        return acceleration, s_acceleration
+
+
+@dataclass(frozen=True, eq=False)
+class Shot:
+    """
+    A piece of an experiment to replay (:meth:`ClosedLoop.run_many`).
+
+    :ivar experiment: The experiment (the controller's law).
+    :ivar q: Positions the piece starts from [rad].
+    :ivar dq: Velocities the piece starts from [rad/s].
+    :ivar steps: Time steps to take.
+    :ivar applied: Motor torques of the first ``delay`` steps, one row per step [N.m];
+        None: the law at the start.
+    :ivar compensation: The law's Coulomb compensation of each step, one row per step
+        [N.m]; None: computed from the replay's own velocities.
+    """
+
+    experiment: PoseExperiment
+    q: np.ndarray
+    dq: np.ndarray
+    steps: int
+    applied: Optional[np.ndarray] = None
+    compensation: Optional[np.ndarray] = None
+
+
+class _Law:
+    """The controller's law of several pieces (each proportional about its pose, all free)."""
+
+    def __init__(self, loop: ClosedLoop, shots: Sequence[Shot], longest: int, delay: int):
+        n = loop.dof
+        count = len(shots)
+        self.model, self.data = loop.controller.model, loop.controller.data
+        self.limits = loop.limits
+        configs = [s.experiment.config() for s in shots]
+        for config in configs:
+            if config.mode != 'proportional' or config.any_held:
+                raise NatoscError('the replay runs pose experiments: proportional, every '
+                                  'joint free')
+        self.kp = np.array([s.experiment.kp for s in shots], dtype=float)
+        self.q0 = np.array([s.experiment.q0 for s in shots], dtype=float).reshape(count, n)
+        # The law's own compensation follows the replay's velocities (planning); a record's
+        # is what the controller computed from the velocities it measured.
+        own = np.array([cf.coulomb is not None and s.compensation is None
+                        for cf, s in zip(configs, shots)])
+        self.level = np.array([cf.coulomb if o else np.zeros(n)
+                               for cf, o in zip(configs, own)], dtype=float).reshape(count, n)
+        self.velocity = np.array([cf.coulomb_velocity for cf in configs])[:, None]
+        self.own = bool(own.any())
+        self.given = np.zeros((count, max(longest, 1), n))
+        for i, s in enumerate(shots):
+            if s.compensation is None:
+                continue
+            if np.shape(s.compensation) != (s.steps, n):
+                raise NatoscError(f'the compensation must be ({s.steps}, {n}), got '
+                                  f'{np.shape(s.compensation)}')
+            self.given[i, :s.steps] = s.compensation
+        self.compensates = self.own or any(s.compensation is not None for s in shots)
+        self.head = None
+        if delay:
+            self.head = np.empty((count, delay, n))
+            for i, s in enumerate(shots):
+                if s.applied is None:
+                    self.head[i] = control_torque(loop.controller, configs[i], s.q, s.dq,
+                                                  s.experiment.q0, self.limits)
+                    continue
+                applied = np.asarray(s.applied, dtype=float)
+                if applied.shape != (delay, n):
+                    raise NatoscError(f'the first {delay} applied torques must be ({delay}, '
+                                      f'{n}), got {applied.shape}')
+                self.head[i] = applied
+
+    def command(self, k: int, q: np.ndarray, dq: np.ndarray, s_q: Optional[np.ndarray],
+                s_v: Optional[np.ndarray]):
+        """Give the first pieces' clamped commands [N.m] of step ``k``, sensitivities, clamps."""
+        rows = slice(0, len(q))
+        kp, q0 = self.kp[rows], self.q0[rows]
+        u = -kp[:, None] * (q - q0)
+        m, n = q.shape
+        tau = np.empty_like(q)
+        if s_q is None:
+            for i in range(m):
+                tau[i] = pin.rnea(self.model, self.data, q[i], dq[i], u[i])
+        else:
+            dtau_dq, dtau_dv, mass = (np.empty((m, n, n)) for _ in range(3))
+            for i in range(m):
+                dtau_dq[i], dtau_dv[i], mass[i] = pin.computeRNEADerivatives(
+                    self.model, self.data, q[i], dq[i], u[i])
+                # The derivatives' own pass gives the torque too.
+                tau[i] = self.data.tau
+        if self.compensates:
+            # Pieces without a compensation add zeros, which changes no torque.
+            slip = np.tanh(dq / self.velocity[rows])
+            tau += self.level[rows] * slip + self.given[rows, k]
+        command = np.minimum(np.maximum(tau, -self.limits), self.limits)
+        clipped = np.abs(command) >= self.limits
+        if s_q is None:
+            return command, None, clipped
+        dtau_dq -= kp[:, None, None] * mass
+        if self.own:
+            diagonal = self.level[rows] * (1.0 - slip ** 2) / self.velocity[rows]
+            dtau_dv[:, np.arange(n), np.arange(n)] += diagonal
+        # A clamped command no longer follows the state.
+        dtau_dq[clipped] = 0.0
+        dtau_dv[clipped] = 0.0
+        return command, dtau_dq @ s_q + dtau_dv @ s_v, clipped
 
 
 def compensation_of(experiment: PoseExperiment, dq: np.ndarray, index: np.ndarray,

@@ -69,7 +69,8 @@ class PoseStage(Stage):
                    free=np.ones(n, dtype=bool), fall_center=experiment.q0,
                    fall_limit=experiment.fall_limit, experiment=experiment,
                    coulomb_compensation=experiment.compensation(),
-                   coulomb_velocity=experiment.coulomb_velocity)
+                   coulomb_velocity=experiment.coulomb_velocity,
+                   still=self.settings.fit.still)
 
     def tell(self, run: Run, record: Record) -> Tuple[dict, str]:
         """

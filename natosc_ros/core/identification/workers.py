@@ -6,8 +6,8 @@ a Gauss-Newton iteration's replays (and their sensitivities) split across proces
 nothing shared but the candidate; the planner's candidate poses are independent too. Each
 worker gets the closed loop and a context (the records, or the planner's settings) once, at
 its start; a call sends it a function and its share of the items, and gets back each item's
-result, in the items' order. On a machine of two cores, with the arm only held meanwhile, the
-work takes about half the time.
+result, in the items' order. On a machine of two cores, with the arm only held meanwhile, a
+large arm's work takes about half the time.
 """
 
 from concurrent.futures import ProcessPoolExecutor
@@ -33,16 +33,30 @@ def _run(function: Callable, items: Sequence[tuple]) -> list:
     return [function(loop, context, *item) for item in items]
 
 
-def default_workers() -> int:
+def _share(function: Callable, items: Sequence[Any]) -> list:
+    loop, context = _STATE
+    return function(loop, context, items)
+
+
+#: Fewest joints for which worker processes pay: below, the replays are so cheap, side by
+#: side, that starting the processes costs more than they save (a 2-DOF arm's fit of 24 s
+#: of records: 7.8 s in one process, 9.1 s over two; a 7-DOF piece costs 3 times as much).
+FEWEST_JOINTS = 4
+
+
+def default_workers(dof: int) -> int:
     """
     Say how many worker processes a fit or a plan uses by default.
 
+    :param dof: The arm's joints.
     :return: ``NATOSC_WORKERS`` if set (a test suite that already runs a process per core
-        sets 1), else the cores this process may run on, at most 4; 1 means none (the work
-        in this process).
+        sets 1); else, for an arm of :data:`FEWEST_JOINTS` joints or more, the cores this
+        process may run on, at most 4; else 1, which means none (the work in this process).
     """
     if os.environ.get('NATOSC_WORKERS', '').strip():
         return max(1, int(os.environ['NATOSC_WORKERS']))
+    if dof < FEWEST_JOINTS:
+        return 1
     cores = len(os.sched_getaffinity(0)) if hasattr(os, 'sched_getaffinity') else (
         os.cpu_count() or 1)
     return max(1, min(4, cores))
@@ -76,6 +90,22 @@ class LoopWorkers:
         """
         bounds = np.linspace(0, len(items), self.count + 1).round().astype(int)
         jobs = [self._pool.submit(_run, function, list(items[a:b]))
+                for a, b in zip(bounds[:-1], bounds[1:]) if b > a]
+        return [result for job in jobs for result in job.result()]
+
+    def shares(self, function: Callable, items: Sequence[Any]) -> List[Any]:
+        """
+        Call ``function(loop, context, share)`` once per worker, on its share of the items.
+
+        For work that is cheaper done on many items at once (pieces replayed side by side).
+
+        :param function: A module-level function (or a partial of one), giving one result
+            per item of its share, in order.
+        :param items: The items.
+        :return: The results, in the items' order.
+        """
+        bounds = np.linspace(0, len(items), self.count + 1).round().astype(int)
+        jobs = [self._pool.submit(_share, function, list(items[a:b]))
                 for a, b in zip(bounds[:-1], bounds[1:]) if b > a]
         return [result for job in jobs for result in job.result()]
 
