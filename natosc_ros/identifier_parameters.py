@@ -35,8 +35,9 @@ def declare(node: Node) -> None:
         'parameter fitted (default); paper: the common-factor search of the paper, section '
         'III-C (its Tables I-VI)'))
     d('poses_experiments', 8, describe('poses: experiments in the plan', False))
-    d('poses_duration', 3.0, describe('poses: length of each record [s]', False, 0.1,
-                                      600.0))
+    d('poses_duration', 3.0, describe(
+        'poses: length of each record, which ends sooner once friction holds the arm still '
+        '[s]', False, 0.1, 600.0))
     d('poses_omega', 2.0 * math.pi, describe(
         'poses: natural frequency of the law, kp = omega^2 (raised where gravity needs) '
         '[rad/s]', False, 0.1, 100.0))

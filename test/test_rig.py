@@ -1,5 +1,7 @@
 """A run's nodes keep to a ROS domain of their own: two runs on one machine never meet."""
 
+import os
+from pathlib import Path
 import subprocess
 import sys
 
@@ -7,6 +9,7 @@ from natosc_ros.core import NatoscError
 from natosc_ros.rig import claim_domain, release_domain
 import pytest
 
+ROOT = Path(__file__).resolve().parent.parent
 HOLDER = ('import time\n'
           'from natosc_ros.rig import claim_domain\n'
           'print(claim_domain(), flush=True)\n'
@@ -27,3 +30,22 @@ def test_a_domain_another_run_holds_is_refused_and_a_free_one_is_given():
     finally:
         holder.kill()
         holder.wait()
+
+
+@pytest.mark.slow
+def test_two_identify_runs_at_once_each_identify_their_own_arm(tmp_path):
+    """Two scripts/identify.py runs started together each finish with their own result."""
+    params = tmp_path / 'short.yaml'
+    params.write_text('identifier:\n  ros__parameters:\n    poses_experiments: 3\n'
+                      '    poses_duration: 1.5\n    plots: false\n')
+    env = {k: v for k, v in os.environ.items() if k != 'ROS_DOMAIN_ID'}
+    runs = [subprocess.Popen([sys.executable, str(ROOT / 'scripts' / 'identify.py'), '--ideal',
+                              '--params', str(params), '--results', str(tmp_path / f'run{k}')],
+                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                             env=env, cwd=ROOT)
+            for k in range(2)]
+    outputs = [run.communicate(timeout=600)[0] for run in runs]
+    for k, (run, output) in enumerate(zip(runs, outputs)):
+        assert run.returncode == 0, output[-2000:]
+        assert '/identifier/identify: ok' in output
+        assert str(tmp_path / f'run{k}') in output

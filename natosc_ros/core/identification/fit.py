@@ -437,8 +437,9 @@ def _gauss_newton(loop: ClosedLoop, records: Sequence[Record], x: np.ndarray,
             rhs = -(gradient / sigma2 + weight * (x - x_prior))
             step = np.linalg.solve(normal + damping * np.diag(np.diag(normal)), rhs)
             # The posterior standard deviations without the residuals' correlation time:
-            # smaller than the reported ones, so the test is the stricter for it.
-            posterior = np.sqrt(np.diag(np.linalg.inv(normal)))
+            # smaller than the reported ones, so the test is the stricter for it. (With the
+            # starts eliminated undamped, rounding can leave a diagonal a hair below zero.)
+            posterior = np.sqrt(np.abs(np.diag(np.linalg.inv(normal))))
             trial = x + step
             candidate = normal_at(trial, current.start_steps(step, inverses))
             trial_total = candidate.cost / sigma2 + float(weight @ (trial - x_prior) ** 2)

@@ -67,6 +67,11 @@ class PlanSettings:
         measured velocity [-].
     :ivar coulomb_velocity: Width of the compensation [rad/s]: wider than the noise of the
         measured velocities, narrower than a swing's speed.
+    :ivar delay: Steps the arm's interface is expected to act late by (a command answers
+        a state that many steps old), which the predicted swings carry: a late law pumps
+        energy into a swing, at about ``kp (delay + 1/2) dt / 2`` per second. 0 by default:
+        at 1 kHz the friction the prediction leaves out takes more than a step's delay
+        pumps in, and with 1 the planner refuses poses the arm swings well at [steps].
     :ivar workers: Processes the candidates are judged in; 0: as many as pay for the arm
         (:func:`.workers.default_workers`); 1: none (in this process). The plan is the same
         whatever the count.
@@ -92,6 +97,7 @@ class PlanSettings:
     compensate: bool = False
     compensated_ratio: float = 3.0
     coulomb_velocity: float = 0.05
+    delay: int = 0
     workers: int = 0
 
     def validated(self) -> 'PlanSettings':
@@ -119,7 +125,8 @@ class PlanSettings:
                   ('friction_amplitude', 0.0 < self.friction_amplitude < self.fall_limit),
                   ('friction_ratio', self.friction_ratio >= 1.0),
                   ('compensated_ratio', self.compensated_ratio >= 1.0),
-                  ('coulomb_velocity', 0.0 < self.coulomb_velocity < 1e3))
+                  ('coulomb_velocity', 0.0 < self.coulomb_velocity < 1e3),
+                  ('delay', 0 <= self.delay <= 100))
         for name, ok in checks:
             if not ok:
                 raise NatoscError(f'plan setting {name} is out of range: '
@@ -330,7 +337,8 @@ def admissible(loop: ClosedLoop, experiment: PoseExperiment, settings: PlanSetti
     plants = [(loop.plant, loop.data)] + [loop.plant_of(x[:nb]) for x in perturbed]
     with np.errstate(all='ignore'):
         trajectory, *others = loop.run_many([shot] * len(plants), dt,
-                                            planned_friction(experiment), plants=plants)
+                                            planned_friction(experiment),
+                                            delay=settings.delay, plants=plants)
     if trajectory.saturated:
         return 'the predicted swing saturates an effort limit', None
     excursion = np.abs(trajectory.q - experiment.q0).max(axis=0)
@@ -539,7 +547,8 @@ def evaluate_candidate(loop: ClosedLoop, context: _Candidates, k: int, q0: np.nd
         gain *= 2.0
     if reason is not None:
         return None, reason
-    hessian = information(loop, [predicted], context.x_prior, settings.segment, dt).hessian
+    hessian = information(loop, [predicted], context.x_prior, settings.segment, dt,
+                          settings.delay).hessian
     # information() set the candidate to x_prior again: the next checks see the prior.
     return experiment, hessian / context.sigma2
 

@@ -128,6 +128,7 @@ class PoseStrategy:
         self.plan: Optional[Plan] = None
         self.records: List[Record] = []
         self.falls = 0
+        self.fallen: List[str] = []
         self._queue: List[PoseExperiment] = []
         self._reserve: List[PoseExperiment] = []
 
@@ -204,10 +205,16 @@ class PoseStrategy:
             self.records.append(record)
             return
         self.falls += 1
+        self.fallen.append(record.experiment.label)
         if self.falls > self.settings.max_falls:
-            raise NatoscError(f'the arm fell {self.falls} times: the prior is further off '
-                              f'than prior_uncertainty {self.settings.plan.prior_uncertainty}'
-                              ' allows')
+            plan = self.settings.plan
+            raise NatoscError(
+                f'the arm fell {self.falls} times ({", ".join(self.fallen)}), more than '
+                f'max_falls {self.settings.max_falls}: the planned swings were predicted to '
+                f'stay within the fall limit on arms within prior_uncertainty '
+                f'{plan.prior_uncertainty} of the prior, with the command {plan.delay} '
+                'steps late; a prior further off, or an interface whose delay pumps energy '
+                'into the swings (a slow one: 10 ms and more), makes them fall')
         if not self._reserve:
             raise NatoscError(f'{record.experiment.label} fell and no admissible candidate '
                               'is left to replace it')

@@ -20,7 +20,6 @@ import math
 from typing import Optional
 
 import numpy as np
-from scipy.optimize import least_squares
 
 
 @dataclass(frozen=True)
@@ -120,8 +119,11 @@ def fit_damped_sinusoid(t: np.ndarray, x: np.ndarray, omega0: float):
         damped = omega * math.sqrt(max(1.0 - zeta * zeta, 1e-12))
         return c + a * np.exp(-zeta * omega * t) * np.cos(damped * t + phi) - x
 
+    # Here, not at the top: scipy.optimize takes most of a second to import, and the
+    # identifier imports this module at its start whatever the strategy.
+    from scipy import optimize
     try:
-        fit = least_squares(residual, p0, x_scale='jac', method='lm')
+        fit = optimize.least_squares(residual, p0, x_scale='jac', method='lm')
     except (ValueError, np.linalg.LinAlgError):
         return None
     if not fit.success:

@@ -8,10 +8,12 @@ and is written to a temporary file and renamed. A plot with nothing to show is n
 
 import os
 from pathlib import Path
-from typing import Mapping, Optional, Sequence
+from typing import Mapping, Optional, Sequence, TYPE_CHECKING
 
-from matplotlib.figure import Figure
 import numpy as np
+
+if TYPE_CHECKING:
+    from matplotlib.figure import Figure
 
 
 def plot_fit(path: str | Path, t: np.ndarray, q: np.ndarray, fitted_t: np.ndarray,
@@ -32,7 +34,7 @@ def plot_fit(path: str | Path, t: np.ndarray, q: np.ndarray, fitted_t: np.ndarra
     if len(t) < 2:
         return False
     n = q.shape[1]
-    figure = Figure(figsize=(6.4, 1.0 + 1.2 * n), layout='constrained')
+    figure = _figure(figsize=(6.4, 1.0 + 1.2 * n), layout='constrained')
     axes = np.atleast_1d(figure.subplots(n, 1, sharex=True))
     # Relative to the first sample: the swing, not the pose, is what the fit reproduces.
     t0 = t[0]
@@ -81,7 +83,7 @@ def plot_parameters(path: str | Path, names: Sequence[str], units: Sequence[str]
     largest = np.max(columns, axis=0)
     scale = np.where(largest > 1e-12, largest, 1.0)
     rows = np.arange(len(names))[::-1]
-    figure = Figure(figsize=(6.4, 1.2 + 0.26 * len(names)), layout='constrained')
+    figure = _figure(figsize=(6.4, 1.2 + 0.26 * len(names)), layout='constrained')
     ax = figure.subplots()
     ax.axvline(0.0, color='0.6', lw=0.8)
     ax.plot(prior / scale, rows, 'o', mfc='none', color='C0', label='prior')
@@ -120,7 +122,7 @@ def plot_sweep(path: str | Path, records: Sequence[Mapping], title: str,
     records = [r for r in records if r.get('factor') is not None]
     if not records:
         return False
-    figure = Figure(figsize=(6.4, 4.0), layout='constrained')
+    figure = _figure(figsize=(6.4, 4.0), layout='constrained')
     axes = figure.subplots()
     standing = [r for r in records if not r['fell']]
     axes.plot([r['factor'] for r in standing], [_zero(r['periods']) for r in standing], 'o-',
@@ -146,7 +148,14 @@ def _zero(value):
     return 0.0 if value is None else value
 
 
-def _save(figure: Figure, path) -> None:
+def _figure(**options) -> 'Figure':
+    # matplotlib takes half a second to import: only the process that draws pays for it
+    # (the identifier's worker, not the node at its start).
+    from matplotlib.figure import Figure
+    return Figure(**options)
+
+
+def _save(figure: 'Figure', path) -> None:
     path = Path(path)
     temporary = path.with_name(f'.{path.stem}.tmp{path.suffix}')
     figure.savefig(temporary, dpi=100)
