@@ -122,7 +122,13 @@ def run_nodes(makers: Sequence[Callable[[], Node]], name: str, args=None,
         # a clean stop, as during spin. A node destroys itself on a failed setup.
         _destroy(nodes)
         return 0
-    executor = make_executor() if make_executor is not None else SingleThreadedExecutor()
+    try:
+        executor = make_executor() if make_executor is not None else SingleThreadedExecutor()
+    except (KeyboardInterrupt, ExternalShutdownException):
+        # Ctrl-C between the nodes and the executor (seen: a test's interrupt sent on the
+        # first joint state): the same clean stop.
+        _destroy(nodes)
+        return 0
     try:
         for node in nodes:
             executor.add_node(node)

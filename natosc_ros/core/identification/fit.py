@@ -26,7 +26,7 @@ correlated samples carry about as much as one.
 from dataclasses import dataclass
 from functools import partial
 import math
-from typing import Callable, Optional, Sequence, Tuple
+from typing import Callable, List, Optional, Sequence, Tuple
 
 import numpy as np
 
@@ -406,6 +406,29 @@ def information(loop: ClosedLoop, records: Sequence[Record], x: np.ndarray,
     return Normal(hessian=hessian, gradient=gradient, cost=cost, count=count,
                   starts=list(starts), local=local, direct=(direct_hessian, direct_gradient),
                   residuals=tuple(t[0] for t in terms))
+
+
+def information_each(loop: ClosedLoop, records: Sequence[Record], x: np.ndarray,
+                     segment: float, dt: float, delay: int = 0) -> List[np.ndarray]:
+    """
+    Give each record's own information at ``x``, every record's pieces replayed at once.
+
+    :param loop: The closed loop.
+    :param records: The records (predicted, for planning).
+    :param x: Base parameters, viscous then Coulomb frictions.
+    :param segment: Length of a replayed piece [s].
+    :param dt: Time step [s].
+    :param delay: Steps between the state a command answers and the step it acts in.
+    :return: Per record, ``J^T J`` of the global unknowns with its pieces' starts
+        eliminated, as :func:`information` gives for that record alone.
+    """
+    p = len(x)
+    pieces = cut_pieces(records, segment, dt, delay)
+    terms = piece_terms(loop, records, pieces, initial_starts(records, pieces), x, dt, delay)
+    hessians = [np.zeros((p, p)) for _ in records]
+    for piece, (_, h_ll, h_lg, _, a_gg, _) in zip(pieces, terms):
+        hessians[piece.record] += a_gg - h_lg.T @ _local_inverse(h_ll, 0.0) @ h_lg
+    return hessians
 
 
 def _gauss_newton(loop: ClosedLoop, records: Sequence[Record], x: np.ndarray,

@@ -20,7 +20,7 @@ import numpy as np
 import pinocchio as pin
 
 from .experiments import PoseExperiment, Record
-from .fit import information
+from .fit import information_each
 from .replay import ClosedLoop, Shot
 from .workers import default_workers, LoopWorkers
 from ..dynamics.control import control_torque
@@ -266,6 +266,10 @@ def outlast_friction(loop: ClosedLoop, q0: np.ndarray, gain: float,
 #: Candidates drawn at most, in multiples of ``candidates``, while too few are admissible.
 EXTRA_DRAWS = 3
 
+#: Candidates judged together per worker once the first draws left too few admissible: on
+#: the iiwa, which needs most of its extra draws, batches of 2 took the plan 29 s, of 8 24 s.
+EXTRA_BATCH = 8
+
 
 def release_displacement(loop: ClosedLoop, q0: np.ndarray, amplitude: float,
                          signs: np.ndarray) -> np.ndarray:
@@ -302,43 +306,67 @@ def planned_friction(experiment: PoseExperiment) -> np.ndarray:
     return np.concatenate([np.zeros(n), np.full(n, experiment.coulomb)])
 
 
-def admissible(loop: ClosedLoop, experiment: PoseExperiment, settings: PlanSettings,
-               names: Sequence[str], dt: float, perturbed: Sequence[np.ndarray] = ()
-               ) -> Tuple[Optional[str], Optional[Record]]:
+def admissible(loop: ClosedLoop, experiments: Sequence[PoseExperiment],
+               settings: PlanSettings, names: Sequence[str], dt: float,
+               perturbed: Sequence[Tuple[pin.Model, pin.Data]] = ()
+               ) -> List[Tuple[Optional[str], Optional[Record]]]:
     """
-    Check a candidate on the prior and on arms the prior may be wrong about; predict its record.
+    Check candidates on the prior and on arms the prior may be wrong about; predict records.
 
     :param loop: The closed loop; its candidate must be the prior.
-    :param experiment: The candidate.
+    :param experiments: The candidates (one plan's: the same friction compensated).
     :param settings: The plan settings.
     :param names: Joint names, for the reasons.
     :param dt: Time step [s].
-    :param perturbed: Base parameters (then frictions) of arms within the prior's
-        uncertainty: the candidate is refused if one of them falls.
-    :return: (None, the predicted record) if admissible, else (the reason, None).
+    :param perturbed: Arms within the prior's uncertainty (:meth:`.ClosedLoop.plant_of`): a
+        candidate is refused if one of them falls.
+    :return: Per candidate, (None, the predicted record) if admissible, else (the reason,
+        None).
     """
     controller, limits = loop.controller, loop.limits
-    spread = stiffness_spread(loop, experiment.q0, settings.prior_uncertainty)
-    if experiment.kp < 2.0 * spread:
-        return (f'kp {experiment.kp:.3g} 1/s^2 does not beat twice the gravity stiffness '
-                f'the prior may have wrong ({spread:.3g} 1/s^2)'), None
-    zeros = np.zeros(len(experiment.q0))
-    tau = control_torque(controller, experiment.config(), experiment.start, zeros,
-                         experiment.q0, np.full(len(zeros), np.inf))
-    share = np.abs(tau) / (settings.torque_share * limits)
-    if share.max() > 1.0:
-        worst = int(np.argmax(share))
-        return (f'the release needs {abs(tau[worst]):.3g} N.m on {names[worst]}, above '
-                f'{settings.torque_share:.0%} of its {limits[worst]:.3g} N.m limit'), None
-    steps = int(round(experiment.duration / dt))
-    nb = len(loop.base.names)
-    shot = Shot(experiment, np.asarray(experiment.start, dtype=float), zeros, steps)
-    # The prior and every perturbed arm side by side, each a model of its own.
-    plants = [(loop.plant, loop.data)] + [loop.plant_of(x[:nb]) for x in perturbed]
+    answers: List[Tuple[Optional[str], Optional[Record]]] = []
+    swinging = []
+    for experiment in experiments:
+        spread = stiffness_spread(loop, experiment.q0, settings.prior_uncertainty)
+        zeros = np.zeros(len(experiment.q0))
+        tau = control_torque(controller, experiment.config(), experiment.start, zeros,
+                             experiment.q0, np.full(len(zeros), np.inf))
+        share = np.abs(tau) / (settings.torque_share * limits)
+        reason = None
+        if experiment.kp < 2.0 * spread:
+            reason = (f'kp {experiment.kp:.3g} 1/s^2 does not beat twice the gravity '
+                      f'stiffness the prior may have wrong ({spread:.3g} 1/s^2)')
+        elif share.max() > 1.0:
+            worst = int(np.argmax(share))
+            reason = (f'the release needs {abs(tau[worst]):.3g} N.m on {names[worst]}, above '
+                      f'{settings.torque_share:.0%} of its {limits[worst]:.3g} N.m limit')
+        else:
+            swinging.append(len(answers))
+        answers.append((reason, None))
+    if not swinging:
+        return answers
+    # Every candidate on the prior and on every perturbed arm, side by side.
+    arms = [(loop.plant, loop.data)] + list(perturbed)
+    shots, plants = [], []
+    for i in swinging:
+        experiment = experiments[i]
+        shot = Shot(experiment, np.asarray(experiment.start, dtype=float),
+                    np.zeros(len(experiment.q0)), int(round(experiment.duration / dt)))
+        shots += [shot] * len(arms)
+        plants += arms
     with np.errstate(all='ignore'):
-        trajectory, *others = loop.run_many([shot] * len(plants), dt,
-                                            planned_friction(experiment),
-                                            delay=settings.delay, plants=plants)
+        trajectories = loop.run_many(shots, dt, planned_friction(experiments[swinging[0]]),
+                                     delay=settings.delay, plants=plants)
+    for k, i in enumerate(swinging):
+        own = trajectories[k * len(arms):(k + 1) * len(arms)]
+        answers[i] = _swing_check(loop, experiments[i], settings, names, dt, own[0], own[1:])
+    return answers
+
+
+def _swing_check(loop: ClosedLoop, experiment: PoseExperiment, settings: PlanSettings,
+                 names: Sequence[str], dt: float, trajectory, others: Sequence
+                 ) -> Tuple[Optional[str], Optional[Record]]:
+    """Judge a candidate's predicted swing on the prior and on the perturbed arms."""
     if trajectory.saturated:
         return 'the predicted swing saturates an effort limit', None
     excursion = np.abs(trajectory.q - experiment.q0).max(axis=0)
@@ -359,7 +387,7 @@ def admissible(loop: ClosedLoop, experiment: PoseExperiment, settings: PlanSetti
         if not np.all(np.isfinite(excursion)) or excursion.max() > settings.fall_limit:
             worst = int(np.argmax(np.nan_to_num(excursion, nan=np.inf)))
             return f'{names[worst]} falls on an arm within the prior uncertainty', None
-    t = dt * np.arange(steps + 1)
+    t = dt * np.arange(len(trajectory.q))
     return None, Record(experiment, t, trajectory.q, trajectory.dq)
 
 
@@ -425,16 +453,17 @@ def plan_experiments(loop: ClosedLoop, x_prior: np.ndarray, prior_std: np.ndarra
         while drawn < EXTRA_DRAWS * settings.candidates:
             # The first draws, then more only while too few are admissible: a heavy arm
             # near its effort limits may need more poses tried. The poses are drawn in
-            # batches (judged in the workers), but taken one by one as if drawn so.
-            # No draw past the last one the poses were ever drawn up to.
-            size = min(settings.candidates if not drawn else max(count, 2),
+            # batches (judged side by side, and in the workers), but taken one by one as if
+            # drawn so: a batch may judge a few more than are taken. No draw past the last
+            # one the poses were ever drawn up to.
+            size = min(settings.candidates if not drawn else EXTRA_BATCH * max(count, 1),
                        EXTRA_DRAWS * settings.candidates - drawn)
             draws = []
             for k in range(drawn, drawn + size):
                 q0 = rng.uniform(lower + settings.amplitude, upper - settings.amplitude)
                 draws.append((k, q0, rng.choice([-1.0, 1.0], n)))
-            results = (workers.each(evaluate_candidate, draws) if workers is not None else
-                       [evaluate_candidate(loop, context, *draw) for draw in draws])
+            results = (workers.shares(evaluate_candidates, draws) if workers is not None
+                       else evaluate_candidates(loop, context, draws))
             enough = False
             for (k, _, _), (experiment, found) in zip(draws, results):
                 if k >= settings.candidates and len(pool) >= settings.experiments:
@@ -511,46 +540,70 @@ class _Candidates:
     sigma2: float
 
 
-def evaluate_candidate(loop: ClosedLoop, context: _Candidates, k: int, q0: np.ndarray,
-                       signs: np.ndarray) -> Tuple[Optional[PoseExperiment], object]:
+def evaluate_candidates(loop: ClosedLoop, context: _Candidates, draws: Sequence[tuple]
+                        ) -> List[Tuple[Optional[PoseExperiment], object]]:
     """
-    Judge one candidate pose: size its release and gain, check it, give its information.
+    Judge candidate poses: size each one's release and gain, check it, give its information.
+
+    The candidates are judged side by side (their replays in one :meth:`.ClosedLoop.run_many`
+    per round); each gets the answer it would get alone.
 
     :param loop: The closed loop; its candidate is the prior, and is again on return.
     :param context: The plan's settings and what every candidate shares.
-    :param k: The candidate's number (from 0).
-    :param q0: The pose [rad].
-    :param signs: The sign of each joint's release [-].
-    :return: (the experiment, its information matrix) if admissible, else (None, the
-        reason).
+    :param draws: Per candidate, its number (from 0), pose [rad] and the sign of each
+        joint's release [-].
+    :return: Per candidate, (the experiment, its information matrix) if admissible, else
+        (None, the reason).
     """
     settings, dt, names = context.settings, context.dt, context.names
-    balanced = release_displacement(loop, q0, settings.amplitude, signs)
-    gain = max(context.kp, 2.0 * stiffness_spread(loop, q0, settings.prior_uncertainty),
-               offset_gain(loop, q0, settings.prior_uncertainty
-                           * np.abs(loop.controller.gravity(q0)),
-                           settings.offset_share * settings.fall_limit))
-    first_gain = gain
-    for _ in range(4):
-        # A stiffer law against friction: the same pull, a narrower release.
-        gain, displacement = outlast_friction(loop, q0, gain, balanced, settings.coulomb,
-                                              settings.friction_amplitude, first_gain,
-                                              context.ratio)
-        experiment = PoseExperiment(f'pose {k + 1}', q0, q0 + displacement, gain,
-                                    settings.duration, settings.fall_limit,
-                                    context.compensated, settings.coulomb_velocity)
-        reason, predicted = admissible(loop, experiment, settings, names, dt,
-                                       context.perturbed)
-        if reason is None or 'falls' not in reason:
+    nb = len(loop.base.names)
+    perturbed = [loop.plant_of(x[:nb]) for x in context.perturbed]
+    pending = []
+    for k, q0, signs in draws:
+        balanced = release_displacement(loop, q0, settings.amplitude, signs)
+        gain = max(context.kp, 2.0 * stiffness_spread(loop, q0, settings.prior_uncertainty),
+                   offset_gain(loop, q0, settings.prior_uncertainty
+                               * np.abs(loop.controller.gravity(q0)),
+                               settings.offset_share * settings.fall_limit))
+        pending.append([k, q0, balanced, gain, gain])
+    answers: List[Optional[tuple]] = [None] * len(draws)
+    experiments: List[Optional[PoseExperiment]] = [None] * len(draws)
+    predicted: List[Optional[Record]] = [None] * len(draws)
+    rows = list(range(len(draws)))
+    for attempt in range(4):
+        for i in rows:
+            k, q0, balanced, gain, first_gain = pending[i]
+            # A stiffer law against friction: the same pull, a narrower release.
+            gain, displacement = outlast_friction(loop, q0, gain, balanced, settings.coulomb,
+                                                  settings.friction_amplitude, first_gain,
+                                                  context.ratio)
+            pending[i][3] = gain
+            experiments[i] = PoseExperiment(f'pose {k + 1}', q0, q0 + displacement, gain,
+                                            settings.duration, settings.fall_limit,
+                                            context.compensated, settings.coulomb_velocity)
+        checked = admissible(loop, [experiments[i] for i in rows], settings, names, dt,
+                             perturbed)
+        again = []
+        for i, (reason, record) in zip(rows, checked):
+            if reason is not None and 'falls' in reason and attempt < 3:
+                # A stiffer law holds an arm the prior has wrong closer to the pose.
+                pending[i][3] *= 2.0
+                again.append(i)
+            elif reason is not None:
+                answers[i] = (None, reason)
+            else:
+                predicted[i] = record
+        rows = again
+        if not rows:
             break
-        # A stiffer law holds an arm the prior has wrong closer to the pose.
-        gain *= 2.0
-    if reason is not None:
-        return None, reason
-    hessian = information(loop, [predicted], context.x_prior, settings.segment, dt,
-                          settings.delay).hessian
-    # information() set the candidate to x_prior again: the next checks see the prior.
-    return experiment, hessian / context.sigma2
+    kept = [i for i in range(len(draws)) if predicted[i] is not None]
+    if kept:
+        hessians = information_each(loop, [predicted[i] for i in kept], context.x_prior,
+                                    settings.segment, dt, settings.delay)
+        for i, hessian in zip(kept, hessians):
+            answers[i] = (experiments[i], hessian / context.sigma2)
+    # information_each() set the candidate to x_prior again: the next checks see the prior.
+    return answers
 
 
 def _relabel(experiment: PoseExperiment, k: int) -> PoseExperiment:

@@ -5,9 +5,9 @@ Multiple shooting cuts the records into pieces that each start from a state of t
 a Gauss-Newton iteration's replays (and their sensitivities) split across processes with
 nothing shared but the candidate; the planner's candidate poses are independent too. Each
 worker gets the closed loop and a context (the records, or the planner's settings) once, at
-its start; a call sends it a function and its share of the items, and gets back each item's
-result, in the items' order. On a machine of two cores, with the arm only held meanwhile, a
-large arm's work takes about half the time.
+its start; a call sends it a function and its share of the items, which it works on at once
+(side by side), and gets back each item's result, in the items' order. On a machine of two
+cores, with the arm only held meanwhile, a large arm's work takes about half the time.
 """
 
 from concurrent.futures import ProcessPoolExecutor
@@ -26,11 +26,6 @@ _STATE: tuple = ()
 def _adopt(loop: ClosedLoop, context: Any) -> None:
     global _STATE
     _STATE = (loop, context)
-
-
-def _run(function: Callable, items: Sequence[tuple]) -> list:
-    loop, context = _STATE
-    return [function(loop, context, *item) for item in items]
 
 
 def _share(function: Callable, items: Sequence[Any]) -> list:
@@ -79,19 +74,6 @@ class LoopWorkers:
         self._pool = ProcessPoolExecutor(
             max_workers=count, mp_context=multiprocessing.get_context('spawn'),
             initializer=_adopt, initargs=(loop, context))
-
-    def each(self, function: Callable, items: Sequence[tuple]) -> List[Any]:
-        """
-        Call ``function(loop, context, *item)`` for every item, split over the workers.
-
-        :param function: A module-level function (it is sent by name).
-        :param items: The arguments of each call.
-        :return: The results, in the items' order.
-        """
-        bounds = np.linspace(0, len(items), self.count + 1).round().astype(int)
-        jobs = [self._pool.submit(_run, function, list(items[a:b]))
-                for a, b in zip(bounds[:-1], bounds[1:]) if b > a]
-        return [result for job in jobs for result in job.result()]
 
     def shares(self, function: Callable, items: Sequence[Any]) -> List[Any]:
         """
