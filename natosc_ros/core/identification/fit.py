@@ -469,12 +469,20 @@ def _gauss_newton(loop: ClosedLoop, records: Sequence[Record], x: np.ndarray,
             if math.isfinite(trial_total) and trial_total <= total * (1.0 + 1e-12):
                 damping = damping / 10.0 if damping > 1e-6 else 0.0
                 break
+            if np.max(np.abs(step) / posterior) < settings.converged:
+                # A step this small, refused, is the misfit's roughness at the answer: more
+                # damping would only shorten it further (up to 12 more replays of every
+                # piece, for nothing).
+                damping = math.inf
+                break
             damping = max(1e-4, 10.0 * damping)
             if damping > 1e8:
                 break
         if damping > 1e8:
             # No step lowers the misfit: this is as close as the model gets (a record the
-            # model cannot follow exactly, e.g. stiction). The residual judges it.
+            # model cannot follow exactly, e.g. stiction), or the answer. The residual
+            # judges it.
+            damping = 0.0
             break
         x, current = trial, candidate
         if progress is not None:
