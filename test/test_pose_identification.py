@@ -8,7 +8,7 @@ from natosc_ros.core.dynamics.model import ArmModel, build_model, link_parameter
 from natosc_ros.core.identification.consistency import is_physically_consistent
 from natosc_ros.core.identification.experiments import PoseExperiment, Record
 from natosc_ros.core.identification.fit import (correlation_time, fit_records, FitSettings,
-                                                information)
+                                                information, information_each)
 from natosc_ros.core.identification.metrics import pose_errors
 from natosc_ros.core.identification.planning import PlanningError, PlanSettings
 from natosc_ros.core.identification.replay import compensation_of, Shot
@@ -224,6 +224,22 @@ def test_damped_elimination_is_exact_undamped_and_holds_the_starts_when_stiff():
     for start, moved, held in zip(normal.starts, free, stiff):
         assert np.abs(moved - start).max() > 0.0
         assert np.abs(held - start).max() <= 1e-6 * np.abs(moved - start).max()
+
+
+def test_each_records_information_side_by_side_is_its_information_alone():
+    """Records replayed together give each the information it gives on its own."""
+    prior = load_arm(find_config('arm_2dof_offaxis_prior.yaml'))
+    strategy = PoseStrategy(prior)
+    experiments = [PoseExperiment('a', [0.4, -0.9], [0.45, -0.95], 40.0, 0.6),
+                   PoseExperiment('b', [-0.3, 0.5], [-0.25, 0.6], 60.0, 0.4)]
+    with ArmWorld(load_arm(find_config('arm_2dof_offaxis.yaml'))) as world:
+        records = [run_on(world, ArmModel(prior), e) for e in experiments]
+    together = information_each(strategy.loop, records, strategy.x_prior, 0.25,
+                                prior.time_step)
+    for record, hessian in zip(records, together):
+        alone = information(strategy.loop, [record], strategy.x_prior, 0.25, prior.time_step)
+        np.testing.assert_allclose(hessian, alone.hessian, rtol=1e-10,
+                                   atol=1e-12 * np.abs(alone.hessian).max())
 
 
 @pytest.mark.parametrize('phi', [0.0, 0.9])
