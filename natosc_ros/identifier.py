@@ -37,6 +37,7 @@ from .core.identification.experiments import Record
 from .core.identification.stage import PoseStage
 from .core.identification.strategy import Identification
 from .core.identification.timing import sample_interval
+from .core.identification.workers import follow_parent
 from .core.paper.stage import paper_search, PaperStage
 from .core.results.files import append_jsonl, new_run_directory, to_json, write_trace
 from .core.results.progress import Progress
@@ -596,7 +597,9 @@ class IdentifierNode(Node):
 
 def _ignore_interrupts() -> None:
     # Ctrl-C (or a SIGINT to the process group) stops the node; the node stops its worker.
+    # A node killed outright cannot: then the worker ends itself.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    follow_parent()
 
 
 def main(args=None) -> int:

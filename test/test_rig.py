@@ -4,6 +4,7 @@ import os
 from pathlib import Path
 import subprocess
 import sys
+import time
 
 from natosc_ros.core import NatoscError
 from natosc_ros.rig import claim_domain, release_domain
@@ -49,3 +50,40 @@ def test_two_identify_runs_at_once_each_identify_their_own_arm(tmp_path):
         assert run.returncode == 0, output[-2000:]
         assert '/identifier/identify: ok' in output
         assert str(tmp_path / f'run{k}') in output
+
+
+ORPHANING = ('import os, time\n'
+             'from natosc_ros.core.identification.workers import LoopWorkers\n'
+             'from natosc_ros.core.identification.strategy import PoseStrategy\n'
+             'from natosc_ros.core import find_config, load_arm\n'
+             'if __name__ == "__main__":\n'
+             '    loop = PoseStrategy(load_arm(find_config("arm_2dof.yaml"))).loop\n'
+             '    workers = LoopWorkers(loop, None, 2)\n'
+             '    jobs = [workers._pool.submit(os.getpid) for _ in range(4)]\n'
+             '    print(*sorted({job.result() for job in jobs}), flush=True)\n'
+             '    time.sleep(60)\n')
+
+
+def test_worker_processes_end_when_their_parent_is_killed():
+    """A fit's worker processes end by themselves when the process that started them dies."""
+    parent = subprocess.Popen([sys.executable, '-c', ORPHANING], stdout=subprocess.PIPE,
+                              text=True)
+    try:
+        workers = [int(pid) for pid in parent.stdout.readline().split()]
+        assert workers
+    finally:
+        parent.kill()
+        parent.wait()
+    deadline = time.monotonic() + 10.0
+    while time.monotonic() < deadline and any(_alive(pid) for pid in workers):
+        time.sleep(0.2)
+    assert not any(_alive(pid) for pid in workers)
+
+
+def _alive(pid: int) -> bool:
+    # A worker ended by itself is reaped by init; one left behind stays, sleeping.
+    try:
+        with open(f'/proc/{pid}/stat') as stat:
+            return stat.read().split(')')[-1].split()[0] != 'Z'
+    except FileNotFoundError:
+        return False

@@ -13,6 +13,8 @@ cores, with the arm only held meanwhile, a large arm's work takes about half the
 from concurrent.futures import ProcessPoolExecutor
 import multiprocessing
 import os
+import threading
+import time
 from typing import Any, Callable, List, Sequence
 
 import numpy as np
@@ -23,9 +25,30 @@ from .replay import ClosedLoop
 _STATE: tuple = ()
 
 
+def follow_parent(interval: float = 1.0) -> None:
+    """
+    End this worker process when the process that started it is gone.
+
+    A worker blocked on its queue does not notice its parent's death (a node killed
+    mid-fit left a worker of 800 MB behind, idle for good): a thread looks every
+    ``interval`` seconds whether this process was handed to another parent.
+
+    :param interval: Seconds between looks [s].
+    """
+    parent = os.getppid()
+
+    def watch() -> None:
+        while os.getppid() == parent:
+            time.sleep(interval)
+        os._exit(1)
+
+    threading.Thread(target=watch, name='follow_parent', daemon=True).start()
+
+
 def _adopt(loop: ClosedLoop, context: Any) -> None:
     global _STATE
     _STATE = (loop, context)
+    follow_parent()
 
 
 def _share(function: Callable, items: Sequence[Any]) -> list:
