@@ -399,7 +399,10 @@ class _Law:
                                for cf, o in zip(configs, own)], dtype=float).reshape(count, n)
         self.velocity = np.array([cf.coulomb_velocity for cf in configs])[:, None]
         self.own = bool(own.any())
-        self.given = np.zeros((count, max(longest, 1), n))
+        # Only records carry a compensation; planning's many long pieces need no array.
+        self.given = None
+        if any(s.compensation is not None for s in shots):
+            self.given = np.zeros((count, max(longest, 1), n))
         for i, s in enumerate(shots):
             if s.compensation is None:
                 continue
@@ -407,7 +410,7 @@ class _Law:
                 raise NatoscError(f'the compensation must be ({s.steps}, {n}), got '
                                   f'{np.shape(s.compensation)}')
             self.given[i, :s.steps] = s.compensation
-        self.compensates = self.own or any(s.compensation is not None for s in shots)
+        self.compensates = self.own or self.given is not None
         self.head = None
         if delay:
             self.head = np.empty((count, delay, n))
@@ -443,7 +446,8 @@ class _Law:
         if self.compensates:
             # Pieces without a compensation add zeros, which changes no torque.
             slip = np.tanh(dq / self.velocity[rows])
-            tau += self.level[rows] * slip + self.given[rows, k]
+            tau += self.level[rows] * slip + (0.0 if self.given is None
+                                              else self.given[rows, k])
         command = np.minimum(np.maximum(tau, -self.limits), self.limits)
         clipped = np.abs(command) >= self.limits
         if s_q is None:
