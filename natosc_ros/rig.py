@@ -9,6 +9,7 @@ machine never call each other's nodes.
 
 import fcntl
 import os
+from pathlib import Path
 import random
 import signal
 import subprocess
@@ -23,6 +24,11 @@ from std_msgs.msg import String
 from std_srvs.srv import Trigger
 
 from .core import NatoscError
+
+
+class RigError(NatoscError, RuntimeError):
+    """A node of the rig exited, or a service did not come up or answer in time."""
+
 
 BIN = os.path.dirname(sys.executable)
 #: The lock file a run holds for its ROS domain, by domain id.
@@ -164,21 +170,22 @@ class Rig:
         while not client.service_is_ready():
             self._check_alive()
             if time.monotonic() > deadline:
-                raise RuntimeError(f'{service} did not come up')
+                raise RigError(f'{service} did not come up in 60 s')
             self.executor.spin_once(timeout_sec=0.1)
         future = client.call_async(Trigger.Request())
         deadline = time.monotonic() + timeout
         while not future.done():
             self._check_alive()
             if time.monotonic() > deadline:
-                raise RuntimeError(f'{service} did not answer in {timeout} s')
+                raise RigError(f'{service} did not answer in {timeout} s')
             self.executor.spin_once(timeout_sec=0.1)
         return future.result()
 
     def _check_alive(self) -> None:
         for process in self.processes:
             if process.poll() is not None:
-                raise RuntimeError(f'{process.args[0]} exited with {process.returncode}')
+                raise RigError(f'{Path(process.args[0]).name} exited with {process.returncode} '
+                               'before the call was answered (its log is above)')
 
     def close(self) -> None:
         """Stop the processes (SIGINT to each process group) and this node."""

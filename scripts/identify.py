@@ -31,7 +31,7 @@ from natosc_ros.core.identification.report import errors_line
 from natosc_ros.core.results.progress import describe
 from natosc_ros.core.stages import ParameterValues
 from natosc_ros.identified_files import write_plots
-from natosc_ros.rig import Rig
+from natosc_ros.rig import Rig, RigError
 from rclpy.executors import ExternalShutdownException
 import yaml
 
@@ -122,6 +122,10 @@ def main() -> int:
             step_timing(msg)))
     try:
         response = rig.call('/identifier/identify')
+    except RigError as err:
+        print(f'\nnot identified: {err}; the records so far are in {args.results}',
+              file=sys.stderr)
+        return 1
     finally:
         progress.end()
         rig.close()

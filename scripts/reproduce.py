@@ -19,7 +19,7 @@ import sys
 import time
 
 from natosc_ros.core.results.files import plot_sweep
-from natosc_ros.rig import Rig
+from natosc_ros.rig import Rig, RigError
 from rclpy.executors import ExternalShutdownException
 
 
@@ -49,7 +49,7 @@ def run_table(name, table, results):
     finally:
         rig.close()
     if not response.success:
-        raise RuntimeError(f'Table {name}: {response.message}')
+        raise RigError(f'Table {name}: {response.message}')
     folder = Path(response.message.rsplit(' in ', 1)[-1])
     records = [json.loads(line) for line in (folder / 'experiments.jsonl').read_text()
                .splitlines() if line]
@@ -103,3 +103,6 @@ if __name__ == '__main__':
         # Ctrl-C: the nodes were stopped by Rig.close(); the results so far are on disk.
         print('interrupted', file=sys.stderr)
         sys.exit(130)
+    except RigError as err:
+        print(f'not reproduced: {err}', file=sys.stderr)
+        sys.exit(1)

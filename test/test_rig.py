@@ -2,6 +2,7 @@
 
 import os
 from pathlib import Path
+import signal
 import subprocess
 import sys
 import time
@@ -87,3 +88,37 @@ def _alive(pid: int) -> bool:
             return stat.read().split(')')[-1].split()[0] != 'Z'
     except FileNotFoundError:
         return False
+
+
+@pytest.mark.slow
+def test_an_identifier_killed_mid_run_ends_identify_with_one_line(tmp_path):
+    """scripts/identify.py whose identifier dies says so in one line, with no traceback."""
+    results = tmp_path / 'results'
+    env = {k: v for k, v in os.environ.items() if k != 'ROS_DOMAIN_ID'}
+    run = subprocess.Popen([sys.executable, str(ROOT / 'scripts' / 'identify.py'), '--ideal',
+                            '--results', str(results)], stdout=subprocess.PIPE,
+                           stderr=subprocess.STDOUT, text=True, env=env, cwd=ROOT)
+    try:
+        for line in run.stdout:
+            if 'experiment' in line:
+                break
+        identifier = _process_with(f'results_dir:={results}')
+        os.kill(identifier, signal.SIGKILL)
+        output = run.communicate(timeout=120)[0]
+    finally:
+        run.kill()
+        run.wait()
+    assert run.returncode == 1
+    assert 'Traceback' not in output
+    assert 'not identified: identifier exited with -9' in output
+
+
+def _process_with(argument: str) -> int:
+    for entry in Path('/proc').iterdir():
+        try:
+            cmdline = (entry / 'cmdline').read_bytes().split(b'\0')
+        except (FileNotFoundError, PermissionError, NotADirectoryError):
+            continue
+        if argument.encode() in cmdline:
+            return int(entry.name)
+    raise AssertionError(f'no process has the argument {argument}')
