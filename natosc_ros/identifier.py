@@ -297,20 +297,24 @@ class IdentifierNode(Node):
         """Run a stage: the one loop every strategy's stages go through."""
         progress = self._progress
         progress.enter(stage.name)
-        job = stage.prepare_job()
-        if job is not None:
-            self._report('planning')
-            # Heavy numerics in the worker process: a thread would share the interpreter
-            # lock with this node's 1 kHz state loop.
-            try:
-                stage.prepared(await self._while_held(job))
-            except NatoscError as err:
-                raise StageFailed(f'no experiment plan: {err}') from None
-            self._log_plan(stage)
-        progress.plan(stage.planned)
         entries = []
         held_at = None
-        while (run := stage.propose()) is not None:
+        while True:
+            # The plan before the first run; after a fall, maybe a re-plan.
+            job = stage.prepare_job()
+            if job is not None:
+                self._report('planning')
+                # Heavy numerics in the worker process: a thread would share the interpreter
+                # lock with this node's 1 kHz state loop.
+                try:
+                    stage.prepared(await self._while_held(job))
+                except NatoscError as err:
+                    raise StageFailed(f'no experiment plan: {err}') from None
+                self._log_plan(stage)
+            progress.plan(stage.planned)
+            run = stage.propose()
+            if run is None:
+                break
             wall = time.monotonic()
             self._report('experiment')
             record = await self._execute(run)
@@ -373,9 +377,11 @@ class IdentifierNode(Node):
     def _log_plan(self, stage: Stage) -> None:
         plan = getattr(stage, 'plan', None)
         if plan is not None:
+            again = (f' again after a fall ({plan.done} recorded before)' if plan.done
+                     else '')
             self.get_logger().info(
-                f'{stage.name}: {len(plan.experiments)} experiments planned, information rank '
-                f'{plan.rank}, condition number {plan.condition:.3g}')
+                f'{stage.name}: {len(plan.experiments) - plan.done} experiments planned{again},'
+                f' information rank {plan.rank}, condition number {plan.condition:.3g}')
 
     def _interface_arm(self):
         """Give the arm with the time step its joint states come at, which plans are for."""

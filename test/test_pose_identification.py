@@ -15,11 +15,13 @@ from natosc_ros.core.identification.replay import compensation_of, Shot
 from natosc_ros.core.identification.stage import PoseStage
 from natosc_ros.core.identification.strategy import PoseSettings, PoseStrategy
 from natosc_ros.core.identification.timing import estimate_delay, sample_interval
-from natosc_ros.core.stages import StageFailed
+from natosc_ros.core.stages import drive, StageFailed
 import numpy as np
+from physics import planar_bar_base_parameters
 from pose_rig import assert_planar_goals, identify, planar_truth, run_on
 import pytest
 from sim_node.world import ArmWorld, WorldOptions
+import yaml
 
 
 def test_replay_of_the_truth_follows_the_continuous_arm():
@@ -326,3 +328,23 @@ def test_a_fall_is_replaced_by_the_next_admissible_pose():
     strategy.propose()
     replacement = strategy._queue[-1]
     np.testing.assert_array_equal(replacement.q0, reserve.q0)
+
+
+def test_a_fall_after_the_first_records_plans_the_rest_from_them():
+    """Links 50 % heavier than the prior: a pose falls, the rest is re-planned, identified."""
+    spec = yaml.safe_load(find_config('arm_2dof_offaxis.yaml').read_text())
+    for link in spec['links']:
+        link['mass'] *= 1.5
+    truth = dataclasses.replace(arm_from_dict(spec), time_step=0.001)
+    prior = dataclasses.replace(load_arm(find_config('arm_2dof_offaxis_prior.yaml')),
+                                time_step=0.001)
+    stage = PoseStage(prior, PoseSettings())
+    model = ArmModel(prior)
+    with ArmWorld(truth, options=WorldOptions(physics_substeps=10)) as world:
+        drive(stage, lambda run: run_on(world, model, run.experiment))
+    strategy = stage.strategy
+    assert strategy.falls >= 1, 'no pose fell: this arm no longer tests a re-plan'
+    replanned = [r for r in strategy.records if 're-planned' in r.experiment.label]
+    assert replanned
+    values = dict(zip(strategy.base.names, stage.identification.fit.theta_b))
+    assert_planar_goals(values, planar_bar_base_parameters(spec['links']), 1e-3, 5e-3)

@@ -173,7 +173,7 @@ class Stage:
 
     def prepare_job(self) -> Optional[Job]:
         """
-        Give the heavy set-up to run before the first proposal, if any.
+        Give the heavy set-up to run before the next proposal, if any (asked before each).
 
         :return: (function, args) for a worker process, or None.
         """
@@ -239,10 +239,13 @@ def drive(stage: Stage, execute: Callable[[Run], Record]) -> str:
     :param execute: Runs one run on an arm and gives its record.
     :return: The stage's summary line.
     """
-    job = stage.prepare_job()
-    if job is not None:
-        stage.prepared(job[0](*job[1]))
-    while (run := stage.propose()) is not None:
+    while True:
+        job = stage.prepare_job()
+        if job is not None:
+            stage.prepared(job[0](*job[1]))
+        run = stage.propose()
+        if run is None:
+            break
         stage.tell(run, execute(run))
     job = stage.result_job()
     return stage.finished(job[0](*job[1])) if job is not None else stage.result()

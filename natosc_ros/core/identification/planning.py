@@ -147,6 +147,10 @@ class Plan:
         ``expected_noise``.
     :ivar rejected: Why candidates were not admissible: (the first reason of a kind, how
         many candidates had one of that kind).
+    :ivar settings: The settings it was planned with (a fallback's, where the first were
+        refused); a re-plan keeps them.
+    :ivar done: Leading experiments that had run when it was planned (a re-plan's, which
+        rank, condition and predicted_std count in).
     """
 
     experiments: Tuple[PoseExperiment, ...]
@@ -155,6 +159,8 @@ class Plan:
     condition: float
     predicted_std: np.ndarray
     rejected: Tuple[Tuple[str, int], ...] = field(default=())
+    settings: Optional[PlanSettings] = None
+    done: int = 0
 
 
 def usable_range(model: pin.Model, margin: float) -> Tuple[np.ndarray, np.ndarray]:
@@ -395,7 +401,8 @@ def plan_experiments(loop: ClosedLoop, x_prior: np.ndarray, prior_std: np.ndarra
                      names: Sequence[str], dt: float,
                      settings: PlanSettings = PlanSettings(),
                      required: Optional[np.ndarray] = None,
-                     determined_ratio: float = 0.1) -> Plan:
+                     determined_ratio: float = 0.1,
+                     known: Optional[np.ndarray] = None, fewest: int = 0) -> Plan:
     """
     Choose the experiments: admissible candidates, greedily for ``log det`` of the information.
 
@@ -408,6 +415,11 @@ def plan_experiments(loop: ClosedLoop, x_prior: np.ndarray, prior_std: np.ndarra
     :param required: Unknowns the plan must determine (a mask); default: none required.
     :param determined_ratio: Determined means a predicted standard deviation below this
         share of the prior's [-].
+    :param known: Information the records so far carry (``J^T J / expected_noise^2``), for
+        a re-plan: the candidates are then chosen to add to it, checked on ``x_prior`` (what
+        the records taught) and on arms about it.
+    :param fewest: Fewest admissible candidates a plan takes when fewer than
+        ``settings.experiments`` are (then all of them); default: that many.
     :return: The plan.
     :raises PlanningError: If too few candidates are admissible, or a required unknown stays
         undetermined.
@@ -428,7 +440,8 @@ def plan_experiments(loop: ClosedLoop, x_prior: np.ndarray, prior_std: np.ndarra
     sigma2 = settings.expected_noise ** 2
     prior_information = np.diag(1.0 / np.asarray(prior_std) ** 2)
     n = len(lower)
-    # Arms the prior may be wrong about.
+    # Arms the prior may be wrong about, about x_prior: a re-plan's is what records taught.
+    shift = x_prior[:nb] - loop.base.of(loop.prior)
     perturbed = []
     for _ in range(settings.robustness):
         # Each link scaled, and its centre of mass moved by up to prior_uncertainty of the
@@ -439,7 +452,7 @@ def plan_experiments(loop: ClosedLoop, x_prior: np.ndarray, prior_std: np.ndarra
             direction = rng.standard_normal(3)
             shift = 0.5 * settings.prior_uncertainty * loop.scales[10 * j + 1]
             theta[10 * j + 1:10 * j + 4] += shift * direction / np.linalg.norm(direction)
-        perturbed.append(np.concatenate([loop.base.of(theta), np.zeros(n)]))
+        perturbed.append(np.concatenate([loop.base.of(theta) + shift, np.zeros(n)]))
     compensated = settings.coulomb if settings.compensate else 0.0
     ratio = settings.compensated_ratio if compensated > 0.0 else settings.friction_ratio
     context = _Candidates(settings, tuple(perturbed), x_prior, tuple(names), dt, kp, ratio,
@@ -485,13 +498,15 @@ def plan_experiments(loop: ClosedLoop, x_prior: np.ndarray, prior_std: np.ndarra
             workers.close()
     reasons = tuple(sorted(((first, count) for count, first in rejected.values()),
                            key=lambda item: -item[1]))
+    if fewest and fewest <= len(pool) < settings.experiments:
+        settings = replace(settings, experiments=len(pool))
     if len(pool) < settings.experiments:
         detail = '; '.join(f'{count} x {reason}' + (' (the first of them)' if count > 1 else '')
                            for reason, count in reasons)
         raise PlanningError(f'only {len(pool)} of {drawn} candidate poses are '
                             f'admissible, {settings.experiments} needed: {detail}')
     chosen: List[int] = []
-    total = prior_information.copy()
+    total = prior_information + (0.0 if known is None else known)
     for _ in range(settings.experiments):
         best, best_gain = -1, -math.inf
         for i, (_, hessian) in enumerate(pool):
@@ -522,7 +537,7 @@ def plan_experiments(loop: ClosedLoop, x_prior: np.ndarray, prior_std: np.ndarra
     predicted_std.setflags(write=False)
     return Plan(experiments=tuple(_relabel(pool[i][0], k) for k, i in enumerate(chosen)),
                 reserve=tuple(pool[i][0] for i in rest), rank=rank, condition=condition,
-                predicted_std=predicted_std, rejected=reasons)
+                predicted_std=predicted_std, rejected=reasons, settings=settings)
 
 
 @dataclass(frozen=True, eq=False)

@@ -6,7 +6,8 @@ import numpy as np
 
 from .experiments import PoseExperiment, Record
 from .report import report_rows, summary_table
-from .strategy import Identification, identify_records, Plan, plan_for, PoseSettings, PoseStrategy
+from .strategy import (Identification, identify_records, Plan, plan_for, PoseSettings,
+                       PoseStrategy, replan_for)
 from ..dynamics.arm import ArmDescription
 from ..exceptions import NatoscError
 from ..stages import FittedRecord, Job, ParameterValues, Run, Stage, StageFailed
@@ -28,17 +29,26 @@ class PoseStage(Stage):
         self.strategy = PoseStrategy(arm, settings)
         self.identification: Optional[Identification] = None
 
-    def prepare_job(self) -> Job:
+    def prepare_job(self) -> Optional[Job]:
         """
         Plan in a worker: replaying every candidate on the prior takes seconds on 7 joints.
 
-        :return: (:func:`plan_for`, its arguments).
+        After a fall, the experiments left are planned again there, from the records so far.
+
+        :return: (:func:`plan_for` or :func:`replan_for`, its arguments), or None while the
+            plan holds.
         """
-        return plan_for, (self.arm, self.settings)
+        strategy = self.strategy
+        if strategy.plan is None:
+            return plan_for, (self.arm, self.settings)
+        if strategy.replan_due:
+            return replan_for, (self.arm, self.settings, strategy.plan,
+                                tuple(strategy.records), tuple(strategy.fell_records))
+        return None
 
     def prepared(self, value: Plan) -> None:
         """
-        Take the plan.
+        Take the plan, or the re-plan.
 
         :param value: The plan.
         """
@@ -74,7 +84,7 @@ class PoseStage(Stage):
 
     def tell(self, run: Run, record: Record) -> Tuple[dict, str]:
         """
-        Hand the record to the strategy (a fall is replaced by the next candidate).
+        Hand the record to the strategy (a fall is replaced, or the rest planned again).
 
         :param run: The run.
         :param record: What it recorded.
@@ -133,10 +143,10 @@ class PoseStage(Stage):
         """
         Give the plan's experiments, once planned.
 
-        :return: The count (a fall adds a replacement), or None before the plan.
+        :return: The count (each fall adds a replacement), or None before the plan.
         """
         plan = self.strategy.plan
-        return None if plan is None else len(plan.experiments)
+        return None if plan is None else len(plan.experiments) + self.strategy.falls
 
     def fitted_records(self) -> Tuple[FittedRecord, ...]:
         """

@@ -9,11 +9,14 @@ One protocol drives it, the same for the identifier node and the benchmark::
     identification = strategy.result()
 
 ``propose`` plans every experiment on the first call (:mod:`.planning`; an arm that cannot be
-planned is refused there, before anything moves) and hands them out one by one; a fall is
-replaced by the next admissible candidate. ``result`` fits every base parameter and the
-joint frictions to all records (:mod:`.fit`), with the loop's period and delay the records
-show (:mod:`.timing`), says which the records determined, and maps the estimate to the
-physically consistent link set nearest to the prior (:mod:`.consistency`).
+planned is refused there, before anything moves) and hands them out one by one. A fall says
+the prior, or the interface's delay the plan assumed, was wrong: the experiments still to run
+are planned again from what the records so far taught (a short fit, and the delay their
+efforts show); before any record, the next admissible candidate replaces it. ``result``
+fits every base parameter and the joint frictions to all records (:mod:`.fit`), with the
+loop's period and delay the records show (:mod:`.timing`), says which the records
+determined, and maps the estimate to the physically consistent link set nearest to the prior
+(:mod:`.consistency`).
 """
 
 from dataclasses import dataclass, field, replace
@@ -23,7 +26,8 @@ import numpy as np
 
 from .consistency import ConsistencyReport, physically_consistent
 from .experiments import PoseExperiment, Record
-from .fit import fit_records, FitError, FitResult, FitSettings, fitted_traces, parameter_scales
+from .fit import (fit_records, FitError, FitResult, FitSettings, fitted_traces, information,
+                  parameter_scales)
 from .planning import Plan, plan_experiments, PlanningError, PlanSettings
 from .replay import ClosedLoop
 from .timing import estimate_delay, sample_interval
@@ -129,6 +133,9 @@ class PoseStrategy:
         self.records: List[Record] = []
         self.falls = 0
         self.fallen: List[str] = []
+        #: A fall after the first record: the experiments left are planned again.
+        self.replan_due = False
+        self.fell_records: List[Record] = []
         self._queue: List[PoseExperiment] = []
         self._reserve: List[PoseExperiment] = []
 
@@ -153,24 +160,24 @@ class PoseStrategy:
             attempts = [settings] + fallbacks
             for k, attempt in enumerate(attempts):
                 try:
-                    self.plan = self._plan(attempt)
+                    plan = self._plan(attempt)
                     break
                 except PlanningError:
                     if k == len(attempts) - 1:
                         raise
-            self._queue = list(self.plan.experiments)
-            self._reserve = list(self.plan.reserve)
+            self.adopt(plan)
         return self.plan
 
-    def _plan(self, settings: PlanSettings) -> Plan:
+    def _plan(self, settings: PlanSettings, x: Optional[np.ndarray] = None,
+              known: Optional[np.ndarray] = None, fewest: int = 0) -> Plan:
         return plan_experiments(
-            self.loop, self.x_prior, self.prior_std, self.arm.joint_names, self.arm.time_step,
-            settings, required=self.required,
-            determined_ratio=self.settings.fit.determined_ratio)
+            self.loop, self.x_prior if x is None else x, self.prior_std, self.arm.joint_names,
+            self.arm.time_step, settings, required=self.required,
+            determined_ratio=self.settings.fit.determined_ratio, known=known, fewest=fewest)
 
     def adopt(self, plan: Plan) -> None:
         """
-        Take a plan made elsewhere (:func:`plan_for`, in another process).
+        Take a plan, or a re-plan, made elsewhere (:func:`plan_for`, in another process).
 
         :param plan: A plan for this arm and these settings.
         :raises NatoscError: If it was made for another number of joints.
@@ -178,18 +185,76 @@ class PoseStrategy:
         if any(len(e.q0) != self.arm.dof for e in plan.experiments):
             raise NatoscError('the plan is for another arm')
         self.plan = plan
-        self._queue = list(plan.experiments)
+        self._queue = list(plan.experiments[plan.done:])
         self._reserve = list(plan.reserve)
+        self.replan_due = False
 
     def propose(self) -> Optional[PoseExperiment]:
         """
         Give the next experiment to run.
 
         :return: The experiment, or None when every planned one has a record.
-        :raises PlanningError: On the first call, if the arm cannot be planned for.
+        :raises PlanningError: On the first call, if the arm cannot be planned for; after a
+            fall, if the experiments left cannot be planned again.
         """
         self.planned()
+        if self.replan_due:
+            self.adopt(self.replanned())
         return self._queue[0] if self._queue else None
+
+    def replanned(self) -> Plan:
+        """
+        Plan the experiments still to run again, from what the records so far taught.
+
+        A short fit of the records gives the arm the candidates are checked on (and the
+        perturbed arms about it), the efforts of every record so far the interface's delay
+        the swings are predicted with; the candidates are chosen to add most to what the
+        records already determine. Where that delay leaves too few admissible, the plan's own
+        delay is tried.
+
+        :return: The plan: the experiments recorded, then the new ones (``done`` the first).
+        :raises PlanningError: If the experiments left cannot be planned.
+        """
+        plan = self.planned()
+        settings = plan.settings or self.settings.plan
+        done = tuple(r.experiment for r in self.records)
+        needed = max(settings.experiments - len(done), 1)
+        dt = sample_interval(self.records + self.fell_records)
+        delay, _ = estimate_delay(self.controller, self.loop.limits,
+                                  self.records + self.fell_records, self.settings.fit.most_delay)
+        delay = max(delay or 0, settings.delay)
+        quick = replace(self.settings.fit, coulomb_widths=self.settings.fit.coulomb_widths[:1])
+        learned, known = self.x_prior, None
+        try:
+            if not self.records:
+                raise FitError('no record')
+            fit = fit_records(self.loop, self.records, self.x_prior, self.prior_std, dt, quick,
+                              delay=delay)
+            learned = np.concatenate([fit.theta_b, fit.friction, fit.coulomb])
+            known = information(self.loop, self.records, learned, settings.segment, dt,
+                                delay, still=quick.still).hessian / settings.expected_noise ** 2
+        except FitError:
+            # Records the fit cannot reproduce teach nothing safe: the prior, and the delay.
+            pass
+        # Poses not drawn before: each fall re-plans once.
+        attempts = [replace(settings, experiments=needed, delay=d,
+                            seed=settings.seed + 1000 * self.falls)
+                    for d in dict.fromkeys((delay, settings.delay))]
+        for k, attempt in enumerate(attempts):
+            try:
+                # Fewer experiments than planned, where no more are admissible: the records
+                # so far carry part of what the plan needs.
+                new = self._plan(attempt, learned, known, fewest=1)
+                break
+            except PlanningError as err:
+                if k == len(attempts) - 1:
+                    raise PlanningError(f'after {", ".join(self.fallen)} fell, the '
+                                        f'{needed} experiments left: {err}') from None
+        count = len(done) + self.falls
+        experiments = tuple(replace(e, label=f'pose {count + k + 1} (re-planned)')
+                            for k, e in enumerate(new.experiments))
+        return replace(new, experiments=done + experiments, done=len(done),
+                       settings=replace(new.settings, experiments=settings.experiments))
 
     def tell(self, record: Record) -> None:
         """
@@ -206,6 +271,7 @@ class PoseStrategy:
             return
         self.falls += 1
         self.fallen.append(record.experiment.label)
+        self.fell_records.append(record)
         if self.falls > self.settings.max_falls:
             plan = self.settings.plan
             raise NatoscError(
@@ -215,6 +281,15 @@ class PoseStrategy:
                 f'{plan.prior_uncertainty} of the prior, with the command {plan.delay} '
                 'steps late; a prior further off, or an interface whose delay pumps energy '
                 'into the swings (a slow one: 10 ms and more), makes them fall')
+        late = estimate_delay(self.controller, self.loop.limits, [record],
+                              self.settings.fit.most_delay)[0]
+        planned_delay = (self.plan.settings or self.settings.plan).delay
+        if self.records or (late or 0) > planned_delay:
+            # Something to plan from: what the records taught, or a later command than the
+            # plan's swings were predicted with.
+            self._queue = []
+            self.replan_due = True
+            return
         if not self._reserve:
             raise NatoscError(f'{record.experiment.label} fell and no admissible candidate '
                               'is left to replace it')
@@ -235,7 +310,7 @@ class PoseStrategy:
         if not self.records:
             raise FitError('nothing to fit: no record')
         # The records, not the arm file, say how the loop ran: its period and its delay.
-        dt = sample_interval(self.records)
+        dt = sample_interval(self.records + self.fell_records)
         delay, _ = estimate_delay(self.controller, self.loop.limits, self.records,
                                   self.settings.fit.most_delay)
         fit = fit_records(self.loop, self.records, self.x_prior, self.prior_std, dt,
@@ -260,6 +335,28 @@ def plan_for(arm: ArmDescription, settings: PoseSettings) -> Plan:
     :raises PlanningError: If the arm cannot be planned for.
     """
     return PoseStrategy(arm, settings).planned()
+
+
+def replan_for(arm: ArmDescription, settings: PoseSettings, plan: Plan,
+               records: Sequence[Record], fell: Sequence[Record]) -> Plan:
+    """
+    Plan the experiments left after a fall again (a function a worker process can run).
+
+    :param arm: The arm description; its inertials are the prior.
+    :param settings: The strategy's settings.
+    :param plan: The plan that ran so far.
+    :param records: The records that did not fall.
+    :param fell: The records that fell.
+    :return: The re-plan (:meth:`PoseStrategy.replanned`).
+    :raises PlanningError: If the experiments left cannot be planned.
+    """
+    strategy = PoseStrategy(arm, settings)
+    strategy.adopt(plan)
+    strategy.records = list(records)
+    strategy.fell_records = list(fell)
+    strategy.falls = len(fell)
+    strategy.fallen = [r.experiment.label for r in fell]
+    return strategy.replanned()
 
 
 def identify_records(arm: ArmDescription, settings: PoseSettings, plan: Plan,
