@@ -56,7 +56,7 @@ class DirectRig:
         """
         self.model.update(None, Factors(run.gravity_factors, run.inertia_factors))
         hold_kp, hold_kv = run.hold_gains or (0.0, 0.0)
-        config = ControlConfig(mode=run.mode, kp=run.kp, kv=0.0, hold_kp=hold_kp,
+        config = ControlConfig(mode=run.mode, kp=run.kp, kv=run.kv, hold_kp=hold_kp,
                                hold_kv=hold_kv, q0=np.array(run.q0), free=run.free,
                                fall_limit=run.fall_limit, coulomb=run.coulomb_compensation,
                                coulomb_velocity=run.coulomb_velocity)

@@ -279,8 +279,8 @@ class IdentifierNode(Node):
             name for name, on in zip(self.arm.joint_names, run.free) if on]
         compensation = (run.coulomb_compensation if run.coulomb_compensation is not None
                         else np.zeros(self.arm.dof))
-        await self._release_to(mode=run.mode, q0=run.q0, kp=run.kp, free_joints=free,
-                               coulomb_compensation=compensation,
+        await self._release_to(mode=run.mode, q0=run.q0, kp=run.kp, kv=run.kv,
+                               free_joints=free, coulomb_compensation=compensation,
                                coulomb_velocity=run.coulomb_velocity)
         # A simulator resets the arm again now, at rest at the start: the controller answers
         # the reset's state with the experiment's law, and the record starts at that state,

@@ -58,6 +58,14 @@ def declare(node: Node) -> None:
         'tanh(dq / 0.05 rad/s) from the measured velocities, and releases need a pull of 3 '
         'Coulomb frictions, not 25 (gentler laws on light links); false: only if no plan '
         'without it is admissible', False))
+    d('poses_delay', 0, describe(
+        'poses: steps the interface is expected to act late by, which the planned swings '
+        'are predicted with (the fit measures the delay from the records), 0-100 [steps]',
+        False))
+    d('poses_lag_damping', False, describe(
+        'poses: the law damps with kv = kp (poses_delay + 1/2) dt from the measured '
+        'velocities, which cancels the energy a late command pumps into a swing (slow '
+        'interfaces: 100 Hz)', False))
     d('controller', 'controller', describe('Name of the controller node'))
     d('sim_node', 'sim', describe(
         'Name of the simulator node (its ~/reset places the arm exactly); empty on a '
@@ -130,7 +138,8 @@ def pose_settings(node: Node, overrides: Optional[Mapping[str, Any]] = None) -> 
         prior_uncertainty=p('poses_prior_uncertainty'), seed=p('poses_seed'),
         fall_limit=p('fall_limit'), coulomb=p('poses_coulomb'),
         friction_amplitude=0.25 * p('fall_limit'),
-        compensate=p('poses_coulomb_compensation'))
+        compensate=p('poses_coulomb_compensation'), delay=p('poses_delay'),
+        lag_damping=p('poses_lag_damping'))
     return PoseSettings(plan=plan, fit=FitSettings(
         prior_uncertainty=p('poses_prior_uncertainty')))
 

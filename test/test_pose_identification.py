@@ -11,7 +11,7 @@ from natosc_ros.core.identification.fit import (correlation_time, fit_records, F
                                                 information, information_each)
 from natosc_ros.core.identification.metrics import pose_errors
 from natosc_ros.core.identification.planning import PlanningError, PlanSettings
-from natosc_ros.core.identification.replay import compensation_of, Shot
+from natosc_ros.core.identification.replay import answered_velocities, compensation_of, Shot
 from natosc_ros.core.identification.stage import PoseStage
 from natosc_ros.core.identification.strategy import PoseSettings, PoseStrategy
 from natosc_ros.core.identification.timing import estimate_delay, sample_interval
@@ -43,12 +43,14 @@ def test_replay_of_the_truth_follows_the_continuous_arm():
     np.testing.assert_allclose(replayed.q, record.q, rtol=0.0, atol=2e-3)
 
 
-def test_sensitivities_equal_finite_differences():
+@pytest.mark.parametrize('kv', [0.0, 3.0])
+def test_sensitivities_equal_finite_differences(kv):
     """The replay's sensitivities (parameters, friction, start) equal finite differences."""
     prior = load_arm(find_config('arm_3dof_offaxis_prior.yaml'))
     strategy = PoseStrategy(prior)
     loop = strategy.loop
-    experiment = PoseExperiment('test', [0.3, -0.6, 0.8], [0.35, -0.65, 0.85], 40.0, 1.0)
+    experiment = PoseExperiment('test', [0.3, -0.6, 0.8], [0.35, -0.65, 0.85], 40.0, 1.0,
+                                kv=kv)
     nb = len(strategy.base.names)
     x = strategy.x_prior.copy()
     x[nb:] = 0.05
@@ -70,6 +72,36 @@ def test_sensitivities_equal_finite_differences():
         shifted[i] += h
         np.testing.assert_allclose((run(shifted).q - exact.q) / h, exact.sensitivity[:, :, i],
                                    atol=1e-4 * np.abs(exact.sensitivity[:, :, i]).max() + 1e-9)
+
+
+def test_a_damped_law_is_replayed_from_the_velocities_the_controller_measured():
+    """A law damped on differenced velocities follows pybullet closer replayed from them."""
+    truth = dataclasses.replace(load_arm(find_config('arm_2dof_offaxis.yaml')),
+                                time_step=0.001)
+    prior = dataclasses.replace(load_arm(find_config('arm_2dof_offaxis_prior.yaml')),
+                                time_step=0.001)
+    strategy = PoseStrategy(prior)
+    # Velocities differenced from 2e-5 rad encoder counts, low-passed at 40 Hz: a damping
+    # on them is not one on the arm's own velocities.
+    options = WorldOptions(physics_substeps=100, velocity_source='difference',
+                           velocity_cutoff=40.0, encoder_resolution=2e-5)
+    experiment = PoseExperiment('test', [0.4, -0.9], [0.5, -1.0], 100.0, 2.0, kv=4.0)
+    with ArmWorld(truth, options=options) as world:
+        record = run_on(world, ArmModel(prior), experiment)
+    loop = strategy.loop
+    loop.set_candidate(strategy.base.of(link_parameters(build_model(truth))))
+    steps = len(record.t) - 1
+    index = np.arange(len(record.t))
+    measured = Shot(experiment, record.q[0], record.dq[0], steps,
+                    velocity=answered_velocities(record.dq, index, steps))
+    own = Shot(experiment, record.q[0], record.dq[0], steps)
+    from_record, from_itself = loop.run_many([measured, own], 0.001, np.zeros(2))
+    assert np.abs(record.q - experiment.q0).max() > 0.05
+    # What is left is the model's Coriolis term, which the controller too computes from the
+    # measured velocities (1e-3 rad over these 2 s with no damping at all).
+    off = np.abs(from_record.q - record.q).max()
+    assert off < 1e-3
+    assert np.abs(from_itself.q - record.q).max() > 1.6 * off
 
 
 def test_pieces_replayed_side_by_side_are_each_the_piece_replayed_alone():

@@ -84,6 +84,7 @@ class Run:
     :ivar start: Where the arm is placed at rest and released [rad].
     :ivar seconds: Length of the record, in the arm's time [s].
     :ivar kp: The law's gain [1/s^2].
+    :ivar kv: The law's damping (``tracking``) [1/s].
     :ivar gravity_factors: The controller's gravity factors [-].
     :ivar inertia_factors: The controller's inertia factors [-].
     :ivar free: The free joints (a mask); the others are held at ``q0``.
@@ -119,6 +120,7 @@ class Run:
     coulomb_compensation: Optional[np.ndarray] = None
     coulomb_velocity: float = 0.05
     still: float = 0.0
+    kv: float = 0.0
 
     def record(self, t: np.ndarray, q: np.ndarray, dq: np.ndarray, fell: bool,
                effort: Optional[np.ndarray] = None) -> Record:

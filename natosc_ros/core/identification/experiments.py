@@ -55,6 +55,9 @@ class PoseExperiment:
     :ivar fall_limit: Excursion from ``q0`` that is a fall [rad].
     :ivar coulomb: Coulomb friction the law compensates on every joint [N.m]; 0: none.
     :ivar coulomb_velocity: Width of the compensation, ``c~ tanh(dq / v_c)`` [rad/s].
+    :ivar kv: The law's damping, ``u = -kp (q - q0) - kv dq`` from the measured velocities,
+        which cancels the energy a late command pumps into the swing (``kp`` times the
+        loop's lag) [1/s]; 0: none, the paper's law.
     """
 
     label: str
@@ -65,6 +68,7 @@ class PoseExperiment:
     fall_limit: float = 1.0
     coulomb: float = 0.0
     coulomb_velocity: float = 0.05
+    kv: float = 0.0
 
     def __post_init__(self):
         """Check the numbers and freeze the arrays."""
@@ -80,6 +84,8 @@ class PoseExperiment:
             raise NatoscError(f'{self.label}: kp must be > 0 1/s^2, got {self.kp}')
         if not (np.isfinite(self.duration) and self.duration > 0.0):
             raise NatoscError(f'{self.label}: duration must be > 0 s, got {self.duration}')
+        if not (np.isfinite(self.kv) and self.kv >= 0.0):
+            raise NatoscError(f'{self.label}: kv must be >= 0 1/s, got {self.kv}')
         if not (np.isfinite(self.coulomb) and self.coulomb >= 0.0
                 and np.isfinite(self.coulomb_velocity) and self.coulomb_velocity > 0.0):
             raise NatoscError(f'{self.label}: the Coulomb compensation must be >= 0 N.m with a '
@@ -90,19 +96,19 @@ class PoseExperiment:
         """
         Name the controller's mode.
 
-        :return: ``proportional``.
+        :return: ``proportional``, or ``tracking`` for a law with damping.
         """
-        return 'proportional'
+        return 'tracking' if self.kv > 0.0 else 'proportional'
 
     def config(self) -> ControlConfig:
         """
         Give the controller configuration of this experiment.
 
-        :return: ``proportional`` about ``q0`` with every joint free and no damping, and
-            the Coulomb compensation if any.
+        :return: ``proportional`` (``tracking`` with ``kv``) about ``q0`` with every joint
+            free, and the Coulomb compensation if any.
         """
         n = len(self.q0)
-        return ControlConfig(mode='proportional', kp=float(self.kp), kv=0.0, hold_kp=0.0,
+        return ControlConfig(mode=self.mode, kp=float(self.kp), kv=float(self.kv), hold_kp=0.0,
                              hold_kv=0.0, q0=np.array(self.q0), free=np.ones(n, dtype=bool),
                              fall_limit=float(self.fall_limit),
                              coulomb=self.compensation(),
@@ -121,12 +127,14 @@ class PoseExperiment:
         Describe the experiment for the log.
 
         :return: Label, mode, ``q0`` and ``start`` [rad], ``kp`` [1/s^2], ``duration`` [s],
-            ``fall_limit`` [rad], and the Coulomb compensation [N.m] and its width [rad/s]
-            if the law has one.
+            ``fall_limit`` [rad], ``kv`` [1/s] if the law damps, and the Coulomb
+            compensation [N.m] and its width [rad/s] if the law has one.
         """
         entry = {'label': self.label, 'mode': self.mode, 'q0': self.q0.tolist(),
                  'start': self.start.tolist(), 'kp': float(self.kp),
                  'duration': float(self.duration), 'fall_limit': float(self.fall_limit)}
+        if self.kv > 0.0:
+            entry['kv'] = float(self.kv)
         if self.coulomb > 0.0:
             entry.update(coulomb_compensation=float(self.coulomb),
                          coulomb_velocity=float(self.coulomb_velocity))

@@ -31,7 +31,8 @@ from typing import Callable, List, Optional, Sequence, Tuple
 import numpy as np
 
 from .experiments import Record, STILL_WINDOW
-from .replay import ClosedLoop, compensation_of, COULOMB_WIDTH, piece_bounds, Shot
+from .replay import (answered_velocities, ClosedLoop, compensation_of, COULOMB_WIDTH,
+                     piece_bounds, Shot)
 from .workers import default_workers, LoopWorkers
 from ..exceptions import NatoscError
 
@@ -162,6 +163,8 @@ class Piece:
         [N.m], or None (the record has none).
     :ivar compensation: The law's Coulomb compensation of each step, from the measured
         velocities [N.m], or None (the law has none).
+    :ivar velocity: The measured velocities the law's damping answered at each step
+        [rad/s], or None (the law has none).
     """
 
     record: int
@@ -171,6 +174,7 @@ class Piece:
     index: np.ndarray
     applied: Optional[np.ndarray]
     compensation: Optional[np.ndarray] = None
+    velocity: Optional[np.ndarray] = None
 
 
 def moving_until(record: Record, still: float, window: float = STILL_WINDOW) -> int:
@@ -227,7 +231,9 @@ def cut_pieces(records: Sequence[Record], segment: float, dt: float, delay: int,
                 applied = np.array(record.effort[a + 1:a + 1 + delay])
             compensation = compensation_of(record.experiment, record.dq[a:b + 1], index,
                                            steps)
-            pieces.append(Piece(r, a, b, steps, index, applied, compensation))
+            velocity = (answered_velocities(record.dq[a:b + 1], index, steps)
+                        if getattr(record.experiment, 'kv', 0.0) > 0.0 else None)
+            pieces.append(Piece(r, a, b, steps, index, applied, compensation, velocity))
     return tuple(pieces)
 
 
@@ -333,7 +339,8 @@ def piece_terms(loop: ClosedLoop, records: Sequence[Record], pieces: Sequence[Pi
     nb, n, p = len(loop.base.names), loop.dof, len(x)
     loop.set_candidate(x[:nb])
     shots = [Shot(records[piece.record].experiment, start[:n], start[n:], piece.steps,
-                  piece.applied, piece.compensation) for piece, start in zip(pieces, starts)]
+                  piece.applied, piece.compensation, piece.velocity)
+             for piece, start in zip(pieces, starts)]
     trajectories = loop.run_many(shots, dt, x[nb:], sensitivity=True, delay=delay,
                                  start_sensitivity=True)
     terms = []
@@ -627,7 +634,8 @@ def fitted_traces(loop: ClosedLoop, records: Sequence[Record], fit: FitResult, d
     times = [[] for _ in records]
     positions = [[] for _ in records]
     shots = [Shot(records[piece.record].experiment, start[:n], start[n:], piece.steps,
-                  piece.applied, piece.compensation) for piece, start in zip(pieces, fit.starts)]
+                  piece.applied, piece.compensation, piece.velocity)
+             for piece, start in zip(pieces, fit.starts)]
     with loop.coulomb_width_of(fit.coulomb_width):
         trajectories = loop.run_many(shots, dt, frictions, delay=fit.delay)
     for piece, trajectory in zip(pieces, trajectories):

@@ -72,6 +72,12 @@ class PlanSettings:
         energy into a swing, at about ``kp (delay + 1/2) dt / 2`` per second. 0 by default:
         at 1 kHz the friction the prediction leaves out takes more than a step's delay
         pumps in, and with 1 the planner refuses poses the arm swings well at [steps].
+    :ivar lag_damping: The experiments' law damps with ``kv = kp (delay + 1/2) dt``, from
+        the measured velocities: that cancels, to first order, the energy a command acting
+        ``delay`` steps late, and held over its step, pumps into a swing; the fit replays
+        the law as it ran. Off by default: at 1 kHz and 500 Hz it made the real-arm
+        estimates worse (the 3-DOF off-axis arm's first moments 3.4e-4 -> 3.1e-3), and at
+        100 Hz, where it keeps the swings standing, the goals are not met yet.
     :ivar workers: Processes the candidates are judged in; 0: as many as pay for the arm
         (:func:`.workers.default_workers`); 1: none (in this process). The plan is the same
         whatever the count.
@@ -98,6 +104,7 @@ class PlanSettings:
     compensated_ratio: float = 3.0
     coulomb_velocity: float = 0.05
     delay: int = 0
+    lag_damping: bool = False
     workers: int = 0
 
     def validated(self) -> 'PlanSettings':
@@ -593,9 +600,11 @@ def evaluate_candidates(loop: ClosedLoop, context: _Candidates, draws: Sequence[
                                                   settings.friction_amplitude, first_gain,
                                                   context.ratio)
             pending[i][3] = gain
+            kv = gain * (settings.delay + 0.5) * dt if settings.lag_damping else 0.0
             experiments[i] = PoseExperiment(f'pose {k + 1}', q0, q0 + displacement, gain,
                                             settings.duration, settings.fall_limit,
-                                            context.compensated, settings.coulomb_velocity)
+                                            context.compensated, settings.coulomb_velocity,
+                                            kv)
         checked = admissible(loop, [experiments[i] for i in rows], settings, names, dt,
                              perturbed)
         again = []

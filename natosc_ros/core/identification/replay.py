@@ -366,6 +366,9 @@ class Shot:
         None: the law at the start.
     :ivar compensation: The law's Coulomb compensation of each step, one row per step
         [N.m]; None: computed from the replay's own velocities.
+    :ivar velocity: The velocities the law's damping ``kv`` answered at each step, as the
+        controller measured them (:func:`answered_velocities`), one row per step [rad/s];
+        None: the replay's own.
     """
 
     experiment: PoseExperiment
@@ -374,10 +377,11 @@ class Shot:
     steps: int
     applied: Optional[np.ndarray] = None
     compensation: Optional[np.ndarray] = None
+    velocity: Optional[np.ndarray] = None
 
 
 class _Law:
-    """The controller's law of several pieces (each proportional about its pose, all free)."""
+    """The controller's law of several pieces (each about its pose, all free, maybe damped)."""
 
     def __init__(self, loop: ClosedLoop, shots: Sequence[Shot], longest: int, delay: int):
         n = loop.dof
@@ -386,10 +390,25 @@ class _Law:
         self.limits = loop.limits
         configs = [s.experiment.config() for s in shots]
         for config in configs:
-            if config.mode != 'proportional' or config.any_held:
-                raise NatoscError('the replay runs pose experiments: proportional, every '
-                                  'joint free')
+            if config.mode not in ('proportional', 'tracking') or config.any_held:
+                raise NatoscError('the replay runs pose experiments: proportional or '
+                                  'tracking, every joint free')
         self.kp = np.array([s.experiment.kp for s in shots], dtype=float)
+        self.kv = np.array([cf.kv if cf.mode == 'tracking' else 0.0 for cf in configs])
+        self.damped = bool(np.any(self.kv > 0.0))
+        # The damping answers the measured velocities where a record gives them (the
+        # controller's), the replay's own elsewhere (planning).
+        self.own_velocity = np.array([s.velocity is None for s in shots])[:, None]
+        self.measured = None
+        if self.damped and not self.own_velocity.all():
+            self.measured = np.zeros((count, max(longest, 1), n))
+            for i, s in enumerate(shots):
+                if s.velocity is None:
+                    continue
+                if np.shape(s.velocity) != (s.steps, n):
+                    raise NatoscError(f'the velocities must be ({s.steps}, {n}), got '
+                                      f'{np.shape(s.velocity)}')
+                self.measured[i, :s.steps] = s.velocity
         self.q0 = np.array([s.experiment.q0 for s in shots], dtype=float).reshape(count, n)
         # The law's own compensation follows the replay's velocities (planning); a record's
         # is what the controller computed from the velocities it measured.
@@ -431,6 +450,10 @@ class _Law:
         rows = slice(0, len(q))
         kp, q0 = self.kp[rows], self.q0[rows]
         u = -kp[:, None] * (q - q0)
+        if self.damped:
+            velocity = dq if self.measured is None else np.where(
+                self.own_velocity[rows], dq, self.measured[rows, k])
+            u -= self.kv[rows, None] * velocity
         m, n = q.shape
         tau = np.empty_like(q)
         if s_q is None:
@@ -453,6 +476,10 @@ class _Law:
         if s_q is None:
             return command, None, clipped
         dtau_dq -= kp[:, None, None] * mass
+        if self.damped:
+            # Only a damping on the replay's own velocities follows its state.
+            own = self.kv[rows] * self.own_velocity[rows, 0]
+            dtau_dv -= own[:, None, None] * mass
         if self.own:
             diagonal = self.level[rows] * (1.0 - slip ** 2) / self.velocity[rows]
             dtau_dv[:, np.arange(n), np.arange(n)] += diagonal
@@ -460,6 +487,20 @@ class _Law:
         dtau_dq[clipped] = 0.0
         dtau_dv[clipped] = 0.0
         return command, dtau_dq @ s_q + dtau_dv @ s_v, clipped
+
+
+def answered_velocities(dq: np.ndarray, index: np.ndarray, steps: int) -> np.ndarray:
+    """
+    Give the measured velocities each step of a recorded piece answered.
+
+    :param dq: The piece's measured velocities, one row per sample [rad/s].
+    :param index: Step of each sample.
+    :param steps: Steps of the piece.
+    :return: One row per step: the latest sample at or before it [rad/s].
+    """
+    answered = np.clip(np.searchsorted(index, np.arange(steps), side='right') - 1, 0,
+                       len(index) - 1)
+    return np.asarray(dq)[answered]
 
 
 def compensation_of(experiment: PoseExperiment, dq: np.ndarray, index: np.ndarray,
@@ -481,9 +522,7 @@ def compensation_of(experiment: PoseExperiment, dq: np.ndarray, index: np.ndarra
     config = experiment.config()
     if config.coulomb is None:
         return None
-    answered = np.clip(np.searchsorted(index, np.arange(steps), side='right') - 1, 0,
-                       len(index) - 1)
-    return coulomb_compensation(config, dq[answered])
+    return coulomb_compensation(config, answered_velocities(dq, index, steps))
 
 
 def piece_bounds(t: np.ndarray, segment: float, dt: float) -> Tuple[Tuple[int, int], ...]:

@@ -75,7 +75,8 @@ class PoseStage(Stage):
         n = self.arm.dof
         return Run(label=experiment.label, stage='poses', mode=experiment.mode,
                    q0=experiment.q0, start=experiment.start, seconds=experiment.duration,
-                   kp=experiment.kp, gravity_factors=np.ones(n), inertia_factors=np.ones(n),
+                   kp=experiment.kp, kv=experiment.kv, gravity_factors=np.ones(n),
+                   inertia_factors=np.ones(n),
                    free=np.ones(n, dtype=bool), fall_center=experiment.q0,
                    fall_limit=experiment.fall_limit, experiment=experiment,
                    coulomb_compensation=experiment.compensation(),
