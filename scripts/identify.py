@@ -9,7 +9,8 @@ their standard deviations beside the true ones (read here from the arm file sim_
 simulates, as only a simulation allows), the gravity-torque and mass-matrix errors of the
 prior and of the estimate over 200 random poses within the joint limits, and where the
 results are. sim_node shows the arm as a real arm's driver would (config/real_arm.yaml in
-lockstep, every command one step late); ``--ideal`` runs it without those effects. The
+lockstep, every command one step late; ``--rate`` sets the interface's rate, 1 kHz by
+default); ``--ideal`` runs it without those effects. The
 default is the unequal 2-DOF arm; ``--arm panda`` (or ``iiwa``, or any ``NAME`` with
 ``NAME.yaml`` and ``NAME_prior.yaml`` in config/) another pair.
 """
@@ -72,12 +73,22 @@ def main() -> int:
     conditions = parser.add_mutually_exclusive_group()
     conditions.add_argument('--ideal', action='store_true',
                             help='sim_node without the real-arm effects: exact velocities, '
-                                 'no noise, no friction, no delay (lockstep, 1 kHz on 0.1 ms '
+                                 'no noise, no friction, no delay (lockstep, --rate on 0.1 ms '
                                  'physics)')
     conditions.add_argument('--realtime', action='store_true',
-                            help='sim_node as config/real_arm.yaml on the 1 kHz wall clock, '
+                            help='sim_node as config/real_arm.yaml on the wall clock (--rate), '
                                  'with the controller in its cycle (sim_with_controller)')
+    parser.add_argument('--rate', type=float, default=1000.0,
+                        help="the interface's rate [Hz] (joint states and commands), physics "
+                             'at 0.1 ms under it; default 1000')
     args = parser.parse_args()
+    substeps = round(1e4 / args.rate)
+    if not 1 <= substeps <= 1000 or abs(substeps - 1e4 / args.rate) > 1e-6 * substeps:
+        print(f'--rate {args.rate:g}: must divide 10 kHz into 1 to 1,000 physics steps of '
+              '0.1 ms (e.g. 1000, 500, 125, 100)', file=sys.stderr)
+        return 2
+    rate_args = ['-p', f'time_step:={substeps * 1e-4:.4g}', '-p',
+                 f'physics_substeps:={substeps}']
     prior_file, truth_file = resolve(args.arm, args.truth)
     arm = load_arm(find_config(truth_file))
     prior_arm = load_arm(find_config(prior_file))
@@ -93,18 +104,18 @@ def main() -> int:
     preset = str(find_config('real_arm.yaml'))
     if args.ideal:
         # The pose strategy replays the continuous arm: the truth is finer than its model
-        # even here, a 1 kHz interface on 0.1 ms physics.
-        sim_args = ['-p', 'time_step:=0.001', '-p', 'physics_substeps:=10']
+        # even here, the interface on 0.1 ms physics.
+        sim_args = rate_args
     else:
         # A real arm's driver in lockstep, every command one step late; the identifier is
         # told the Coulomb friction to expect, as a datasheet would.
         sim_args = ['--params-file', preset, '-p', 'step_mode:=lockstep', '-p',
-                    'command_delay:=1']
+                    'command_delay:=1'] + rate_args
         # The user's parameter file after the preset's, so that it has the last word.
         identifier_args[0:0] = ['--params-file', preset]
     if args.realtime:
-        # The preset as it is: realtime at 1 kHz, the loop's own latency as the delay.
-        sim_args = ['--params-file', preset]
+        # The preset as it is, realtime: the loop's own latency is the delay.
+        sim_args = ['--params-file', preset] + rate_args
     start = time.monotonic()
     # The progress line replaces the identifier's log on the terminal (the log of every
     # experiment is in experiments.jsonl); warnings and errors still show.

@@ -9,6 +9,7 @@ from natosc_ros.core.identification.fit import FitSettings
 from natosc_ros.core.identification.planning import PlanningError, PlanSettings
 from natosc_ros.core.identification.strategy import PoseSettings, PoseStrategy
 import numpy as np
+from physics import planar_bar_base_parameters
 from pose_rig import assert_planar_goals, identify, planar_truth, run_on
 import pytest
 from sim_node.world import ArmWorld, WorldOptions
@@ -126,3 +127,28 @@ def test_friction_no_uncompensated_law_outlasts_is_planned_with_a_compensating_l
         mass = strategy.controller.mass_matrix(experiment.q0)
         pull = experiment.kp * mass @ (experiment.start - experiment.q0)
         assert np.all(np.abs(pull) >= 3 * 0.3 * (1 - 1e-9)), experiment.label
+
+
+def test_an_arm_loaded_to_60_percent_on_a_100_hz_interface_is_identified():
+    """A 100 Hz real arm, a step late, 60 % loaded when horizontal: planned, within the goals."""
+    truth = yaml.safe_load(find_config('arm_2dof_unequal.yaml').read_text())
+    prior = yaml.safe_load(find_config('arm_2dof_unequal_prior.yaml').read_text())
+    links = truth['links']
+    for k, link in enumerate(links):
+        # The gravity torque of the stretched-out arm, held horizontal, by hand.
+        beyond = sum(other['mass'] for other in links[k + 1:])
+        horizontal = 9.81 * (link['mass'] * link['com'][0] + link['length'] * beyond)
+        link['effort_limit'] = prior['links'][k]['effort_limit'] = horizontal / 0.6
+    for spec in (truth, prior):
+        spec['time_step'] = 0.01
+    options = dataclasses.replace(real_arm_options(1), physics_substeps=100)
+    strategy = PoseStrategy(arm_from_dict(prior), PoseSettings(plan=PlanSettings(coulomb=0.05)))
+    model = ArmModel(strategy.arm)
+    with ArmWorld(arm_from_dict(truth), options=options) as world:
+        while (experiment := strategy.propose()) is not None:
+            strategy.tell(run_on(world, model, experiment))
+    result = strategy.result()
+    assert strategy.falls == 0
+    assert result.fit.delay == 1
+    assert_planar_goals(strategy.base.as_dict(result.fit.theta_b),
+                        planar_bar_base_parameters(links), first=1e-3, second=5e-3)

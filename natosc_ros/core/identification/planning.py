@@ -75,9 +75,11 @@ class PlanSettings:
     :ivar lag_damping: The experiments' law damps with ``kv = kp (delay + 1/2) dt``, from
         the measured velocities: that cancels, to first order, the energy a command acting
         ``delay`` steps late, and held over its step, pumps into a swing; the fit replays
-        the law as it ran. Off by default: at 1 kHz and 500 Hz it made the real-arm
-        estimates worse (the 3-DOF off-axis arm's first moments 3.4e-4 -> 3.1e-3), and at
-        100 Hz, where it keeps the swings standing, the goals are not met yet.
+        the law as it ran. Off by default: a slow interface gets it from the strategy
+        (:func:`.strategy.slow_interface`, with ``delay`` 1); at 1 kHz and 500 Hz the energy
+        a step late pumps in offsets friction and lengthens the swings, and damping it away
+        made the real-arm estimates worse (the 3-DOF off-axis arm's first moments 3.4e-4 ->
+        3.1e-3).
     :ivar workers: Processes the candidates are judged in; 0: as many as pay for the arm
         (:func:`.workers.default_workers`); 1: none (in this process). The plan is the same
         whatever the count.

@@ -40,6 +40,13 @@ from ..exceptions import NatoscError
 #: The pull, in Coulomb frictions, a plan falls back to when the settings' cannot be planned.
 FALLBACK_RATIO = 15.0
 
+#: Growth exponent over a record, ``omega^2 dt duration / 2``, that one step of command delay
+#: may give the gentlest planned law before the interface counts as slow: planned for a step
+#: late, with the lag damped away. 0.25 puts the line at 4.2 ms for 3 s at 1 Hz: 1 kHz and
+#: 500 Hz interfaces are not slow, 100 Hz ones are (there a step late grows a swing e^0.6
+#: and more, stiffer laws e^3 to e^12).
+SLOW_GROWTH = 0.25
+
 
 @dataclass(frozen=True)
 class PoseSettings:
@@ -147,7 +154,7 @@ class PoseStrategy:
         :raises PlanningError: If the arm cannot be planned for, with the reason.
         """
         if self.plan is None:
-            settings = self.settings.plan
+            settings = slow_interface(self.settings.plan, self.arm.time_step)
             fallbacks = []
             if settings.coulomb > 0.0 and not settings.compensate:
                 # An arm near its effort limits may not give every joint the pull that keeps
@@ -158,6 +165,10 @@ class PoseStrategy:
                     fallbacks.append(replace(settings, friction_ratio=FALLBACK_RATIO))
                 fallbacks.append(replace(settings, compensate=True))
             attempts = [settings] + fallbacks
+            if not settings.lag_damping:
+                # A slow interface's late command pumps the swings up beyond the fall limit:
+                # a law that damps the lag away holds them.
+                attempts += [replace(a, lag_damping=True) for a in attempts]
             for k, attempt in enumerate(attempts):
                 try:
                     plan = self._plan(attempt)
@@ -209,8 +220,8 @@ class PoseStrategy:
         A short fit of the records gives the arm the candidates are checked on (and the
         perturbed arms about it), the efforts of every record so far the interface's delay
         the swings are predicted with; the candidates are chosen to add most to what the
-        records already determine. Where that delay leaves too few admissible, the plan's own
-        delay is tried.
+        records already determine. Where that delay leaves too few admissible, a law damping
+        the lag away (``lag_damping``) is tried, then the plan's own delay.
 
         :return: The plan: the experiments recorded, then the new ones (``done`` the first).
         :raises PlanningError: If the experiments left cannot be planned.
@@ -237,17 +248,19 @@ class PoseStrategy:
             # Records the fit cannot reproduce teach nothing safe: the prior, and the delay.
             pass
         # Poses not drawn before: each fall re-plans once.
-        attempts = [replace(settings, experiments=needed, delay=d,
+        attempts = [replace(settings, experiments=needed, delay=d, lag_damping=damped,
                             seed=settings.seed + 1000 * self.falls)
-                    for d in dict.fromkeys((delay, settings.delay))]
-        for k, attempt in enumerate(attempts):
+                    for d in dict.fromkeys((delay, settings.delay))
+                    for damped in dict.fromkeys((settings.lag_damping, True))]
+        # Every way to a whole plan first; only then fewer experiments than planned, where
+        # no more are admissible (the records so far carry part of what the plan needs).
+        tries = [(a, 0) for a in attempts] + [(a, 1) for a in attempts]
+        for k, (attempt, fewest) in enumerate(tries):
             try:
-                # Fewer experiments than planned, where no more are admissible: the records
-                # so far carry part of what the plan needs.
-                new = self._plan(attempt, learned, known, fewest=1)
+                new = self._plan(attempt, learned, known, fewest=fewest)
                 break
             except PlanningError as err:
-                if k == len(attempts) - 1:
+                if k == len(tries) - 1:
                     raise PlanningError(f'after {", ".join(self.fallen)} fell, the '
                                         f'{needed} experiments left: {err}') from None
         count = len(done) + self.falls
@@ -323,6 +336,24 @@ class PoseStrategy:
         return Identification(base=self.base, prior=self.x_prior[:nb].copy(), fit=fit,
                               consistency=consistency, plan=plan,
                               records=tuple(self.records), fitted=fitted)
+
+
+def slow_interface(settings: PlanSettings, dt: float) -> PlanSettings:
+    """
+    Plan a slow interface's experiments for a command a step late, with the lag damped away.
+
+    A real arm's interface acts a step late or more; at 1 kHz the energy that pumps into a
+    swing is less than friction takes, at 100 Hz it makes the swing fall (:data:`SLOW_GROWTH`).
+
+    :param settings: The plan settings.
+    :param dt: The interface's period [s].
+    :return: The settings, with ``delay`` at least 1 and ``lag_damping`` on if the interface
+        is slow.
+    """
+    if settings.lag_damping or settings.omega ** 2 * dt * settings.duration / 2.0 <= \
+            SLOW_GROWTH:
+        return settings
+    return replace(settings, delay=max(settings.delay, 1), lag_damping=True)
 
 
 def plan_for(arm: ArmDescription, settings: PoseSettings) -> Plan:
