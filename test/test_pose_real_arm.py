@@ -152,3 +152,20 @@ def test_an_arm_loaded_to_60_percent_on_a_100_hz_interface_is_identified():
     assert result.fit.delay == 1
     assert_planar_goals(strategy.base.as_dict(result.fit.theta_b),
                         planar_bar_base_parameters(links), first=1e-3, second=5e-3)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize('name', [
+    'arm_2dof_offaxis', 'arm_3dof_offaxis',
+    # At this seed its light last link's first moment comes out 1.0e-3 off (the benchmark's
+    # seed: 7.6e-4): the goal's edge, not yet met with margin.
+    pytest.param('arm_3dof_unequal', marks=pytest.mark.xfail(
+        reason='MZR_3 1.0e-3 off at this seed, the goal is 1e-3', strict=False))])
+def test_the_defaults_identify_each_shipped_planar_arm_under_real_arm_conditions(name):
+    """config/real_arm.yaml, a step late, the identifier's defaults: within 1e-3 / 5e-3."""
+    preset = yaml.safe_load(find_config('real_arm.yaml').read_text())
+    coulomb = preset['identifier']['ros__parameters']['poses_coulomb']
+    strategy, result = identify(f'{name}.yaml', f'{name}_prior.yaml', real_arm_options(1),
+                                PoseSettings(plan=PlanSettings(coulomb=coulomb)))
+    assert_planar_goals(strategy.base.as_dict(result.fit.theta_b), planar_truth(f'{name}.yaml'),
+                        first=1e-3, second=5e-3)
