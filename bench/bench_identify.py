@@ -56,7 +56,12 @@ ANY_CONDITIONS = {
     'clean': {'options': FINE},
     'noisy': {'options': dict(FINE, position_noise=1e-4, viscous_friction=[0.02])},
     'real arm': {'options': REAL_ARM, 'coulomb': 0.05},
-    'real arm, compensated': {'options': REAL_ARM, 'coulomb': 0.05, 'compensate': True}}
+    'real arm, compensated': {'options': REAL_ARM, 'coulomb': 0.05, 'compensate': True},
+    # Slower interfaces, physics still at 0.1 ms under them.
+    'real arm, 500 Hz': {'options': dict(REAL_ARM, physics_substeps=20), 'coulomb': 0.05,
+                         'time_step': 0.002},
+    'real arm, 100 Hz': {'options': dict(REAL_ARM, physics_substeps=100), 'coulomb': 0.05,
+                         'time_step': 0.01}}
 CONDITIONS = {'clean': {}, 'noise': {'position_noise': 1e-4},
               'friction': {'viscous_friction': 0.02},
               'both': {'position_noise': 1e-4, 'viscous_friction': 0.02}}
@@ -148,11 +153,13 @@ def any_arm_rows(truth_name: str, prior_name: str, condition: str, values: dict)
     :param prior_name: The controller's and the identifier's arm file.
     :param condition: The condition's name.
     :param values: The simulator's ``options``, the ``coulomb`` friction the identifier
-        is told to expect [N.m], and whether its law ``compensate``-s it.
+        is told to expect [N.m], whether its law ``compensate``-s it, and the interface's
+        ``time_step`` [s] (default 1 ms).
     :return: Markdown rows: prior, pose strategy, least squares at the same seconds.
     """
-    truth = dataclasses.replace(load_arm(find_config(truth_name)), time_step=0.001)
-    prior = dataclasses.replace(load_arm(find_config(prior_name)), time_step=0.001)
+    dt = values.get('time_step', 0.001)
+    truth = dataclasses.replace(load_arm(find_config(truth_name)), time_step=dt)
+    prior = dataclasses.replace(load_arm(find_config(prior_name)), time_step=dt)
     options = WorldOptions(seed=1, **values['options'])
     settings = PoseSettings(plan=PlanSettings(coulomb=values.get('coulomb', 0.0),
                                               compensate=values.get('compensate', False)))
@@ -244,7 +251,8 @@ def main() -> int:
                  'random poses within the joint limits (RMS of the per-pose relative error): '
                  'gravity torque |g~ - g| / |g| and mass matrix |A~ - A|_F / |A|_F. Planar '
                  'arms also give the worst base-parameter errors (MXR relative to max |MZR|). '
-                 'Every arm runs a 1 kHz interface on pybullet at 10 substeps (0.1 ms): the '
+                 'Every arm runs a 1 kHz interface on pybullet at 10 substeps (0.1 ms) unless '
+                 'the condition names a slower one (physics still at 0.1 ms): the '
                  'truth is finer than the replay. Noisy: 1e-4 rad on positions and viscous '
                  'friction 0.02 N.m.s/rad per joint. Real arm: config/real_arm.yaml in '
                  'lockstep (velocities differenced and filtered at 100 Hz, encoder 2e-5 rad, '

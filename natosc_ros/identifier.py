@@ -379,8 +379,12 @@ class IdentifierNode(Node):
         if plan is not None:
             again = (f' again after a fall ({plan.done} recorded before)' if plan.done
                      else '')
-            self.get_logger().info(
-                f'{stage.name}: {len(plan.experiments) - plan.done} experiments planned{again},'
+            wanted = self.get_parameter('poses_experiments').value
+            fewer = not plan.done and len(plan.experiments) < wanted
+            if fewer:
+                again = f' of {wanted} asked: no more candidate poses are admissible'
+            say = self.get_logger().warning if fewer else self.get_logger().info
+            say(f'{stage.name}: {len(plan.experiments) - plan.done} experiments planned{again},'
                 f' information rank {plan.rank}, condition number {plan.condition:.3g}')
 
     def _interface_arm(self):

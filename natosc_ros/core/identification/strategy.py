@@ -20,6 +20,7 @@ determined, and maps the estimate to the physically consistent link set nearest 
 """
 
 from dataclasses import dataclass, field, replace
+import math
 from typing import Callable, List, Optional, Sequence, Tuple
 
 import numpy as np
@@ -46,6 +47,10 @@ FALLBACK_RATIO = 15.0
 #: 500 Hz interfaces are not slow, 100 Hz ones are (there a step late grows a swing e^0.6
 #: and more, stiffer laws e^3 to e^12).
 SLOW_GROWTH = 0.25
+
+#: Least share of the planned experiments a plan takes when no more candidates are
+#: admissible (it must still determine every gravity parameter).
+FEWEST_SHARE = 0.5
 
 
 @dataclass(frozen=True)
@@ -169,12 +174,15 @@ class PoseStrategy:
                 # A slow interface's late command pumps the swings up beyond the fall limit:
                 # a law that damps the lag away holds them.
                 attempts += [replace(a, lag_damping=True) for a in attempts]
-            for k, attempt in enumerate(attempts):
+            # Every way to the whole plan first; then as few as half the experiments, where
+            # no more candidates are admissible, if those still determine what is required.
+            tries = [(a, 0) for a in attempts] + [(a, FEWEST_SHARE) for a in attempts]
+            for k, (attempt, share) in enumerate(tries):
                 try:
-                    plan = self._plan(attempt)
+                    plan = self._plan(attempt, fewest=math.ceil(share * attempt.experiments))
                     break
                 except PlanningError:
-                    if k == len(attempts) - 1:
+                    if k == len(tries) - 1:
                         raise
             self.adopt(plan)
         return self.plan
