@@ -80,6 +80,10 @@ class PlanSettings:
         a step late pumps in offsets friction and lengthens the swings, and damping it away
         made the real-arm estimates worse (the 3-DOF off-axis arm's first moments 3.4e-4 ->
         3.1e-3).
+    :ivar stiffest: Largest ``omega dt = sqrt(kp) dt`` a law may have [-]: a stiffer one
+        turns too far within a step for the lag's first-order picture (and its damping) to
+        hold. None by default; a slow interface's plan tries 0.15 first (``kp`` 225 1/s^2
+        at 100 Hz), which keeps the Panda on its feet there.
     :ivar workers: Processes the candidates are judged in; 0: as many as pay for the arm
         (:func:`.workers.default_workers`); 1: none (in this process). The plan is the same
         whatever the count.
@@ -107,6 +111,7 @@ class PlanSettings:
     coulomb_velocity: float = 0.05
     delay: int = 0
     lag_damping: bool = False
+    stiffest: float = math.inf
     workers: int = 0
 
     def validated(self) -> 'PlanSettings':
@@ -135,7 +140,8 @@ class PlanSettings:
                   ('friction_ratio', self.friction_ratio >= 1.0),
                   ('compensated_ratio', self.compensated_ratio >= 1.0),
                   ('coulomb_velocity', 0.0 < self.coulomb_velocity < 1e3),
-                  ('delay', 0 <= self.delay <= 100))
+                  ('delay', 0 <= self.delay <= 100),
+                  ('stiffest', self.stiffest > 0.0))
         for name, ok in checks:
             if not ok:
                 raise NatoscError(f'plan setting {name} is out of range: '
@@ -348,7 +354,10 @@ def admissible(loop: ClosedLoop, experiments: Sequence[PoseExperiment],
                              experiment.q0, np.full(len(zeros), np.inf))
         share = np.abs(tau) / (settings.torque_share * limits)
         reason = None
-        if experiment.kp < 2.0 * spread:
+        if math.sqrt(experiment.kp) * dt > settings.stiffest:
+            reason = (f'kp {experiment.kp:.3g} 1/s^2 is too stiff for a {1.0 / dt:.4g} Hz '
+                      f'interface (omega dt above {settings.stiffest})')
+        elif experiment.kp < 2.0 * spread:
             reason = (f'kp {experiment.kp:.3g} 1/s^2 does not beat twice the gravity '
                       f'stiffness the prior may have wrong ({spread:.3g} 1/s^2)')
         elif share.max() > 1.0:

@@ -48,6 +48,13 @@ FALLBACK_RATIO = 15.0
 #: and more, stiffer laws e^3 to e^12).
 SLOW_GROWTH = 0.25
 
+#: ``omega dt`` of the stiffest law a slow interface's plan tries first on an arm of
+#: :data:`SLOW_STIFF_JOINTS` joints or more. Measured at 100 Hz, not derived: stiffer laws
+#: made the Panda fall three times (``omega dt`` 0.25 still did), while the planar arms find
+#: no plan under it (3-DOF) or a worse one (2-DOF: first moments 1.3e-3 against 5.7e-4).
+SLOW_STIFFEST = 0.15
+SLOW_STIFF_JOINTS = 4
+
 #: Least share of the planned experiments a plan takes when no more candidates are
 #: admissible (it must still determine every gravity parameter).
 FEWEST_SHARE = 0.5
@@ -159,7 +166,7 @@ class PoseStrategy:
         :raises PlanningError: If the arm cannot be planned for, with the reason.
         """
         if self.plan is None:
-            settings = slow_interface(self.settings.plan, self.arm.time_step)
+            settings = slow_interface(self.settings.plan, self.arm.time_step, self.arm.dof)
             fallbacks = []
             if settings.coulomb > 0.0 and not settings.compensate:
                 # An arm near its effort limits may not give every joint the pull that keeps
@@ -170,6 +177,8 @@ class PoseStrategy:
                     fallbacks.append(replace(settings, friction_ratio=FALLBACK_RATIO))
                 fallbacks.append(replace(settings, compensate=True))
             attempts = [settings] + fallbacks
+            if math.isfinite(settings.stiffest):
+                attempts += [replace(a, stiffest=math.inf) for a in attempts]
             if not settings.lag_damping:
                 # A slow interface's late command pumps the swings up beyond the fall limit:
                 # a law that damps the lag away holds them.
@@ -260,6 +269,8 @@ class PoseStrategy:
                             seed=settings.seed + 1000 * self.falls)
                     for d in dict.fromkeys((delay, settings.delay))
                     for damped in dict.fromkeys((settings.lag_damping, True))]
+        if math.isfinite(settings.stiffest):
+            attempts += [replace(a, stiffest=math.inf) for a in attempts]
         # Every way to a whole plan first; only then fewer experiments than planned, where
         # no more are admissible (the records so far carry part of what the plan needs).
         tries = [(a, 0) for a in attempts] + [(a, 1) for a in attempts]
@@ -294,7 +305,7 @@ class PoseStrategy:
         self.fallen.append(record.experiment.label)
         self.fell_records.append(record)
         if self.falls > self.settings.max_falls:
-            plan = self.settings.plan
+            plan = self.plan.settings or self.settings.plan
             raise NatoscError(
                 f'the arm fell {self.falls} times ({", ".join(self.fallen)}), more than '
                 f'max_falls {self.settings.max_falls}: the planned swings were predicted to '
@@ -346,7 +357,7 @@ class PoseStrategy:
                               records=tuple(self.records), fitted=fitted)
 
 
-def slow_interface(settings: PlanSettings, dt: float) -> PlanSettings:
+def slow_interface(settings: PlanSettings, dt: float, dof: int) -> PlanSettings:
     """
     Plan a slow interface's experiments for a command a step late, with the lag damped away.
 
@@ -355,13 +366,17 @@ def slow_interface(settings: PlanSettings, dt: float) -> PlanSettings:
 
     :param settings: The plan settings.
     :param dt: The interface's period [s].
+    :param dof: The arm's joints.
     :return: The settings, with ``delay`` at least 1 and ``lag_damping`` on if the interface
-        is slow.
+        is slow; laws no stiffer than :data:`SLOW_STIFFEST` on an arm of
+        :data:`SLOW_STIFF_JOINTS` joints or more.
     """
     if settings.lag_damping or settings.omega ** 2 * dt * settings.duration / 2.0 <= \
             SLOW_GROWTH:
         return settings
-    return replace(settings, delay=max(settings.delay, 1), lag_damping=True)
+    stiffest = min(settings.stiffest, SLOW_STIFFEST) if dof >= SLOW_STIFF_JOINTS else \
+        settings.stiffest
+    return replace(settings, delay=max(settings.delay, 1), lag_damping=True, stiffest=stiffest)
 
 
 def plan_for(arm: ArmDescription, settings: PoseSettings) -> Plan:
