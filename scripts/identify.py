@@ -78,10 +78,18 @@ def main() -> int:
     conditions.add_argument('--realtime', action='store_true',
                             help='sim_node as config/real_arm.yaml on the wall clock (--rate), '
                                  'with the controller in its cycle (sim_with_controller)')
+    parser.add_argument('--speed', type=float, default=1.0,
+                        help='with --realtime: simulated seconds per wall second (sim_node '
+                             "real_time_factor; the controller is in the arm's cycle, so the "
+                             'dynamics do not depend on it); default 1')
     parser.add_argument('--rate', type=float, default=1000.0,
                         help="the interface's rate [Hz] (joint states and commands), physics "
                              'at 0.1 ms under it; default 1000')
     args = parser.parse_args()
+    if args.speed != 1.0 and not args.realtime:
+        print('--speed needs --realtime (in lockstep the loop runs as fast as it can)',
+              file=sys.stderr)
+        return 2
     substeps = round(1e4 / args.rate)
     if not 1 <= substeps <= 1000 or abs(substeps - 1e4 / args.rate) > 1e-6 * substeps:
         print(f'--rate {args.rate:g}: must divide 10 kHz into 1 to 1,000 physics steps of '
@@ -115,7 +123,8 @@ def main() -> int:
         identifier_args[0:0] = ['--params-file', preset]
     if args.realtime:
         # The preset as it is, realtime: the loop's own latency is the delay.
-        sim_args = ['--params-file', preset] + rate_args
+        sim_args = ['--params-file', preset, '-p',
+                    f'real_time_factor:={float(args.speed)!r}'] + rate_args
     start = time.monotonic()
     # The progress line replaces the identifier's log on the terminal (the log of every
     # experiment is in experiments.jsonl); warnings and errors still show.

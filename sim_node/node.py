@@ -193,13 +193,15 @@ class SimulatorNode(Node):
         self.reset_service = self.create_service(Trigger, '~/reset', self._on_reset)
         self.timing = None
         self._reported_late = 0
+        # Wall seconds per step in realtime: the time step, or less for an arm run faster.
+        self._fast_period = self.world.time_step / get('real_time_factor').value
         if self.step_mode == 'realtime':
             self.diagnostics_publisher = self.create_publisher(
                 DiagnosticArray, '/diagnostics', 10)
             if self._timeout_steps:
                 # Like a real arm's, the brakes are on until its controller commands it.
                 self.world.set_brake(True)
-            self.timing = StepTiming(self.world.time_step, time.monotonic())
+            self.timing = StepTiming(self._fast_period, time.monotonic())
             # The driver's cycle runs in a thread of its own, as ros2_control's control loop
             # does: an rclpy timer would rebuild the executor's wait set of every service,
             # timer and subscription on each step, half of a 1 kHz step's time on 2 cores.
@@ -272,6 +274,10 @@ class SimulatorNode(Node):
             'they come. A client that only holds the arm for a while (the identifier while '
             'it plans or fits) sets it low, so that the loop leaves the cores to it [1/s]',
             read_only=False, low=0.0, high=1e6))
+        self.declare_parameter('real_time_factor', 1.0, describe(
+            'realtime: simulated seconds per wall second; above 1 the arm runs faster than '
+            'real time (a simulator only: with the controller in its cycle, '
+            'sim_with_controller, the dynamics do not depend on it) [-]', low=0.01, high=100.0))
         self.declare_parameter('command_delay', 0, _integers(describe(
             'Steps a command waits before it acts (lockstep: commands; realtime: timer '
             'ticks); 0: the next step'), 0, 1000))
@@ -295,6 +301,13 @@ class SimulatorNode(Node):
         for parameter in parameters:
             if parameter.name == 'lockstep_rate' and self.step_mode == 'lockstep':
                 self._pace(parameter.value)
+            elif parameter.name == 'lockstep_rate' and \
+                    self._fast_period != self.world.time_step:
+                # An arm that does not keep real time anyway (a simulator run faster) is
+                # slowed down while a client only holds it, as lockstep is.
+                with self.lock:
+                    self.timing.period = max(self._fast_period, 1.0 / parameter.value
+                                             if parameter.value > 0.0 else 0.0)
             if parameter.name == 'initial_positions':
                 try:
                     self._initial_positions = self._check_initial(parameter.value)
