@@ -112,21 +112,16 @@ def run_nodes(makers: Sequence[Callable[[], Node]], name: str, args=None,
             nodes.append(make_node())
         if connect is not None:
             connect(nodes)
+        executor = make_executor() if make_executor is not None else SingleThreadedExecutor()
     except (NatoscError, ParameterException) as err:
         # A bad arm file, or a parameter override outside its range or of the wrong type.
         rclpy.logging.get_logger(name).fatal(f'cannot start: {err}')
         _destroy(nodes)
         return 1
     except (KeyboardInterrupt, ExternalShutdownException):
-        # Ctrl-C while a node was still being built (its first message may already be out):
-        # a clean stop, as during spin. A node destroys itself on a failed setup.
-        _destroy(nodes)
-        return 0
-    try:
-        executor = make_executor() if make_executor is not None else SingleThreadedExecutor()
-    except (KeyboardInterrupt, ExternalShutdownException):
-        # Ctrl-C between the nodes and the executor (seen: a test's interrupt sent on the
-        # first joint state): the same clean stop.
+        # Ctrl-C while a node or the executor was still being built (seen: a test's
+        # interrupt sent on the first joint state): a clean stop, as during spin. A node
+        # destroys itself on a failed setup.
         _destroy(nodes)
         return 0
     try:

@@ -1,11 +1,13 @@
 """A run's nodes keep to a ROS domain of their own: two runs on one machine never meet."""
 
+import contextlib
 import os
 from pathlib import Path
 import signal
 import subprocess
 import sys
 import time
+from typing import Iterator
 
 from natosc_ros.core import NatoscError
 from natosc_ros.rig import claim_domain, release_domain
@@ -20,18 +22,24 @@ HOLDER = ('import time\n'
 
 def test_a_domain_another_run_holds_is_refused_and_a_free_one_is_given():
     """Asking for another process's domain is refused with the reason; any free one works."""
-    holder = subprocess.Popen([sys.executable, '-c', HOLDER], stdout=subprocess.PIPE,
-                              text=True)
-    try:
-        domain = int(holder.stdout.readline())
+    with _script(HOLDER) as line:
+        domain = int(line)
         with pytest.raises(NatoscError, match=f'ROS_DOMAIN_ID {domain} is in use'):
             claim_domain(domain)
         free = claim_domain()
         assert free != domain
         release_domain(free)
+
+
+@contextlib.contextmanager
+def _script(code: str) -> Iterator[str]:
+    # A Python process running the code, its first line of output, and its kill at the end.
+    process = subprocess.Popen([sys.executable, '-c', code], stdout=subprocess.PIPE, text=True)
+    try:
+        yield process.stdout.readline()
     finally:
-        holder.kill()
-        holder.wait()
+        process.kill()
+        process.wait()
 
 
 @pytest.mark.slow
@@ -67,14 +75,9 @@ ORPHANING = ('import os, time\n'
 
 def test_worker_processes_end_when_their_parent_is_killed():
     """A fit's worker processes end by themselves when the process that started them dies."""
-    parent = subprocess.Popen([sys.executable, '-c', ORPHANING], stdout=subprocess.PIPE,
-                              text=True)
-    try:
-        workers = [int(pid) for pid in parent.stdout.readline().split()]
+    with _script(ORPHANING) as line:
+        workers = [int(pid) for pid in line.split()]
         assert workers
-    finally:
-        parent.kill()
-        parent.wait()
     deadline = time.monotonic() + 10.0
     while time.monotonic() < deadline and any(_alive(pid) for pid in workers):
         time.sleep(0.2)

@@ -232,7 +232,7 @@ def cut_pieces(records: Sequence[Record], segment: float, dt: float, delay: int,
             compensation = compensation_of(record.experiment, record.dq[a:b + 1], index,
                                            steps)
             velocity = (answered_velocities(record.dq[a:b + 1], index, steps)
-                        if getattr(record.experiment, 'kv', 0.0) > 0.0 else None)
+                        if record.experiment.kv > 0.0 else None)
             pieces.append(Piece(r, a, b, steps, index, applied, compensation, velocity))
     return tuple(pieces)
 

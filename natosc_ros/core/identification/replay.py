@@ -399,16 +399,8 @@ class _Law:
         # The damping answers the measured velocities where a record gives them (the
         # controller's), the replay's own elsewhere (planning).
         self.own_velocity = np.array([s.velocity is None for s in shots])[:, None]
-        self.measured = None
-        if self.damped and not self.own_velocity.all():
-            self.measured = np.zeros((count, max(longest, 1), n))
-            for i, s in enumerate(shots):
-                if s.velocity is None:
-                    continue
-                if np.shape(s.velocity) != (s.steps, n):
-                    raise NatoscError(f'the velocities must be ({s.steps}, {n}), got '
-                                      f'{np.shape(s.velocity)}')
-                self.measured[i, :s.steps] = s.velocity
+        self.measured = (_per_step(shots, 'velocity', 'velocities', longest, n)
+                         if self.damped else None)
         self.q0 = np.array([s.experiment.q0 for s in shots], dtype=float).reshape(count, n)
         # The law's own compensation follows the replay's velocities (planning); a record's
         # is what the controller computed from the velocities it measured.
@@ -419,16 +411,7 @@ class _Law:
         self.velocity = np.array([cf.coulomb_velocity for cf in configs])[:, None]
         self.own = bool(own.any())
         # Only records carry a compensation; planning's many long pieces need no array.
-        self.given = None
-        if any(s.compensation is not None for s in shots):
-            self.given = np.zeros((count, max(longest, 1), n))
-        for i, s in enumerate(shots):
-            if s.compensation is None:
-                continue
-            if np.shape(s.compensation) != (s.steps, n):
-                raise NatoscError(f'the compensation must be ({s.steps}, {n}), got '
-                                  f'{np.shape(s.compensation)}')
-            self.given[i, :s.steps] = s.compensation
+        self.given = _per_step(shots, 'compensation', 'compensation', longest, n)
         self.compensates = self.own or self.given is not None
         self.head = None
         if delay:
@@ -487,6 +470,22 @@ class _Law:
         dtau_dq[clipped] = 0.0
         dtau_dv[clipped] = 0.0
         return command, dtau_dq @ s_q + dtau_dv @ s_v, clipped
+
+
+def _per_step(shots: Sequence[Shot], field: str, what: str, longest: int, n: int
+              ) -> Optional[np.ndarray]:
+    """Stack the shots' per-step rows of ``field`` (zeros past a shot's end), or None."""
+    if all(getattr(s, field) is None for s in shots):
+        return None
+    stacked = np.zeros((len(shots), max(longest, 1), n))
+    for i, s in enumerate(shots):
+        rows = getattr(s, field)
+        if rows is None:
+            continue
+        if np.shape(rows) != (s.steps, n):
+            raise NatoscError(f'the {what} must be ({s.steps}, {n}), got {np.shape(rows)}')
+        stacked[i, :s.steps] = rows
+    return stacked
 
 
 def answered_velocities(dq: np.ndarray, index: np.ndarray, steps: int) -> np.ndarray:

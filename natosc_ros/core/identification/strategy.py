@@ -150,13 +150,39 @@ class PoseStrategy:
         self.required = np.concatenate([self.base.gravity, np.zeros(2 * n, dtype=bool)])
         self.plan: Optional[Plan] = None
         self.records: List[Record] = []
-        self.falls = 0
-        self.fallen: List[str] = []
         #: A fall after the first record: the experiments left are planned again.
         self.replan_due = False
         self.fell_records: List[Record] = []
         self._queue: List[PoseExperiment] = []
         self._reserve: List[PoseExperiment] = []
+
+    @property
+    def falls(self) -> int:
+        """
+        Count the records that fell.
+
+        :return: The count.
+        """
+        return len(self.fell_records)
+
+    @property
+    def fallen(self) -> List[str]:
+        """
+        Name the experiments that fell.
+
+        :return: Their labels, in order.
+        """
+        return [r.experiment.label for r in self.fell_records]
+
+    @property
+    def plan_settings(self) -> PlanSettings:
+        """
+        Give the settings the plan was made with (a fallback's, a slow interface's).
+
+        :return: The plan's settings, or the strategy's before the plan.
+        """
+        made = self.plan.settings if self.plan is not None else None
+        return made or self.settings.plan
 
     def planned(self) -> Plan:
         """
@@ -183,18 +209,23 @@ class PoseStrategy:
                 # A slow interface's late command pumps the swings up beyond the fall limit:
                 # a law that damps the lag away holds them.
                 attempts += [replace(a, lag_damping=True) for a in attempts]
-            # Every way to the whole plan first; then as few as half the experiments, where
-            # no more candidates are admissible, if those still determine what is required.
-            tries = [(a, 0) for a in attempts] + [(a, FEWEST_SHARE) for a in attempts]
-            for k, (attempt, share) in enumerate(tries):
-                try:
-                    plan = self._plan(attempt, fewest=math.ceil(share * attempt.experiments))
-                    break
-                except PlanningError:
-                    if k == len(tries) - 1:
-                        raise
-            self.adopt(plan)
+            # As few as half the experiments, where no more candidates are admissible, if
+            # those still determine what is required.
+            self.adopt(self._first_plan(
+                attempts, math.ceil(FEWEST_SHARE * settings.experiments)))
         return self.plan
+
+    def _first_plan(self, attempts: Sequence[PlanSettings], fewest: int,
+                    x: Optional[np.ndarray] = None, known: Optional[np.ndarray] = None
+                    ) -> Plan:
+        """Plan with the first attempt that gives a whole plan, else one of ``fewest``."""
+        tries = [(a, 0) for a in attempts] + [(a, fewest) for a in attempts]
+        for k, (attempt, least) in enumerate(tries):
+            try:
+                return self._plan(attempt, x, known, fewest=least)
+            except PlanningError:
+                if k == len(tries) - 1:
+                    raise
 
     def _plan(self, settings: PlanSettings, x: Optional[np.ndarray] = None,
               known: Optional[np.ndarray] = None, fewest: int = 0) -> Plan:
@@ -243,8 +274,8 @@ class PoseStrategy:
         :return: The plan: the experiments recorded, then the new ones (``done`` the first).
         :raises PlanningError: If the experiments left cannot be planned.
         """
-        plan = self.planned()
-        settings = plan.settings or self.settings.plan
+        self.planned()
+        settings = self.plan_settings
         done = tuple(r.experiment for r in self.records)
         needed = max(settings.experiments - len(done), 1)
         dt = sample_interval(self.records + self.fell_records)
@@ -253,17 +284,18 @@ class PoseStrategy:
         delay = max(delay or 0, settings.delay)
         quick = replace(self.settings.fit, coulomb_widths=self.settings.fit.coulomb_widths[:1])
         learned, known = self.x_prior, None
-        try:
-            if not self.records:
-                raise FitError('no record')
-            fit = fit_records(self.loop, self.records, self.x_prior, self.prior_std, dt, quick,
-                              delay=delay)
-            learned = np.concatenate([fit.theta_b, fit.friction, fit.coulomb])
-            known = information(self.loop, self.records, learned, settings.segment, dt,
-                                delay, still=quick.still).hessian / settings.expected_noise ** 2
-        except FitError:
-            # Records the fit cannot reproduce teach nothing safe: the prior, and the delay.
-            pass
+        if self.records:
+            try:
+                fit = fit_records(self.loop, self.records, self.x_prior, self.prior_std, dt,
+                                  quick, delay=delay)
+                learned = np.concatenate([fit.theta_b, fit.friction, fit.coulomb])
+                known = information(self.loop, self.records, learned, settings.segment, dt,
+                                    delay, still=quick.still).hessian
+                known /= settings.expected_noise ** 2
+            except FitError:
+                # Records the fit cannot reproduce teach nothing safe: the prior, and the
+                # delay.
+                pass
         # Poses not drawn before: each fall re-plans once.
         attempts = [replace(settings, experiments=needed, delay=d, lag_damping=damped,
                             seed=settings.seed + 1000 * self.falls)
@@ -271,17 +303,13 @@ class PoseStrategy:
                     for damped in dict.fromkeys((settings.lag_damping, True))]
         if math.isfinite(settings.stiffest):
             attempts += [replace(a, stiffest=math.inf) for a in attempts]
-        # Every way to a whole plan first; only then fewer experiments than planned, where
-        # no more are admissible (the records so far carry part of what the plan needs).
-        tries = [(a, 0) for a in attempts] + [(a, 1) for a in attempts]
-        for k, (attempt, fewest) in enumerate(tries):
-            try:
-                new = self._plan(attempt, learned, known, fewest=fewest)
-                break
-            except PlanningError as err:
-                if k == len(tries) - 1:
-                    raise PlanningError(f'after {", ".join(self.fallen)} fell, the '
-                                        f'{needed} experiments left: {err}') from None
+        try:
+            # Fewer experiments than planned, down to one, where no more are admissible: the
+            # records so far carry part of what the plan needs.
+            new = self._first_plan(attempts, 1, learned, known)
+        except PlanningError as err:
+            raise PlanningError(f'after {", ".join(self.fallen)} fell, the {needed} '
+                                f'experiments left: {err}') from None
         count = len(done) + self.falls
         experiments = tuple(replace(e, label=f'pose {count + k + 1} (re-planned)')
                             for k, e in enumerate(new.experiments))
@@ -301,11 +329,9 @@ class PoseStrategy:
         if not record.fell:
             self.records.append(record)
             return
-        self.falls += 1
-        self.fallen.append(record.experiment.label)
         self.fell_records.append(record)
         if self.falls > self.settings.max_falls:
-            plan = self.plan.settings or self.settings.plan
+            plan = self.plan_settings
             raise NatoscError(
                 f'the arm fell {self.falls} times ({", ".join(self.fallen)}), more than '
                 f'max_falls {self.settings.max_falls}: the planned swings were predicted to '
@@ -315,8 +341,7 @@ class PoseStrategy:
                 'into the swings (a slow one: 10 ms and more), makes them fall')
         late = estimate_delay(self.controller, self.loop.limits, [record],
                               self.settings.fit.most_delay)[0]
-        planned_delay = (self.plan.settings or self.settings.plan).delay
-        if self.records or (late or 0) > planned_delay:
+        if self.records or (late or 0) > self.plan_settings.delay:
             # Something to plan from: what the records taught, or a later command than the
             # plan's swings were predicted with.
             self._queue = []
@@ -408,8 +433,6 @@ def replan_for(arm: ArmDescription, settings: PoseSettings, plan: Plan,
     strategy.adopt(plan)
     strategy.records = list(records)
     strategy.fell_records = list(fell)
-    strategy.falls = len(fell)
-    strategy.fallen = [r.experiment.label for r in fell]
     return strategy.replanned()
 
 
