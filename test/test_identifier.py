@@ -327,9 +327,9 @@ def test_an_unknown_parameter_name_is_named_with_the_closest_known_ones(ros, tmp
 def test_realtime_arm_at_1khz_is_identified_within_the_goals(tmp_path):
     """The real-arm preset on the 1 kHz wall clock, controller in its cycle: the goals hold."""
     preset = str(find_config('real_arm.yaml'))
+    # The default eight experiments: four leave MZR_1 6e-4 low on average (six runs), at the goal.
     rig = ProcessRig('arm_2dof_unequal_prior.yaml', [
-        '--params-file', preset, '-p', f'results_dir:={tmp_path}',
-        '-p', 'poses_experiments:=4'],
+        '--params-file', preset, '-p', f'results_dir:={tmp_path}'],
         log_level='warn', truth='arm_2dof_unequal.yaml', sim_args=['--params-file', preset],
         combined=True)
     try:
