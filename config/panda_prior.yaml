@@ -4,3 +4,5 @@ name: panda
 urdf: panda_prior.urdf  # relative to this file
 time_step: 0.001     # [s]
 gravity: 9.81        # [m/s^2]
+# Where the arm waits before the first and after the last experiment: Franka's ready pose.
+park: [0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785]  # [rad]

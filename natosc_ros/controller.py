@@ -2,7 +2,10 @@
 The controller node: torques from the estimated parameters, one command per joint state.
 
 Reads ``/joint_states``, computes ``tau = A~(q) u + c~(q, dq) + g~(q)`` with Pinocchio and the
-estimated parameters, and publishes it on ``/effort_controller/commands``. Safety as on a
+estimated parameters, and publishes it on ``/effort_controller/commands``. Mode ``move``
+takes the arm to ``q0`` on a planned quintic within the arm's velocity, acceleration and
+effort limits (refused, with the reason, if it would leave one), in the arm's time (the
+states' stamps), and says ``moved`` on ``~/events`` when its reference has arrived. Safety as on a
 real arm: effort limits on every command; a watchdog on the joint states: commands only answer
 states, so none goes out while they are stale, and when they resume after the arm ran on
 unanswered the controller holds it where it is instead of resuming the law; and a fall guard
@@ -13,7 +16,7 @@ comes is its driver's part (sim_node's ``command_timeout``).
 import contextlib
 import json
 import time
-from typing import Callable, List
+from typing import Callable, List, Optional
 
 import numpy as np
 from rcl_interfaces.msg import SetParametersResult
@@ -27,13 +30,14 @@ from .conversions import EffortCommandWriter, JointStateReader
 from .core import find_config, load_arm, NatoscError
 from .core.dynamics.control import control_torque, ControlConfig, fallen_joint, MODES
 from .core.dynamics.model import ArmModel, Factors, load_estimates
+from .core.dynamics.moves import Move, move_limits, MoveRefused, plan_move
 from .node_tools import (describe, quiet_publisher, quiet_subscription, run_node,
                          warn_unknown_parameters)
 
 #: Parameters the node re-reads when they change; the others are read-only.
 DYNAMIC = ('mode', 'kp', 'kv', 'hold_kp', 'hold_kv', 'q0', 'gravity_factors',
            'inertia_factors', 'estimates_file', 'free_joints', 'fall_limit',
-           'coulomb_compensation', 'coulomb_velocity')
+           'coulomb_compensation', 'coulomb_velocity', 'move_tolerance')
 
 
 def _compensation(values, n: int):
@@ -69,6 +73,14 @@ class ControllerNode(Node):
         self._declare_dynamic(n)
         self.limits = np.array(self.arm.effort_limits)
         self.model = ArmModel(self.arm)
+        self.move_limits = move_limits(self.arm, self.model.model.lowerPositionLimit,
+                                       self.model.model.upperPositionLimit)
+        self.move: Optional[Move] = None
+        self._move_started: Optional[float] = None
+        self._move_offset = np.zeros(self.arm.dof)
+        self._moved = False
+        self._last_q: Optional[np.ndarray] = None
+        self._last_dq: Optional[np.ndarray] = None
         self.config = self._apply(self._values())
         self.hold_target = self.config.q0.copy()
         self._reader = JointStateReader(self.arm.joint_names)
@@ -134,6 +146,11 @@ class ControllerNode(Node):
             read_only=False))
         self.declare_parameter('coulomb_velocity', 0.05, describe(
             'Width of the Coulomb compensation [rad/s]', False, 1e-6, 1e3))
+        # 0.5 rad: the prior's gravity error shows as a tracking error under the hold's gains
+        # (0.14 rad on the light link of the unequal 2-DOF arm, its prior 12 % off).
+        self.declare_parameter('move_tolerance', 0.5, describe(
+            'Fall guard of move: largest tracking error of a joint beyond the offset the move '
+            'started at [rad]', False, 1e-3, 10.0))
         self.declare_parameter('state_timeout', 1.0, describe(
             'Watchdog: no joint state for this long is stale; if the arm ran on meanwhile, '
             'the controller holds it where the states resume [s]', True, 1e-3, 60.0))
@@ -159,7 +176,8 @@ class ControllerNode(Node):
             q0=np.array(values['q0'], dtype=float), free=free,
             fall_limit=float(values['fall_limit']),
             coulomb=_compensation(values['coulomb_compensation'], n),
-            coulomb_velocity=float(values['coulomb_velocity'])).validated(n)
+            coulomb_velocity=float(values['coulomb_velocity']),
+            move_tolerance=float(values['move_tolerance'])).validated(n)
         factors = Factors(np.array(values['gravity_factors'], dtype=float),
                           np.array(values['inertia_factors'], dtype=float))
         estimates = None
@@ -182,12 +200,19 @@ class ControllerNode(Node):
             if parameter.name in DYNAMIC:
                 values[parameter.name] = parameter.value
         previous = (self.model.estimate, self.model.factors)
+        changed = {parameter.name for parameter in parameters}
         try:
             config = self._apply(values)
+            move = None
+            if config.mode == 'move' and (self.config.mode != 'move'
+                                          or changed & {'q0', 'mode'}):
+                move = self._plan_move(config.q0)
         except NatoscError as err:
             self.model.update(*previous)
             return SetParametersResult(successful=False, reason=str(err))
-        changed = {parameter.name for parameter in parameters}
+        if move is not None:
+            # Its clock starts at the next state answered: the arm's time, not the wall's.
+            self.move, self._move_started, self._moved = move, None, False
         if config.mode == 'hold' and (self.config.mode != 'hold' or 'q0' in changed):
             # A hold asked for (or moved) by a user goes to q0: the place to put the arm.
             # Only the fall guard holds elsewhere, where it caught the arm.
@@ -195,8 +220,41 @@ class ControllerNode(Node):
         self.config = config
         # Every state after the last one answered gets the new configuration: the stamp lets
         # a recorder tell the experiment's samples from the hold's, however far behind it is.
-        self._event('configured', self._answered, mode=config.mode, changed=sorted(changed))
+        extra = {} if move is None else {'move_duration': move.duration}
+        self._event('configured', self._answered, mode=config.mode, changed=sorted(changed),
+                    **extra)
         return SetParametersResult(successful=True)
+
+    def _plan_move(self, goal: np.ndarray) -> Move:
+        """Plan a move to goal from the reference now, or from the arm's state."""
+        if self._last_q is None:
+            raise MoveRefused('no joint state yet: the arm is not there to move')
+        if self.config.mode == 'move' and self.move is not None:
+            # Continuing from the reference keeps the hold's steady error out of the step.
+            elapsed = 0.0 if self._move_started is None else \
+                self._last_stamp - self._move_started
+            start, velocity, _ = self.move.at(elapsed)
+        elif self.config.mode == 'hold':
+            start, velocity = self.hold_target, np.zeros(self.arm.dof)
+        else:
+            start, velocity = self._last_q, self._last_dq
+        return plan_move(start, goal, self.move_limits, velocity,
+                         torque=lambda q, dq, ddq: self.model.inverse_dynamics(q, dq, ddq))
+
+    def _reference(self, stamp: float, q: np.ndarray):
+        """Give the move's reference at a state's stamp; say ``moved`` when it arrives."""
+        if self._move_started is None:
+            self._move_started = stamp
+            # Where the hold stood off its target (its steady error) is no tracking error:
+            # the fall guard watches what the move adds to it.
+            self._move_offset = q - self.move.start
+        elapsed = stamp - self._move_started
+        if elapsed >= self.move.duration and not self._moved:
+            self._moved = True
+            self.hold_target = self.move.goal.copy()
+            self._event('moved', stamp, duration=self.move.duration,
+                        goal=self.move.goal.tolist())
+        return self.move.at(elapsed)
 
     def _on_joint_state(self, msg: JointState) -> None:
         try:
@@ -228,10 +286,17 @@ class ControllerNode(Node):
         if self._last_stamp is not None and stamp > self._last_stamp:
             self._interval = stamp - self._last_stamp
         self._last_stamp = stamp
-        joint = fallen_joint(self.config, q)
+        self._last_q, self._last_dq = q, dq
+        reference = None
+        if self.config.mode == 'move' and self.move is not None:
+            reference = self._reference(stamp, q)
+        watched = None if reference is None else reference[0] + self._move_offset
+        joint = fallen_joint(self.config, q, watched)
         if joint is not None:
-            self._trip(joint, stamp, q)
-        tau = control_torque(self.model, self.config, q, dq, self.hold_target, self.limits)
+            self._trip(joint, stamp, q, watched)
+            reference = None
+        tau = control_torque(self.model, self.config, q, dq, self.hold_target, self.limits,
+                             reference=reference)
         self._answered = stamp
         return tau
 
@@ -266,15 +331,24 @@ class ControllerNode(Node):
             finally:
                 self._following = False
 
-    def _trip(self, joint: int, stamp: float, q: np.ndarray) -> None:
+    def _trip(self, joint: int, stamp: float, q: np.ndarray,
+              reference: Optional[np.ndarray] = None) -> None:
         name = self.arm.joint_names[joint]
         mode = self.config.mode
         # Hold where it was caught: driving it back to q0 from a fall would be violent.
         self._hold_here(q)
-        self.get_logger().warning(
-            f'fall guard: {name} at {q[joint]:.3f} rad is more than {self.config.fall_limit} '
-            f'rad from q0 = {self.config.q0[joint]:.3f} in {mode}; holding the arm')
-        self._event('fall', stamp, joint=name, mode=mode, positions=q.tolist())
+        if reference is not None:
+            excursion = float(q[joint] - reference[joint])
+            what = (f'{name} at {q[joint]:.3f} rad is {abs(excursion):.3f} rad from the '
+                    f"move's reference {reference[joint]:.3f} (with the offset it started "
+                    f'at; move_tolerance {self.config.move_tolerance})')
+        else:
+            excursion = float(q[joint] - self.config.q0[joint])
+            what = (f'{name} at {q[joint]:.3f} rad is more than {self.config.fall_limit} '
+                    f'rad from q0 = {self.config.q0[joint]:.3f}')
+        self.get_logger().warning(f'fall guard: {what} in {mode}; holding the arm')
+        self._event('fall', stamp, joint=name, mode=mode, positions=q.tolist(),
+                    excursion=excursion)
 
     def _resume(self, stamp: float, q: np.ndarray) -> None:
         mode = self.config.mode

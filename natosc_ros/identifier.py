@@ -1,11 +1,13 @@
 """
 The identifier node: runs the paper's experiments through the controller, measures, decides.
 
-Each experiment places the arm at the initial displacement with the controller's ``hold``
-mode (as on a real arm; on the simulator ``/sim/reset`` then puts it there exactly, at rest),
-switches the controller to the experiment's mode and factors, records the joint states for a
-number of updates, and measures the oscillation. Services start a stage; a stage never
-blocks the executor: every wait is an ``await`` in a coroutine callback.
+Each pose experiment moves the arm to its release on the controller's planned move, waits
+until the states show it settled there (:mod:`.placement`), switches the controller to the
+experiment's law, and records the joint states from the release on, as on a real arm; before
+the first move and after the last record the arm goes to its park pose. ``poses_placement:
+reset`` (and the paper's stages) place it with the controller's ``hold`` and the simulator's
+``/sim/reset``, exactly and at rest: a shortcut only a simulator offers. Services start a
+stage; a stage never blocks the executor: every wait is an ``await`` in a coroutine callback.
 """
 
 from concurrent.futures import ProcessPoolExecutor
@@ -32,7 +34,8 @@ from std_srvs.srv import Trigger
 from . import identifier_parameters
 from .arm_client import Aborted, ArmClient, DISCOVERY_TIMEOUT, StageError
 from .core import default_initial_positions, find_config, load_arm, NatoscError
-from .core.dynamics.model import Factors
+from .core.dynamics.model import ArmModel, Factors
+from .core.dynamics.moves import move_limits
 from .core.identification.experiments import Record
 from .core.identification.stage import PoseStage
 from .core.identification.strategy import Identification
@@ -45,6 +48,7 @@ from .core.stages import Run, Stage, StageFailed
 from .identified_files import (uniform_bars_warning, write_paper_results, write_plots,
                                write_pose_results)
 from .node_tools import run_node, warn_unknown_parameters
+from .placement import Placer
 from .recorder import StateRecorder
 
 STAGES = ('gravity', 'inertia')
@@ -106,6 +110,12 @@ class IdentifierNode(Node):
         controller = p('controller').value
         sim = p('sim_node').value
         self.client = ArmClient(self, controller, sim, group, lambda: self._abort)
+        self.placer = Placer(self.client, self.recorder, self.arm.joint_names,
+                             lambda: self._abort)
+        model = ArmModel(self.arm).model
+        self.move_limits = move_limits(self.arm, model.lowerPositionLimit,
+                                       model.upperPositionLimit)
+        self._park: Optional[np.ndarray] = None
         self.experiment_publisher = self.create_publisher(String, '~/experiments', 100)
         self.progress_publisher = self.create_publisher(String, '~/progress', 10)
         self.event_subscription = self.create_subscription(
@@ -126,8 +136,11 @@ class IdentifierNode(Node):
         ]
         self.timer = self.create_timer(0.5, self._on_watchdog_timer, callback_group=group)
         warn_unknown_parameters(self)
-        self.get_logger().info(f'arm {self.arm.name!r}, controller /{controller}, '
-                               f'placement: hold{" + /" + sim + "/reset" if sim else ""}')
+        placement = p('poses_placement').value
+        self.get_logger().info(
+            f'arm {self.arm.name!r}, controller /{controller}, placement: '
+            + ('planned moves' if placement == 'move' else
+               f'hold{" + /" + sim + "/reset" if sim else " (no simulator: no reset)"}'))
 
     def _vector(self, name: str, default: np.ndarray) -> np.ndarray:
         value = identifier_parameters.array(self, name)
@@ -177,12 +190,37 @@ class IdentifierNode(Node):
         self.recorder.expect_release(mode)
         await self._set_controller(mode=mode, **values)
 
-    async def _place(self, gravity, inertia, kp, start: np.ndarray, **extra) -> None:
+    @property
+    def _moves(self) -> bool:
+        """Tell whether this call places the arm by planned moves (no reset)."""
+        return (self.get_parameter('strategy').value == 'poses'
+                and self.get_parameter('poses_placement').value == 'move')
+
+    def _placement_gains(self) -> dict:
+        """Give the stiff hold that moves and places the arm (hold_kp, hold_kv)."""
+        omega = self.get_parameter('placement_omega').value
+        return {'hold_kp': omega * omega, 'hold_kv': 2.0 * omega}
+
+    async def _move_to(self, pose: np.ndarray, amplitude: float, **values) -> None:
+        """Move the arm to a pose on a planned move and wait until it has settled."""
+        self._report('moving')
+        await self.placer.place(pose, amplitude, self.get_parameter('settle_timeout').value,
+                                **values)
+
+    async def _place(self, gravity, inertia, kp, start: np.ndarray, amplitude: float = 0.0,
+                     **extra) -> None:
+        values = dict(gravity_factors=gravity, inertia_factors=inertia, kp=kp, free_joints=[],
+                      fall_limit=self.get_parameter('fall_limit').value, **extra)
+        if self._moves:
+            values.update(self._placement_gains())
+            # The hold's steady error (the model error over the hold gain) stays in the
+            # record's start, which the fit estimates.
+            await self._move_to(start, amplitude, **values)
+            self._report('experiment')
+            return
         # Hold the arm at the release with this experiment's model; the hold's steady
-        # error (the model error over the hold gain) is what a simulator's reset removes.
-        await self._set_controller(mode='hold', q0=start, gravity_factors=gravity,
-                                   inertia_factors=inertia, kp=kp, free_joints=[],
-                                   fall_limit=self.get_parameter('fall_limit').value, **extra)
+        # error is what a simulator's reset removes.
+        await self._set_controller(mode='hold', q0=start, **values)
         await self._wait_states(self.get_parameter('settle_updates').value)
         await self.client.set_initial_positions(start)
         # At rest at the start under the hold: what the arm does until the reset after the
@@ -273,6 +311,7 @@ class IdentifierNode(Node):
                 f'/joint_states has {publishers} publishers: if another arm or simulator is '
                 'on this ROS domain, stop it', throttle_duration_sec=10.0)
         await self._place(run.gravity_factors, run.inertia_factors, run.kp, start=run.start,
+                          amplitude=float(np.max(np.abs(run.start - run.q0))),
                           estimates_file='', **({} if run.hold_gains is None else {
                               'hold_kp': run.hold_gains[0], 'hold_kv': run.hold_gains[1]}))
         free = [] if run.free.all() else [
@@ -285,7 +324,7 @@ class IdentifierNode(Node):
         # A simulator resets the arm again now, at rest at the start: the controller answers
         # the reset's state with the experiment's law, and the record starts at that state,
         # the same in every run (the wall time the release took no longer shifts it).
-        first = await self.client.reset_arm()
+        first = None if self._moves else await self.client.reset_arm()
         t, q, dq, effort = await self._record_seconds(run.seconds, run.label, run.free,
                                                       run.fall_center, run.fall_limit, first,
                                                       run.still)
@@ -312,6 +351,9 @@ class IdentifierNode(Node):
                     raise StageFailed(f'no experiment plan: {err}') from None
                 self._log_plan(stage)
             progress.plan(stage.planned)
+            if self._moves and isinstance(stage, PoseStage):
+                stage.position = self.placer.position()
+                stage.move_velocity = self.move_limits.speed * self.move_limits.velocity
             run = stage.propose()
             if run is None:
                 break
@@ -346,7 +388,14 @@ class IdentifierNode(Node):
                 # The fall guard holds the arm where it caught it; this stage wants it back.
                 await self._set_controller(mode='hold', q0=run.hold_after_fall)
         job = stage.result_job()
-        if job is not None and held_at is not None:
+        if self._moves and self._park is not None:
+            # The fit takes up to minutes: the arm waits at its park pose, brought there on a
+            # planned move from wherever the last record left it.
+            await self._move_to(self._park, 0.0, estimates_file='',
+                                gravity_factors=np.ones(self.arm.dof),
+                                inertia_factors=np.ones(self.arm.dof), free_joints=[],
+                                **self._placement_gains())
+        elif job is not None and held_at is not None:
             # The fit takes up to minutes: the arm waits held at the last pose, not swinging
             # undamped under the last experiment's law (the Panda's wrist drifted into the
             # fall guard that way).
@@ -457,6 +506,9 @@ class IdentifierNode(Node):
                 await self._wait_states(21)
             stages = self._stages(name)
             self._progress.stages = len(stages)
+            self._park = None
+            if self._moves:
+                await self._go_to_park()
             if not isinstance(stages[0], PoseStage):
                 # The pose strategy places every release itself (from the joint limits).
                 await self.client.set_initial_positions(self.displacement)
@@ -471,8 +523,10 @@ class IdentifierNode(Node):
             if warning:
                 self.get_logger().warning(warning)
             if self._identification is not None:
-                # The controller now runs on the identified link parameters.
-                await self._set_controller(mode='hold', q0=self.center,
+                # The controller now runs on the identified link parameters, holding the arm
+                # where it is (at the park pose after planned moves).
+                here = self._park if self._park is not None else self.center
+                await self._set_controller(mode='hold', q0=here,
                                            estimates_file=str(path),
                                            gravity_factors=np.ones(self.arm.dof),
                                            inertia_factors=np.ones(self.arm.dof),
@@ -526,7 +580,27 @@ class IdentifierNode(Node):
         except (StageError, NatoscError) as err:
             self.get_logger().error(f'could not hold the arm: {err}')
 
+    async def _go_to_park(self) -> None:
+        """Measure the noise where the arm is, and take it to its park pose."""
+        here = self.placer.position()
+        if here is None:
+            await self._wait_states(21)
+            here = self.placer.position()
+        self.placer.measure_noise()
+        self.placer.moving_seconds = self.placer.settling_seconds = 0.0
+        park = self.arm.park
+        # Without a park pose in the arm file the arm waits where the call found it.
+        self._park = here.copy() if park is None else np.array(park, dtype=float)
+        if park is not None:
+            await self._move_to(self._park, 0.0, estimates_file='', free_joints=[],
+                                gravity_factors=np.ones(self.arm.dof),
+                                inertia_factors=np.ones(self.arm.dof),
+                                **self._placement_gains())
+
     def _last_position(self) -> np.ndarray:
+        here = self.placer.position()
+        if here is not None:
+            return here
         if self._last_trace is not None and len(self._last_trace[1]):
             return self._last_trace[1][-1]
         return self.center

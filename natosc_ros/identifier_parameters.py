@@ -21,6 +21,9 @@ from .node_tools import describe
 #: The strategies the identifier runs.
 STRATEGIES = ('poses', 'paper')
 
+#: How the pose strategy brings the arm to each release.
+PLACEMENTS = ('move', 'reset')
+
 
 def declare(node: Node) -> None:
     """
@@ -66,6 +69,17 @@ def declare(node: Node) -> None:
         'poses: the law damps with kv = kp (poses_delay + 1/2) dt from the measured '
         'velocities, which cancels the energy a late command pumps into a swing (slow '
         'interfaces: 100 Hz)', False))
+    d('poses_placement', 'move', describe(
+        "poses: move: the controller's planned move to each release, and the release once "
+        "the arm has settled there, as on a real arm; reset: the simulator's ~/reset puts "
+        'the arm at each release (a shortcut: a real arm has none)', False))
+    d('placement_omega', 30.0, describe(
+        'poses: natural frequency of the hold that moves and places the arm, hold_kp = '
+        'omega^2, hold_kv = 2 omega: its steady error and friction dead band shrink as '
+        '1/omega^2 [rad/s]', False, 1.0, 200.0))
+    d('settle_timeout', 5.0, describe(
+        'poses: a move whose arm has not settled at the release this long after the move '
+        "ended fails the call, naming the joint [s of the arm's time]", False, 0.1, 600.0))
     d('controller', 'controller', describe('Name of the controller node'))
     d('sim_node', 'sim', describe(
         'Name of the simulator node (its ~/reset places the arm exactly); empty on a '
@@ -76,7 +90,9 @@ def declare(node: Node) -> None:
         'Oscillation centre, the gravity-neutral pose [rad]; unset: zeros (upright)'))
     d('gravity_factors', Parameter.Type.DOUBLE_ARRAY, describe(
         'Gravity factors the inertia stage uses until the gravity stage has run; unset: 1'))
-    d('settle_updates', 300, describe('Updates the hold gets to place the arm', False))
+    d('settle_updates', 300, describe(
+        "Updates the hold gets to place the arm before the simulator's reset (paper, and "
+        'poses_placement reset)', False))
     d('gravity_updates', 5000, describe('Updates recorded per gravity experiment', False))
     d('inertia_updates', 20000, describe('Updates recorded per inertia experiment', False))
     d('kp', 1.25, describe('Gain of the inertia stage [1/s^2]', False, 1e-3, 1e4))
@@ -155,4 +171,7 @@ def validate(node: Node, overrides: Optional[Mapping[str, Any]] = None) -> None:
     strategy = _reader(node, overrides)('strategy')
     if strategy not in STRATEGIES:
         raise NatoscError(f'strategy must be one of {STRATEGIES}, got {strategy!r}')
+    placement = _reader(node, overrides)('poses_placement')
+    if placement not in PLACEMENTS:
+        raise NatoscError(f'poses_placement must be one of {PLACEMENTS}, got {placement!r}')
     pose_settings(node, overrides).plan.validated()

@@ -64,6 +64,9 @@ class StateRecorder:
         self._seeded = False
         self._still = 0.0
         self.stopped_early = False
+        #: The controller's latest ``moved`` and ``fall`` events since :meth:`expect_move`.
+        self.moved: Optional[dict] = None
+        self.fall: Optional[dict] = None
 
     def period(self) -> Optional[float]:
         """
@@ -178,11 +181,39 @@ class StateRecorder:
             self.resolve(f'the joint states stopped for {event.get("gap", math.nan):.3g} s of '
                          "the arm's time during the record; the controller now holds the arm")
             return
+        if event.get('event') == 'moved':
+            self.moved = event
+        elif event.get('event') == 'fall':
+            self.fall = event
         if event.get('event') == 'configured':
             self._configured.append((event.get('stamp'), event.get('mode')))
             # Only the events since the last release matter; a user's changes between
             # experiments must not pile up.
             del self._configured[:-100]
+
+    def expect_move(self) -> None:
+        """Forget the last ``moved`` and ``fall`` events: a move is about to start."""
+        self.moved = self.fall = None
+
+    def latest(self, span: float):
+        """
+        Give the states of the last ``span`` of the arm's time.
+
+        :param span: How far back [s].
+        :return: (stamps [s], positions [rad], velocities [rad/s]), oldest first; empty
+            arrays before any state.
+        """
+        recent = []
+        for sample in reversed(self._history):
+            if recent and sample[0] < recent[0][0] - span - 1e-9:
+                break
+            recent.append(sample)
+        # Newest first while gathering (recent[0] is the newest): oldest first now.
+        recent.reverse()
+        if not recent:
+            return np.zeros(0), np.zeros((0, 0)), np.zeros((0, 0))
+        return (np.array([s[0] for s in recent]), np.array([s[1] for s in recent]),
+                np.array([s[2] for s in recent]))
 
     def expect_release(self, mode: str) -> None:
         """

@@ -159,7 +159,8 @@ def main() -> int:
     log = [line for line in (folder / 'experiments.jsonl').read_text().splitlines() if line]
     phases = progress.last.get('phase_seconds', {})
     split = ', '.join(f'{name} {phases[key]:.0f} s' for key, name in (
-        ('planning', 'plan'), ('experiment', 'experiments'), ('fitting', 'fit and plots'))
+        ('planning', 'plan'), ('moving', 'moves'), ('experiment', 'experiments'),
+        ('fitting', 'fit and plots'))
         if key in phases)
     print(f'\n{arm.name}: {len(log)} experiments, {wall:.0f} s wall ({split})\n')
     if args.realtime:

@@ -294,3 +294,47 @@ def test_fall_guard_holds_without_reading_the_estimates_file_again(ros, tmp_path
     assert loop.controller.get_parameter('mode').value == 'hold'
     assert np.max(np.abs(q[:, 0])) < 0.5 + 0.1
     assert abs(loop.states[-1].velocity[0]) < 1e-3
+
+
+def test_a_move_arrives_at_its_goal_in_the_planned_time_within_the_scaled_limits(ros):
+    """Exact model, 2-DOF from the hold: at the goal after the move, peaks within the limits."""
+    loop = Loop(ros, 'arm_2dof.yaml', mode='hold', q0=[0.0, 0.0],
+                sim_params=[('initial_positions', [0.0, 0.0])])
+    loop.run(10)
+    goal = [0.6, -0.4]
+    assert loop.controller.set_parameters_atomically([
+        Parameter('q0', value=goal), Parameter('mode', value='move')]).successful
+    duration = loop.controller.move.duration
+    moves = loop.controller.move_limits
+    # Velocity bound at 0.2 of the default 2 rad/s: T = 15/8 * 0.6 / 0.4.
+    assert duration == pytest.approx(15.0 / 8.0 * 0.6 / (moves.speed * moves.velocity[0]))
+    t, q = loop.run(int(duration / DT) + 100)
+    moved = [e for e in loop.events if e['event'] == 'moved']
+    assert len(moved) == 1 and moved[0]['duration'] == pytest.approx(duration)
+    np.testing.assert_allclose(q[-1], goal, atol=2e-3)
+    dq = np.array([list(s.velocity) for s in loop.states])
+    assert np.all(np.abs(dq).max(axis=0) <= 1.05 * moves.speed * moves.velocity)
+
+
+def test_a_move_beyond_the_range_is_refused_with_the_reason(ros):
+    """A move past the planar arm's position limit: the parameter set fails, naming it."""
+    loop = Loop(ros, 'arm_2dof.yaml', mode='hold')
+    loop.run(5)
+    result = loop.controller.set_parameters_atomically([
+        Parameter('q0', value=[0.0, 12.0]), Parameter('mode', value='move')])
+    assert not result.successful and 'joint_2 = 12.000 rad leaves its range' in result.reason
+    assert loop.controller.get_parameter('mode').value == 'hold'
+
+
+def test_an_arm_that_cannot_follow_a_move_is_caught_and_held(ros):
+    """Gravity estimated at half: the tracking error passes move_tolerance, the arm is held."""
+    loop = Loop(ros, 'arm_1dof.yaml', mode='hold', q0=[0.0], hold_kp=4.0, hold_kv=4.0,
+                gravity_factors=[0.5], move_tolerance=0.05,
+                sim_params=[('initial_positions', [0.0])])
+    loop.run(10)
+    assert loop.controller.set_parameters_atomically([
+        Parameter('q0', value=[1.2]), Parameter('mode', value='move')]).successful
+    loop.run(int(loop.controller.move.duration / DT))
+    falls = [e for e in loop.events if e['event'] == 'fall']
+    assert len(falls) == 1 and falls[0]['mode'] == 'move' and abs(falls[0]['excursion']) > 0.05
+    assert loop.controller.get_parameter('mode').value == 'hold'

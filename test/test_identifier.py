@@ -46,14 +46,18 @@ def true_base_parameters(arm_name):
 class Rig:
     """The three nodes in this test's executor, and a client of the identifier."""
 
-    def __init__(self, ros, tmp_path, arm, truth=None, sim=(), quick=QUICK, **identifier):
+    def __init__(self, ros, tmp_path, arm, truth=None, sim=(), quick=QUICK, controller=(),
+                 **identifier):
         self.ros = ros
         overrides = [Parameter('arm', value=arm)]
         ros.add(SimulatorNode(context=ros.context, parameter_overrides=[
             Parameter('arm', value=truth or arm), *sim]))
         self.controller = ros.add(ControllerNode(context=ros.context, parameter_overrides=[
-            *overrides, Parameter('mode', value='hold')]))
-        values = dict(quick, results_dir=str(tmp_path), **identifier)
+            *overrides, Parameter('mode', value='hold'), *controller]))
+        # The simulator's reset places the arm: the shortcut keeps these tests of other things
+        # short; test_placement.py runs the planned moves a real arm needs.
+        values = {'poses_placement': 'reset', **quick, 'results_dir': str(tmp_path),
+                  **identifier}
         self.identifier = ros.add(IdentifierNode(context=ros.context, parameter_overrides=[
             *overrides, *[Parameter(k, value=v) for k, v in values.items()]]))
         self.client = ros.node('client')

@@ -27,7 +27,8 @@ from ..exceptions import ArmFileError
 #: before the fall guard does, finite because a revolute joint needs one.
 PLANAR_POSITION_LIMIT = 3.0 * math.pi
 
-_TOP_KEYS = frozenset({'name', 'time_step', 'gravity', 'links', 'urdf', 'effort_limits'})
+_TOP_KEYS = frozenset({'name', 'time_step', 'gravity', 'links', 'urdf', 'effort_limits',
+                       'velocity_limits', 'acceleration_limits', 'move_speed', 'park'})
 _LINK_KEYS = frozenset({'name', 'joint', 'length', 'mass', 'com', 'inertia', 'effort_limit'})
 
 
@@ -79,6 +80,14 @@ class ArmDescription:
     :ivar gravity: Magnitude of gravity along -z [m/s^2].
     :ivar links: The planar links, base to tip; empty for a URDF arm.
     :ivar urdf_path: The URDF file of a URDF arm (its meshes resolve against it), else None.
+    :ivar velocity_limits: Per joint velocity limit of planned moves [rad/s]; None: the
+        URDF's, else the default (:mod:`.moves`).
+    :ivar acceleration_limits: Per joint acceleration limit of planned moves [rad/s^2];
+        None: the default.
+    :ivar move_speed: Share of those limits a planned move uses [-].
+    :ivar park: Where the arm waits before the first and after the last experiment [rad];
+        None: where it was when the identification started.
+    :ivar urdf_velocity_limits: The URDF's velocity limits [rad/s]; None for a planar arm.
     """
 
     name: str
@@ -90,6 +99,11 @@ class ArmDescription:
     gravity: float
     links: Tuple[PlanarLink, ...] = ()
     urdf_path: Optional[str] = None
+    velocity_limits: Optional[np.ndarray] = None
+    acceleration_limits: Optional[np.ndarray] = None
+    move_speed: float = 0.2
+    park: Optional[np.ndarray] = None
+    urdf_velocity_limits: Optional[np.ndarray] = None
 
     @property
     def dof(self) -> int:
@@ -195,14 +209,52 @@ def arm_from_dict(data: Any, source: str = '<arm>',
         if 'effort_limits' in data:
             problems.add('effort_limits', 'planar links give "effort_limit" per link instead')
         links = _planar_links(data['links'], source, problems)
+        moves = _moves(data, len(links), source, problems,
+                       np.full(len(links), -PLANAR_POSITION_LIMIT),
+                       np.full(len(links), PLANAR_POSITION_LIMIT))
         problems.raise_any()
         return ArmDescription(
             name=name, source=source, urdf=planar_urdf(name, links),
             joint_names=tuple(link.joint for link in links),
             effort_limits=_frozen([link.effort_limit for link in links]),
-            time_step=time_step, gravity=gravity, links=links)
+            time_step=time_step, gravity=gravity, links=links, **moves)
     problems.raise_any()
     return _urdf_arm(data, name, source, base_dir, time_step, gravity)
+
+
+def _moves(data: Mapping, n: int, source: str, problems: '_Problems', lower: np.ndarray,
+           upper: np.ndarray) -> dict:
+    """Read the keys of planned moves: limits, speed and the park pose."""
+    values = {}
+    for key in ('velocity_limits', 'acceleration_limits'):
+        if key in data:
+            values[key] = problems.check(_per_joint, data[key], n, source, key)
+    if 'move_speed' in data:
+        speed = problems.check(_number, data, 'move_speed', source, 'move_speed',
+                               fallback=0.2)
+        if speed is not None and speed > 1.0:
+            problems.add('move_speed', f'must be in (0, 1] (a share of the limits), got {speed}')
+        values['move_speed'] = speed
+    if 'park' in data:
+        park = problems.check(_vector, data['park'], n, source, 'park')
+        if park is not None:
+            park = np.array(park)
+            for i in np.flatnonzero((park < lower) | (park > upper)):
+                problems.add(f'park[{i}]', f'{park[i]} rad is outside the joint range '
+                                           f'[{lower[i]:.4g}, {upper[i]:.4g}] rad')
+            values['park'] = _frozen(park)
+    return {k: v for k, v in values.items() if v is not None}
+
+
+def _per_joint(raw: Any, n: int, source: str, key: str) -> np.ndarray:
+    """Read one positive number for every joint, or a list of one per joint."""
+    if isinstance(raw, (int, float)) and not isinstance(raw, bool):
+        return _frozen([_check_number(raw, source, key, True)] * n)
+    values = _vector(raw, n, source, key)
+    for i, value in enumerate(values):
+        if not value > 0.0:
+            raise ArmFileError(source, f'{key}[{i}]', f'must be > 0, got {value}')
+    return _frozen(values)
 
 
 def planar_urdf(name: str, links: Sequence[PlanarLink]) -> str:
@@ -389,9 +441,14 @@ def _urdf_arm(data: Mapping, name: str, source: str, base_dir: Optional[Path],
         if not inertia.mass > 0.0:
             raise ArmFileError(source, 'urdf',
                                f'link moved by {joint_names[i]} has no mass ({inertia.mass})')
+    problems = _Problems(source)
+    moves = _moves(data, len(joint_names), source, problems,
+                   np.asarray(model.lowerPositionLimit), np.asarray(model.upperPositionLimit))
+    problems.raise_any()
     return ArmDescription(name=name, source=source, urdf=text, joint_names=joint_names,
                           effort_limits=_frozen(limits), time_step=time_step,
-                          gravity=gravity, urdf_path=str(urdf_path))
+                          gravity=gravity, urdf_path=str(urdf_path),
+                          urdf_velocity_limits=_frozen(model.velocityLimit), **moves)
 
 
 def _reject_unknown(data: Mapping, allowed: frozenset, source: str, key: str) -> None:

@@ -11,7 +11,7 @@ stopping after a few.
 
 from dataclasses import dataclass, replace
 from functools import cached_property
-from typing import Optional
+from typing import Optional, Tuple
 
 import numpy as np
 
@@ -20,8 +20,12 @@ from ..exceptions import NatoscError
 
 #: off: no torque; gravity: u = 0 (eq. 11, the gravity stage); proportional: u = -kp (q - q0),
 #: kv = 0 (eq. 17, the inertia stage); hold: stiff PD to the hold target; tracking: PD to q0
-#: with kp and kv (eq. 10 with a constant desired pose).
-MODES = ('off', 'gravity', 'proportional', 'hold', 'tracking')
+#: with kp and kv (eq. 10 with a constant desired pose); move: a planned move to q0, its
+#: reference's acceleration fed forward and the hold's PD on the tracking error.
+MODES = ('off', 'gravity', 'proportional', 'hold', 'tracking', 'move')
+
+#: A reference: (positions [rad], velocities [rad/s], accelerations [rad/s^2]).
+Reference = Tuple[np.ndarray, np.ndarray, np.ndarray]
 
 
 @dataclass(frozen=True, eq=False)
@@ -41,6 +45,8 @@ class ControlConfig:
         ``proportional`` and ``tracking`` [N.m]; None: none.
     :ivar coulomb_velocity: Velocity at which the compensation reaches 76 % of its level
         (``tanh 1``) [rad/s].
+    :ivar move_tolerance: Largest tracking error of a joint during a ``move`` before the
+        fall guard [rad].
     """
 
     mode: str
@@ -53,6 +59,7 @@ class ControlConfig:
     fall_limit: float
     coulomb: Optional[np.ndarray] = None
     coulomb_velocity: float = 0.05
+    move_tolerance: float = 0.5
 
     def validated(self, dof: int) -> 'ControlConfig':
         """
@@ -81,6 +88,8 @@ class ControlConfig:
                               f'got {list(np.atleast_1d(self.coulomb))}')
         if not (np.isfinite(self.coulomb_velocity) and self.coulomb_velocity > 0.0):
             raise NatoscError(f'coulomb_velocity must be > 0 rad/s, got {self.coulomb_velocity}')
+        if not (np.isfinite(self.move_tolerance) and self.move_tolerance > 0.0):
+            raise NatoscError(f'move_tolerance must be > 0 rad, got {self.move_tolerance}')
         return self
 
     @cached_property
@@ -103,20 +112,28 @@ class ControlConfig:
 
 
 def commanded_acceleration(config: ControlConfig, q: np.ndarray, dq: np.ndarray,
-                           hold_target: np.ndarray) -> np.ndarray:
+                           hold_target: np.ndarray,
+                           reference: Optional[Reference] = None) -> np.ndarray:
     """
     Compute the commanded acceleration ``u`` of the current mode.
 
     Free joints: ``gravity`` u = 0; ``proportional`` u = -kp (q - q0); ``tracking``
     u = -kp (q - q0) - kv dq. Held joints (and all joints in ``hold``):
     u = -hold_kp (q - target) - hold_kv dq, target = q0 (``hold_target`` in ``hold``).
+    ``move``: u = ddq_r - hold_kp (q - q_r) - hold_kv (dq - dq_r) on every joint.
 
     :param config: The control configuration.
     :param q: Joint positions [rad].
     :param dq: Joint velocities [rad/s].
     :param hold_target: Where ``hold`` mode holds the joints [rad].
+    :param reference: The move's reference now (``move``); default: at rest at
+        ``hold_target``.
     :return: ``u`` [rad/s^2].
     """
+    if config.mode == 'move':
+        q_r, dq_r, ddq_r = reference if reference is not None else (
+            hold_target, np.zeros_like(q), np.zeros_like(q))
+        return ddq_r - config.hold_kp * (q - q_r) - config.hold_kv * (dq - dq_r)
     if config.mode == 'hold':
         return -config.hold_kp * (q - hold_target) - config.hold_kv * dq
     if config.mode == 'gravity':
@@ -141,14 +158,15 @@ def coulomb_compensation(config: ControlConfig, dq: np.ndarray) -> Optional[np.n
     :return: ``c~ tanh(dq / v_c)`` on the free joints, 0 on the others [N.m]; None if the
         mode compensates nothing.
     """
-    if config.coulomb is None or config.mode in ('off', 'hold'):
+    if config.coulomb is None or config.mode in ('off', 'hold', 'move'):
         return None
     return np.where(config.free, config.coulomb * np.tanh(dq / config.coulomb_velocity), 0.0)
 
 
 def control_torque(model: ArmModel, config: ControlConfig, q: np.ndarray, dq: np.ndarray,
                    hold_target: np.ndarray, limits: np.ndarray,
-                   compensation: Optional[np.ndarray] = None) -> np.ndarray:
+                   compensation: Optional[np.ndarray] = None,
+                   reference: Optional[Reference] = None) -> np.ndarray:
     """
     Compute the joint torques to send: ``tau = A~(q) u + c~(q, dq) + g~(q)``, clamped.
 
@@ -164,14 +182,15 @@ def control_torque(model: ArmModel, config: ControlConfig, q: np.ndarray, dq: np
     :param limits: Effort limits [N.m].
     :param compensation: The Coulomb compensation to add [N.m]; default: the
         configuration's, from ``dq``.
+    :param reference: The move's reference now (``move``).
     :return: Joint torques within +-limits [N.m]; zeros in ``off``.
     """
     if config.mode == 'off':
         return np.zeros_like(q)
     if compensation is None:
         compensation = coulomb_compensation(config, dq)
-    u = commanded_acceleration(config, q, dq, hold_target)
-    if config.mode == 'hold' or not config.any_held:
+    u = commanded_acceleration(config, q, dq, hold_target, reference)
+    if config.mode in ('hold', 'move') or not config.any_held:
         tau = model.inverse_dynamics(q, dq, u)
     else:
         held = config.held
@@ -187,16 +206,25 @@ def control_torque(model: ArmModel, config: ControlConfig, q: np.ndarray, dq: np
     return np.minimum(np.maximum(tau, -limits), limits)
 
 
-def fallen_joint(config: ControlConfig, q: np.ndarray) -> Optional[int]:
+def fallen_joint(config: ControlConfig, q: np.ndarray,
+                 reference: Optional[np.ndarray] = None) -> Optional[int]:
     """
     Find a free joint beyond the fall limit (a falling, under-compensated arm).
 
+    In ``move`` every joint is watched against the move's reference, with
+    ``move_tolerance``.
+
     :param config: The control configuration (``q0``, ``free``, ``fall_limit``).
     :param q: Joint positions [rad].
+    :param reference: The move's reference positions now [rad] (``move``).
     :return: The index of the joint furthest beyond the limit, or None.
     """
-    if config.mode in ('off', 'hold'):
+    if config.mode in ('off', 'hold') or (config.mode == 'move' and reference is None):
         return None
+    if config.mode == 'move':
+        error = np.abs(q - reference)
+        worst = int(error.argmax())
+        return worst if error[worst] > config.move_tolerance else None
     excursion = np.abs(q - config.q0)
     if config.any_held:
         excursion[config.held] = 0.0

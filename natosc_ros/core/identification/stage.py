@@ -28,6 +28,10 @@ class PoseStage(Stage):
         self.arm, self.settings = arm, settings
         self.strategy = PoseStrategy(arm, settings)
         self.identification: Optional[Identification] = None
+        #: Where the arm is, and its move velocities [rad], [rad/s]: the next experiment is
+        #: the nearest (None: the plan's order). The node sets them before each proposal.
+        self.position: Optional[np.ndarray] = None
+        self.move_velocity: Optional[np.ndarray] = None
 
     def prepare_job(self) -> Optional[Job]:
         """
@@ -69,7 +73,8 @@ class PoseStage(Stage):
 
         :return: The run, or None when every planned pose has a record.
         """
-        experiment: Optional[PoseExperiment] = self.strategy.propose()
+        experiment: Optional[PoseExperiment] = self.strategy.propose(self.position,
+                                                                     self.move_velocity)
         if experiment is None:
             return None
         n = self.arm.dof

@@ -248,10 +248,14 @@ class PoseStrategy:
         self._reserve = list(plan.reserve)
         self.replan_due = False
 
-    def propose(self) -> Optional[PoseExperiment]:
+    def propose(self, near: Optional[np.ndarray] = None,
+                speed: Optional[np.ndarray] = None) -> Optional[PoseExperiment]:
         """
-        Give the next experiment to run.
+        Give the next experiment to run: the one whose start is the shortest move away.
 
+        :param near: Where the arm is now [rad]; None: in the plan's order.
+        :param speed: Each joint's move velocity, which weighs its travel [rad/s]; default:
+            1 rad/s on every joint.
         :return: The experiment, or None when every planned one has a record.
         :raises PlanningError: On the first call, if the arm cannot be planned for; after a
             fall, if the experiments left cannot be planned again.
@@ -259,7 +263,14 @@ class PoseStrategy:
         self.planned()
         if self.replan_due:
             self.adopt(self.replanned())
-        return self._queue[0] if self._queue else None
+        if not self._queue:
+            return None
+        if near is not None:
+            # Greedy, nearest first: a real arm spends its time on the moves between poses.
+            weight = 1.0 if speed is None else 1.0 / np.asarray(speed, dtype=float)
+            times = [float(np.max(np.abs(e.start - near) * weight)) for e in self._queue]
+            self._queue.insert(0, self._queue.pop(int(np.argmin(times))))
+        return self._queue[0]
 
     def replanned(self) -> Plan:
         """

@@ -20,6 +20,9 @@ import math
 from typing import Optional
 
 import numpy as np
+# At the top, not where it is used: a first import of scipy in the identifier's worker thread,
+# beside the executor's, hung the paper's stage for minutes (measured 2026-12-24).
+from scipy import optimize
 
 
 @dataclass(frozen=True)
@@ -119,9 +122,6 @@ def fit_damped_sinusoid(t: np.ndarray, x: np.ndarray, omega0: float):
         damped = omega * math.sqrt(max(1.0 - zeta * zeta, 1e-12))
         return c + a * np.exp(-zeta * omega * t) * np.cos(damped * t + phi) - x
 
-    # Here, not at the top: scipy.optimize takes most of a second to import, and the
-    # identifier imports this module at its start whatever the strategy.
-    from scipy import optimize
     try:
         fit = optimize.least_squares(residual, p0, x_scale='jac', method='lm')
     except (ValueError, np.linalg.LinAlgError):

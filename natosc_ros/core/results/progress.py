@@ -131,7 +131,8 @@ def describe(progress: dict) -> str:
     planned = progress['planned']
     count = f'{progress["experiment"]}' + (f' of {planned}' if planned else '')
     phase = progress['phase']
-    what = {'planning': 'planning', 'fitting': f'fitting {progress["experiment"]} records',
+    what = {'planning': 'planning', 'moving': 'moving the arm',
+            'fitting': f'fitting {progress["experiment"]} records',
             'done': f'done, {progress["experiment"]} experiments',
             'failed': f'failed after {progress["experiment"]} experiments'}.get(
                 phase, f'experiment {count}')

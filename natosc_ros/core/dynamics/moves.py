@@ -1,0 +1,248 @@
+"""
+Planned moves between poses: one quintic per joint, one duration, within the arm's limits.
+
+A real arm has no reset: it goes from pose to pose under its controller, and a step of the
+hold target is a violent move (the whole effort limit, a velocity nothing bounds). A move
+here starts from the arm's state (positions and velocities; the acceleration taken as zero)
+and ends at rest at the goal, each joint on the quintic ``q(s)`` with zero end velocity and
+acceleration. From rest the peaks are analytic, velocity ``15/8 h/T`` and acceleration
+``10/sqrt(3) h/T^2`` for a travel ``h`` in ``T``; from a moving state they are sampled and the
+duration stretched until every joint is within its velocity and acceleration limits times the
+move speed. Before the move runs its effort is checked along the path with the controller's
+model, and its path against the position limits: a move that would exceed one is refused, with
+the joint and the figures.
+"""
+
+from dataclasses import dataclass
+import math
+from typing import Callable, Optional, Tuple
+
+import numpy as np
+
+from .arm import ArmDescription
+from ..exceptions import NatoscError
+
+#: Velocity limit of a joint the arm file and its URDF do not bound (planar arms) [rad/s]:
+#: about a Franka Panda's (2.175 rad/s on joints 1-4).
+DEFAULT_VELOCITY_LIMIT = 2.0
+
+#: Acceleration limit of a joint the arm file does not bound (URDF has none) [rad/s^2]: at
+#: the low end of a Panda's published 7.5-20 rad/s^2.
+DEFAULT_ACCELERATION_LIMIT = 10.0
+
+#: Share of the velocity and acceleration limits a move uses by default [-]: planned moves
+#: stay far from the limits at which a robot stops with a reflex.
+DEFAULT_MOVE_SPEED = 0.2
+
+#: A joint's URDF velocity limit above this is no limit (the generated planar URDF's 100)
+#: [rad/s].
+UNBOUNDED_VELOCITY = 50.0
+
+#: Margin kept from each position limit at the goal of a move [rad].
+POSITION_MARGIN = 0.02
+
+#: Shortest move [s]: a goal where the arm already is still gets a smooth reference.
+SHORTEST_MOVE = 0.1
+
+#: Samples along a path where the effort and the position limits are checked [-].
+PATH_SAMPLES = 65
+
+_PEAK_VELOCITY = 15.0 / 8.0
+_PEAK_ACCELERATION = 10.0 / math.sqrt(3.0)
+
+
+class MoveRefused(NatoscError):
+    """A move would leave a position, velocity or effort limit."""
+
+
+@dataclass(frozen=True, eq=False)
+class MoveLimits:
+    """
+    What bounds a move, per joint.
+
+    :ivar names: Joint names, for messages.
+    :ivar lower: Lower position limits [rad].
+    :ivar upper: Upper position limits [rad].
+    :ivar velocity: Velocity limits [rad/s].
+    :ivar acceleration: Acceleration limits [rad/s^2].
+    :ivar effort: Effort limits [N.m].
+    :ivar speed: Share of the velocity and acceleration limits a move may use [-].
+    """
+
+    names: Tuple[str, ...]
+    lower: np.ndarray
+    upper: np.ndarray
+    velocity: np.ndarray
+    acceleration: np.ndarray
+    effort: np.ndarray
+    speed: float = DEFAULT_MOVE_SPEED
+
+
+def move_limits(arm: ArmDescription, lower: np.ndarray, upper: np.ndarray) -> MoveLimits:
+    """
+    Gather an arm's move limits: the arm file's, else its URDF's, else the defaults.
+
+    :param arm: The arm description.
+    :param lower: Lower position limits, as the model has them [rad].
+    :param upper: Upper position limits [rad].
+    :return: The limits.
+    """
+    n = arm.dof
+    velocity = arm.velocity_limits
+    if velocity is None:
+        urdf = np.asarray(arm.urdf_velocity_limits if arm.urdf_velocity_limits is not None
+                          else np.full(n, math.inf), dtype=float)
+        velocity = np.where((urdf > 0.0) & (urdf <= UNBOUNDED_VELOCITY), urdf,
+                            DEFAULT_VELOCITY_LIMIT)
+    acceleration = (arm.acceleration_limits if arm.acceleration_limits is not None
+                    else np.full(n, DEFAULT_ACCELERATION_LIMIT))
+    return MoveLimits(tuple(arm.joint_names), np.asarray(lower, dtype=float),
+                      np.asarray(upper, dtype=float), np.asarray(velocity, dtype=float),
+                      np.asarray(acceleration, dtype=float),
+                      np.asarray(arm.effort_limits, dtype=float), float(arm.move_speed))
+
+
+@dataclass(frozen=True, eq=False)
+class Move:
+    """
+    A quintic move from a state to a pose at rest.
+
+    :ivar start: Positions at the start [rad].
+    :ivar start_velocity: Velocities at the start [rad/s].
+    :ivar goal: Positions at the end, at rest [rad].
+    :ivar duration: How long it takes [s].
+    """
+
+    start: np.ndarray
+    start_velocity: np.ndarray
+    goal: np.ndarray
+    duration: float
+
+    def at(self, t: float) -> Tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """
+        Give the reference at a time of the move.
+
+        :param t: Time since the start [s]; before 0 the start, after the end the goal.
+        :return: (positions [rad], velocities [rad/s], accelerations [rad/s^2]).
+        """
+        if t >= self.duration:
+            return self.goal.copy(), np.zeros_like(self.goal), np.zeros_like(self.goal)
+        q, dq, ddq = self.path(np.array([max(t, 0.0)]))
+        return q[0], dq[0], ddq[0]
+
+    def path(self, t: np.ndarray) -> Tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """
+        Give the reference at several times within the move.
+
+        :param t: Times since the start, in [0, duration] [s].
+        :return: (positions [rad], velocities [rad/s], accelerations [rad/s^2]), one row per
+            time.
+        """
+        big_t = self.duration
+        h = self.goal - self.start
+        v0 = self.start_velocity
+        # Zero start acceleration, zero end velocity and acceleration.
+        c3 = (20.0 * h - 12.0 * v0 * big_t) / (2.0 * big_t ** 3)
+        c4 = (-30.0 * h + 16.0 * v0 * big_t) / (2.0 * big_t ** 4)
+        c5 = (12.0 * h - 6.0 * v0 * big_t) / (2.0 * big_t ** 5)
+        s = np.asarray(t, dtype=float)[:, None]
+        q = self.start + v0 * s + c3 * s ** 3 + c4 * s ** 4 + c5 * s ** 5
+        dq = v0 + 3.0 * c3 * s ** 2 + 4.0 * c4 * s ** 3 + 5.0 * c5 * s ** 4
+        ddq = 6.0 * c3 * s + 12.0 * c4 * s ** 2 + 20.0 * c5 * s ** 3
+        return q, dq, ddq
+
+    def peaks(self) -> Tuple[np.ndarray, np.ndarray]:
+        """
+        Give each joint's largest velocity and acceleration along the move, sampled.
+
+        :return: (|velocity| [rad/s], |acceleration| [rad/s^2]) per joint.
+        """
+        _, dq, ddq = self.path(np.linspace(0.0, self.duration, PATH_SAMPLES))
+        return np.abs(dq).max(axis=0), np.abs(ddq).max(axis=0)
+
+
+def rest_duration(travel: np.ndarray, velocity: np.ndarray, acceleration: np.ndarray) -> float:
+    """
+    Give the shortest quintic from rest to rest within the limits (analytic peaks).
+
+    :param travel: Each joint's travel [rad].
+    :param velocity: Velocity limits [rad/s].
+    :param acceleration: Acceleration limits [rad/s^2].
+    :return: The duration [s], at least :data:`SHORTEST_MOVE`.
+    """
+    travel = np.abs(np.asarray(travel, dtype=float))
+    by_velocity = _PEAK_VELOCITY * travel / velocity
+    by_acceleration = np.sqrt(_PEAK_ACCELERATION * travel / acceleration)
+    return max(SHORTEST_MOVE, float(np.max(by_velocity)), float(np.max(by_acceleration)))
+
+
+def plan_move(start: np.ndarray, goal: np.ndarray, limits: MoveLimits,
+              start_velocity: Optional[np.ndarray] = None,
+              torque: Optional[Callable[[np.ndarray, np.ndarray, np.ndarray], np.ndarray]]
+              = None) -> Move:
+    """
+    Plan the move from a state to a pose: the shortest within the scaled limits, checked.
+
+    :param start: Positions now [rad].
+    :param goal: Where the move ends, at rest [rad].
+    :param limits: The arm's move limits.
+    :param start_velocity: Velocities now [rad/s]; default: at rest.
+    :param torque: Inverse dynamics of the controller's model, ``tau(q, dq, ddq)`` [N.m]:
+        the effort along the path is checked with it; None: not checked.
+    :return: The move.
+    :raises MoveRefused: If the goal is outside the position limits (with
+        :data:`POSITION_MARGIN`), the path leaves them, or the effort exceeds a limit;
+        the message names the joint and the figures.
+    """
+    start = np.asarray(start, dtype=float)
+    goal = np.asarray(goal, dtype=float)
+    v0 = np.zeros_like(start) if start_velocity is None else np.asarray(start_velocity,
+                                                                        dtype=float)
+    names = limits.names
+    for j in range(len(goal)):
+        low, high = limits.lower[j] + POSITION_MARGIN, limits.upper[j] - POSITION_MARGIN
+        if not low <= goal[j] <= high:
+            raise MoveRefused(f'a move to {names[j]} = {goal[j]:.3f} rad leaves its range '
+                              f'[{low:.3f}, {high:.3f}] rad')
+    velocity = limits.speed * limits.velocity
+    acceleration = limits.speed * limits.acceleration
+    move = Move(start, v0, goal, rest_duration(goal - start, velocity, acceleration))
+    if np.any(v0):
+        # From a moving state the peaks have no closed form: stretch until they fit.
+        for _ in range(30):
+            peak_v, peak_a = move.peaks()
+            stretch = max(float(np.max(peak_v / velocity)),
+                          math.sqrt(float(np.max(peak_a / acceleration))))
+            if stretch <= 1.0 + 1e-6:
+                break
+            move = Move(start, v0, goal, move.duration * min(stretch, 2.0) * 1.01)
+    t = np.linspace(0.0, move.duration, PATH_SAMPLES)
+    q, dq, ddq = move.path(t)
+    outside = (q < limits.lower) | (q > limits.upper)
+    if outside.any():
+        k, j = np.argwhere(outside)[0]
+        raise MoveRefused(f'the move to {np.round(goal, 3).tolist()} rad takes {names[j]} to '
+                          f'{q[k, j]:.3f} rad, outside [{limits.lower[j]:.3f}, '
+                          f'{limits.upper[j]:.3f}] rad')
+    if torque is not None:
+        tau = np.array([torque(q[k], dq[k], ddq[k]) for k in range(len(t))])
+        ratio = np.abs(tau) / limits.effort
+        k, j = np.unravel_index(int(np.argmax(ratio)), ratio.shape)
+        if ratio[k, j] > 1.0:
+            raise MoveRefused(f'the move to {np.round(goal, 3).tolist()} rad needs '
+                              f'{abs(tau[k, j]):.3g} N.m on {names[j]} at {t[k]:.2f} s of '
+                              f'{move.duration:.2f} s (effort limit {limits.effort[j]:.3g} N.m)')
+    return move
+
+
+def travel_time(start: np.ndarray, goal: np.ndarray, limits: MoveLimits) -> float:
+    """
+    Give how long a move between two poses at rest takes.
+
+    :param start: One pose [rad].
+    :param goal: The other [rad].
+    :param limits: The arm's move limits.
+    :return: The duration [s].
+    """
+    return rest_duration(np.asarray(goal) - np.asarray(start), limits.speed * limits.velocity,
+                         limits.speed * limits.acceleration)

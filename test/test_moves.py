@@ -1,0 +1,149 @@
+"""Planned moves and settle detection against analytic figures (no ROS)."""
+
+import math
+
+from natosc_ros.core import find_config, load_arm
+from natosc_ros.core.dynamics.model import ArmModel
+from natosc_ros.core.dynamics.moves import (Move, move_limits, MoveLimits, MoveRefused,
+                                            plan_move, POSITION_MARGIN)
+from natosc_ros.core.identification.settling import (position_noise, settle_tolerance,
+                                                     settled, unsettled)
+import numpy as np
+import pytest
+
+
+def limits(n=2, velocity=1.0, acceleration=4.0, effort=100.0, speed=1.0, span=math.pi):
+    """Give uniform move limits for n joints."""
+    return MoveLimits(tuple(f'j{i}' for i in range(n)), np.full(n, -span), np.full(n, span),
+                      np.full(n, velocity), np.full(n, acceleration), np.full(n, effort),
+                      speed)
+
+
+def test_a_velocity_bound_move_peaks_at_the_velocity_limit():
+    """A long travel: T = 15/8 h / v, and the sampled peak velocity is the limit."""
+    move = plan_move(np.zeros(2), np.array([2.0, -1.0]), limits(acceleration=100.0))
+    assert move.duration == pytest.approx(15.0 / 8.0 * 2.0 / 1.0)
+    peak_v, _ = move.peaks()
+    assert peak_v[0] == pytest.approx(1.0, rel=1e-3)
+    assert peak_v[1] == pytest.approx(0.5, rel=1e-3)
+
+
+def test_an_acceleration_bound_move_peaks_at_the_acceleration_limit():
+    """A short travel: T = sqrt(10/sqrt(3) h / a), the peak acceleration is the limit."""
+    move = plan_move(np.zeros(2), np.array([0.1, 0.0]), limits(velocity=10.0))
+    assert move.duration == pytest.approx(math.sqrt(10.0 / math.sqrt(3.0) * 0.1 / 4.0))
+    _, peak_a = move.peaks()
+    assert peak_a[0] == pytest.approx(4.0, rel=2e-3)
+
+
+def test_the_move_speed_scales_the_limits():
+    """At move_speed 0.2 the same move takes five times as long (velocity bound)."""
+    full = plan_move(np.zeros(1), np.ones(1), limits(1, acceleration=100.0))
+    slow = plan_move(np.zeros(1), np.ones(1), limits(1, acceleration=100.0, speed=0.2))
+    assert slow.duration == pytest.approx(5.0 * full.duration)
+
+
+def test_a_move_starts_at_the_state_and_ends_at_rest_at_the_goal():
+    """Endpoints: the start state, then the goal with zero velocity and acceleration."""
+    v0 = np.array([0.3, -0.2])
+    move = plan_move(np.array([0.1, 0.2]), np.array([-0.5, 0.7]), limits(), start_velocity=v0)
+    q, dq, ddq = move.path(np.array([0.0, move.duration]))
+    np.testing.assert_allclose(q[0], [0.1, 0.2])
+    np.testing.assert_allclose(dq[0], v0)
+    np.testing.assert_allclose(ddq[0], 0.0, atol=1e-12)
+    np.testing.assert_allclose(q[1], [-0.5, 0.7])
+    np.testing.assert_allclose(dq[1], 0.0, atol=1e-12)
+    np.testing.assert_allclose(ddq[1], 0.0, atol=1e-9)
+
+
+def test_a_move_from_a_moving_state_is_stretched_within_the_limits():
+    """Starting at 0.9 of the velocity limit, away from the goal: peaks stay within."""
+    move = plan_move(np.zeros(1), np.array([0.2]), limits(1), start_velocity=np.array([-0.9]))
+    peak_v, peak_a = move.peaks()
+    assert peak_v[0] <= 1.0 + 1e-6 and peak_a[0] <= 4.0 + 1e-6
+
+
+def test_the_reference_is_the_quintic_derivative():
+    """The reference velocity is the derivative of its positions (finite differences)."""
+    move = Move(np.zeros(1), np.zeros(1), np.ones(1), 2.0)
+    t = np.linspace(0.1, 1.9, 7)
+    q_plus, _, _ = move.path(t + 1e-6)
+    q_minus, _, _ = move.path(t - 1e-6)
+    _, dq, _ = move.path(t)
+    np.testing.assert_allclose((q_plus - q_minus) / 2e-6, dq, rtol=1e-6)
+
+
+def test_a_goal_outside_the_range_is_refused_naming_the_joint():
+    """A goal within POSITION_MARGIN of the upper limit is refused with the joint's name."""
+    with pytest.raises(MoveRefused, match=r'j1 = 3\.132 rad leaves its range'):
+        plan_move(np.zeros(2), np.array([0.0, math.pi - POSITION_MARGIN / 2]), limits())
+
+
+def test_a_move_beyond_the_effort_limit_is_refused_with_the_figures():
+    """The Panda's prior model lifting joint 2 to horizontal with 20 N.m limits: refused."""
+    arm = load_arm(find_config('panda_prior.yaml'))
+    model = ArmModel(arm)
+    moves = move_limits(arm, model.model.lowerPositionLimit, model.model.upperPositionLimit)
+    weak = MoveLimits(moves.names, moves.lower, moves.upper, moves.velocity,
+                      moves.acceleration, np.full(arm.dof, 20.0), moves.speed)
+    start = np.array([0.0, 0.0, 0.0, -1.5, 0.0, 1.5, 0.0])
+    goal = start + np.array([0.0, 1.5, 0.0, 0.0, 0.0, 0.0, 0.0])
+    with pytest.raises(MoveRefused, match=r'N\.m on panda_joint2 .*effort limit 20 N\.m'):
+        plan_move(start, goal, weak,
+                  torque=lambda q, dq, ddq: model.inverse_dynamics(q, dq, ddq))
+
+
+def test_every_shipped_arm_gets_finite_move_limits():
+    """The Panda's velocity limits come from its URDF, a planar arm's from the default."""
+    panda = load_arm(find_config('panda_prior.yaml'))
+    model = ArmModel(panda).model
+    moves = move_limits(panda, model.lowerPositionLimit, model.upperPositionLimit)
+    np.testing.assert_allclose(moves.velocity, [2.175] * 4 + [2.61] * 3)
+    planar = load_arm(find_config('arm_2dof_unequal.yaml'))
+    model = ArmModel(planar).model
+    moves = move_limits(planar, model.lowerPositionLimit, model.upperPositionLimit)
+    assert np.all(np.isfinite(moves.velocity)) and np.all(moves.velocity <= 10.0)
+
+
+def noisy_rest(pose, sigma, seconds=0.3, dt=1e-3, seed=0):
+    """Give stamps and positions of an arm at rest at pose with white position noise."""
+    t = np.arange(0.0, seconds, dt)
+    rng = np.random.default_rng(seed)
+    return t, pose + sigma * rng.standard_normal((len(t), len(pose)))
+
+
+def test_the_position_noise_is_measured_from_the_states():
+    """White noise of 5e-5 rad is measured within 10 %, also on a smooth swing."""
+    t, q = noisy_rest(np.zeros(2), 5e-5, seconds=2.0)
+    swing = 0.2 * np.sin(2.0 * math.pi * t)[:, None]
+    assert position_noise(q + swing) == pytest.approx(5e-5, rel=0.1)
+
+
+def test_an_arm_at_rest_with_noise_under_the_tolerance_has_settled():
+    """Noise of a tenth of the motion tolerance, at the pose: settled."""
+    tolerance = settle_tolerance(1e-4, 0.1)
+    t, q = noisy_rest(np.array([0.5, -0.3]), tolerance.motion / 20.0)
+    assert settled(t, q, np.array([0.5, -0.3]), tolerance)
+
+
+def test_an_arm_still_moving_has_not_settled_and_the_joint_is_named():
+    """A joint creeping at 0.1 rad/s: not settled; the sentence names it and its motion."""
+    tolerance = settle_tolerance(1e-5, 0.1)
+    t, q = noisy_rest(np.zeros(2), 1e-5)
+    q[:, 1] += 0.1 * t
+    assert not settled(t, q, np.zeros(2), tolerance)
+    assert unsettled(t, q, np.zeros(2), tolerance, ('a', 'b')).startswith('b is ')
+
+
+def test_an_arm_standing_off_the_pose_has_not_settled():
+    """Still, but off the pose by more than the position tolerance: not settled."""
+    tolerance = settle_tolerance(1e-5, 0.1)
+    t, q = noisy_rest(np.array([tolerance.position * 1.5, 0.0]), 1e-5)
+    assert not settled(t, q, np.zeros(2), tolerance)
+
+
+def test_fewer_states_than_the_window_never_settle():
+    """Half a window of states at the pose is not yet settled."""
+    tolerance = settle_tolerance(1e-5, 0.1)
+    t, q = noisy_rest(np.zeros(1), 1e-5, seconds=tolerance.window / 2)
+    assert not settled(t, q, np.zeros(1), tolerance)
