@@ -220,9 +220,7 @@ class ControllerNode(Node):
         self.config = config
         # Every state after the last one answered gets the new configuration: the stamp lets
         # a recorder tell the experiment's samples from the hold's, however far behind it is.
-        extra = {} if move is None else {'move_duration': move.duration}
-        self._event('configured', self._answered, mode=config.mode, changed=sorted(changed),
-                    **extra)
+        self._event('configured', self._answered, mode=config.mode, changed=sorted(changed))
         return SetParametersResult(successful=True)
 
     def _plan_move(self, goal: np.ndarray) -> Move:

@@ -34,7 +34,7 @@ from std_srvs.srv import Trigger
 from . import identifier_parameters
 from .arm_client import Aborted, ArmClient, DISCOVERY_TIMEOUT, StageError
 from .core import default_initial_positions, find_config, load_arm, NatoscError
-from .core.dynamics.model import ArmModel, Factors
+from .core.dynamics.model import build_model, Factors
 from .core.dynamics.moves import move_limits
 from .core.identification.experiments import Record
 from .core.identification.stage import PoseStage
@@ -112,7 +112,7 @@ class IdentifierNode(Node):
         self.client = ArmClient(self, controller, sim, group, lambda: self._abort)
         self.placer = Placer(self.client, self.recorder, self.arm.joint_names,
                              lambda: self._abort)
-        model = ArmModel(self.arm).model
+        model = build_model(self.arm)
         self.move_limits = move_limits(self.arm, model.lowerPositionLimit,
                                        model.upperPositionLimit)
         self._park: Optional[np.ndarray] = None
@@ -391,10 +391,7 @@ class IdentifierNode(Node):
         if self._moves and self._park is not None:
             # The fit takes up to minutes: the arm waits at its park pose, brought there on a
             # planned move from wherever the last record left it.
-            await self._move_to(self._park, 0.0, estimates_file='',
-                                gravity_factors=np.ones(self.arm.dof),
-                                inertia_factors=np.ones(self.arm.dof), free_joints=[],
-                                **self._placement_gains())
+            await self._move_to_park()
         elif job is not None and held_at is not None:
             # The fit takes up to minutes: the arm waits held at the last pose, not swinging
             # undamped under the last experiment's law (the Panda's wrist drifted into the
@@ -587,15 +584,18 @@ class IdentifierNode(Node):
             await self._wait_states(21)
             here = self.placer.position()
         self.placer.measure_noise()
-        self.placer.moving_seconds = self.placer.settling_seconds = 0.0
         park = self.arm.park
         # Without a park pose in the arm file the arm waits where the call found it.
         self._park = here.copy() if park is None else np.array(park, dtype=float)
         if park is not None:
-            await self._move_to(self._park, 0.0, estimates_file='', free_joints=[],
-                                gravity_factors=np.ones(self.arm.dof),
-                                inertia_factors=np.ones(self.arm.dof),
-                                **self._placement_gains())
+            await self._move_to_park()
+
+    async def _move_to_park(self) -> None:
+        """Move the arm to its park pose on the prior model, all joints held."""
+        ones = np.ones(self.arm.dof)
+        await self._move_to(self._park, 0.0, estimates_file='', free_joints=[],
+                            gravity_factors=ones, inertia_factors=ones,
+                            **self._placement_gains())
 
     def _last_position(self) -> np.ndarray:
         here = self.placer.position()

@@ -51,9 +51,6 @@ class Placer:
         self.names = tuple(joint_names)
         self._aborted = aborted
         self.noise = 0.0
-        #: The arm's time spent moving and settling, over the placements so far [s].
-        self.moving_seconds = 0.0
-        self.settling_seconds = 0.0
 
     def position(self) -> Optional[np.ndarray]:
         """
@@ -64,24 +61,21 @@ class Placer:
         _, q, _ = self.recorder.latest(0.0)
         return q[-1].copy() if len(q) else None
 
-    def measure_noise(self, span: float = 0.2) -> float:
+    def measure_noise(self, span: float = 0.2) -> None:
         """
-        Measure the positions' noise on the latest states (before the first move).
+        Measure the positions' noise on the latest states, for the settle tolerances.
 
         :param span: How much of the arm's time to look at [s].
-        :return: The standard deviation [rad] (kept for the settle tolerances).
         """
         _, q, _ = self.recorder.latest(span)
         self.noise = position_noise(q)
-        return self.noise
 
-    async def move(self, goal: np.ndarray, **values) -> float:
+    async def move(self, goal: np.ndarray, **values) -> None:
         """
         Move the arm to a pose on the controller's planned move; return when it has arrived.
 
         :param goal: The pose [rad].
         :param values: Other controller parameters set with the move (the law's model).
-        :return: The move's duration [s].
         :raises StageError: If the controller refuses the move (a limit, with the figures),
             the fall guard stops it, or no ``moved`` comes in time.
         """
@@ -96,12 +90,9 @@ class Placer:
             # waited for forever.
             if self._stamp() - start > 600.0:
                 raise StageError('the controller did not say the move arrived in 600 s')
-        duration = float(self.recorder.moved.get('duration', 0.0))
-        self.moving_seconds += duration
-        return duration
 
     async def place(self, pose: np.ndarray, amplitude: float, timeout: float,
-                    **values) -> np.ndarray:
+                    **values) -> None:
         """
         Move the arm to a pose and wait until it stands there, still, correcting the hold.
 
@@ -109,7 +100,6 @@ class Placer:
         :param amplitude: The release's largest displacement from the law's centre [rad].
         :param timeout: How long each settle may take, in the arm's time [s].
         :param values: Other controller parameters set with the move (the law's model).
-        :return: Where the arm stands, the mean over the settle window [rad].
         :raises StageError: As :meth:`move`; after ``timeout`` or the corrections, naming the
             joint furthest off and its figures; if the fall guard trips meanwhile.
         """
@@ -119,10 +109,9 @@ class Placer:
         for correction in range(CORRECTIONS + 1):
             await self.move(target, **values)
             t, q = await self._still(pose, tolerance, timeout)
-            stands = q.mean(axis=0)
-            offset = stands - pose
+            offset = q.mean(axis=0) - pose
             if np.all(np.abs(offset) <= CORRECT_ABOVE * tolerance.position):
-                return stands
+                return
             if correction < CORRECTIONS:
                 # The hold's steady error is the same a few mrad away: aim off by it.
                 target = target - offset
@@ -130,10 +119,9 @@ class Placer:
             raise StageError(f'the arm did not settle at its release after {CORRECTIONS} '
                              'corrections of the hold: '
                              + unsettled(t, q, pose, tolerance, self.names))
-        return stands
 
     async def _still(self, pose: np.ndarray, tolerance, timeout: float):
-        """Wait until the last window of states is still; give them."""
+        """Wait until the last window of states is still; give them (stamps, positions)."""
         start = self._stamp()
         # Still, wherever it stands: the position is judged (and corrected) by the caller.
         loose = replace(tolerance, position=np.inf)
@@ -146,7 +134,6 @@ class Placer:
                                  + unsettled(t, q, pose, tolerance, self.names))
             await self._states()
             self._check_fall('while it settled')
-        self.settling_seconds += self._stamp() - start
         return t, q
 
     def _check_fall(self, when: str) -> None:

@@ -233,16 +233,3 @@ def plan_move(start: np.ndarray, goal: np.ndarray, limits: MoveLimits,
                               f'{abs(tau[k, j]):.3g} N.m on {names[j]} at {t[k]:.2f} s of '
                               f'{move.duration:.2f} s (effort limit {limits.effort[j]:.3g} N.m)')
     return move
-
-
-def travel_time(start: np.ndarray, goal: np.ndarray, limits: MoveLimits) -> float:
-    """
-    Give how long a move between two poses at rest takes.
-
-    :param start: One pose [rad].
-    :param goal: The other [rad].
-    :param limits: The arm's move limits.
-    :return: The duration [s].
-    """
-    return rest_duration(np.asarray(goal) - np.asarray(start), limits.speed * limits.velocity,
-                         limits.speed * limits.acceleration)
