@@ -63,6 +63,16 @@ def test_a_move_from_a_moving_state_is_stretched_within_the_limits():
     assert peak_v[0] <= 1.0 + 1e-6 and peak_a[0] <= 4.0 + 1e-6
 
 
+def test_a_move_from_faster_than_its_velocity_brakes_without_running_away():
+    """Starting at twice the move velocity: no faster than the start, within the range."""
+    move = plan_move(np.zeros(1), np.array([0.2]), limits(1, speed=0.5),
+                     start_velocity=np.array([1.0]))
+    peak_v, peak_a = move.peaks()
+    q, _, _ = move.path(np.linspace(0.0, move.duration, 101))
+    assert peak_v[0] <= 1.0 + 1e-6 and peak_a[0] <= 2.0 + 1e-6
+    assert move.duration < 5.0 and np.abs(q).max() < 1.0
+
+
 def test_the_reference_is_the_quintic_derivative():
     """The reference velocity is the derivative of its positions (finite differences)."""
     move = Move(np.zeros(1), np.zeros(1), np.ones(1), 2.0)

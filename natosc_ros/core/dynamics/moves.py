@@ -208,10 +208,13 @@ def plan_move(start: np.ndarray, goal: np.ndarray, limits: MoveLimits,
     acceleration = limits.speed * limits.acceleration
     move = Move(start, v0, goal, rest_duration(goal - start, velocity, acceleration))
     if np.any(v0):
-        # From a moving state the peaks have no closed form: stretch until they fit.
+        # From a moving state the peaks have no closed form: stretch until they fit. A joint
+        # already faster than the move velocity (a swing just ended) may keep its speed while
+        # it brakes: no duration brings its peak under |v0|, and a longer move coasts further.
+        bound = np.maximum(velocity, np.abs(v0))
         for _ in range(30):
             peak_v, peak_a = move.peaks()
-            stretch = max(float(np.max(peak_v / velocity)),
+            stretch = max(float(np.max(peak_v / bound)),
                           math.sqrt(float(np.max(peak_a / acceleration))))
             if stretch <= 1.0 + 1e-6:
                 break
