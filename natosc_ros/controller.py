@@ -14,6 +14,7 @@ comes is its driver's part (sim_node's ``command_timeout``).
 """
 
 import contextlib
+from dataclasses import replace
 import json
 import time
 from typing import Callable, List, Optional
@@ -81,6 +82,9 @@ class ControllerNode(Node):
         self._moved = False
         self._last_q: Optional[np.ndarray] = None
         self._last_dq: Optional[np.ndarray] = None
+        #: No q0 given: a real arm must not be pulled to zeros (or to any pose) at start.
+        self._hold_first = not self._values()['q0']
+        self.hold_target = np.zeros(n)
         self.config = self._apply(self._values())
         self.hold_target = self.config.q0.copy()
         self._reader = JointStateReader(self.arm.joint_names)
@@ -126,8 +130,10 @@ class ControllerNode(Node):
             'Proportional gain of hold and of the held joints [1/s^2]', False, 0.0, 1e5))
         self.declare_parameter('hold_kv', 20.0, describe(
             'Derivative gain of hold and of the held joints [1/s]', False, 0.0, 1e3))
-        self.declare_parameter('q0', [0.0] * n, describe(
-            'Experiment centre and target of the held joints [rad]', read_only=False))
+        # Typed without a default: unset, the arm is held where its first state finds it.
+        self.declare_parameter('q0', Parameter.Type.DOUBLE_ARRAY, describe(
+            'Experiment centre and target of the held joints [rad]; unset: where the first '
+            'joint state finds the arm', read_only=False))
         self.declare_parameter('gravity_factors', [1.0] * n, describe(
             "The paper's factors on each link's lumped first moment (gravity) [-]", False))
         self.declare_parameter('inertia_factors', [1.0] * n, describe(
@@ -173,7 +179,8 @@ class ControllerNode(Node):
         config = ControlConfig(
             mode=values['mode'], kp=float(values['kp']), kv=float(values['kv']),
             hold_kp=float(values['hold_kp']), hold_kv=float(values['hold_kv']),
-            q0=np.array(values['q0'], dtype=float), free=free,
+            q0=np.array(values['q0'] if values['q0'] else self.hold_target, dtype=float),
+            free=free,
             fall_limit=float(values['fall_limit']),
             coulomb=_compensation(values['coulomb_compensation'], n),
             coulomb_velocity=float(values['coulomb_velocity']),
@@ -206,7 +213,7 @@ class ControllerNode(Node):
             move = None
             if config.mode == 'move' and (self.config.mode != 'move'
                                           or changed & {'q0', 'mode'}):
-                move = self._plan_move(config.q0)
+                move = self._plan_move(config.q0, config.hold_kp)
         except NatoscError as err:
             self.model.update(*previous)
             return SetParametersResult(successful=False, reason=str(err))
@@ -223,19 +230,27 @@ class ControllerNode(Node):
         self._event('configured', self._answered, mode=config.mode, changed=sorted(changed))
         return SetParametersResult(successful=True)
 
-    def _plan_move(self, goal: np.ndarray) -> Move:
+    def _plan_move(self, goal: np.ndarray, hold_kp: float) -> Move:
         """Plan a move to goal from the reference now, or from the arm's state."""
         if self._last_q is None:
             raise MoveRefused('no joint state yet: the arm is not there to move')
         if self.config.mode == 'move' and self.move is not None:
-            # Continuing from the reference keeps the hold's steady error out of the step.
             elapsed = 0.0 if self._move_started is None else \
                 self._last_stamp - self._move_started
-            start, velocity, _ = self.move.at(elapsed)
+            reference, velocity, _ = self.move.at(elapsed)
         elif self.config.mode == 'hold':
-            start, velocity = self.hold_target, np.zeros(self.arm.dof)
+            reference, velocity = self.hold_target, np.zeros(self.arm.dof)
         else:
+            reference = None
+        if reference is None:
             start, velocity = self._last_q, self._last_dq
+        else:
+            # Bumpless: the arm stands off its reference by the hold's steady error (the
+            # model's error over the gain). The move starts where the new gain pulls as hard
+            # as the old one did, so that the torque does not step: a stiffer placement hold
+            # from the same reference kicked a light link to 1.2 rad/s.
+            q = self._last_q
+            start = q - (self.config.hold_kp / max(hold_kp, 1e-9)) * (q - reference)
         return plan_move(start, goal, self.move_limits, velocity,
                          torque=lambda q, dq, ddq: self.model.inverse_dynamics(q, dq, ddq))
 
@@ -285,6 +300,10 @@ class ControllerNode(Node):
             self._interval = stamp - self._last_stamp
         self._last_stamp = stamp
         self._last_q, self._last_dq = q, dq
+        if self._hold_first:
+            self._hold_first = False
+            if self.config.mode == 'hold' and not self._values()['q0']:
+                self._hold_at_start(q)
         reference = None
         if self.config.mode == 'move' and self.move is not None:
             reference = self._reference(stamp, q)
@@ -315,6 +334,16 @@ class ControllerNode(Node):
             self.destroy_subscription(self._subscription)
             self._subscription = None
         return self.answer
+
+    def _hold_at_start(self, q: np.ndarray) -> None:
+        """Hold the arm where its first state is; q0 follows, for the next user."""
+        self.hold_target = q.copy()
+        self.config = replace(self.config, q0=q.copy())
+        self._following = True
+        try:
+            self.set_parameters([Parameter('q0', value=q.tolist())])
+        finally:
+            self._following = False
 
     def _hold_here(self, q: np.ndarray) -> None:
         """Switch to ``hold`` at q from this state on; the mode parameter follows."""

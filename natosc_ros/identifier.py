@@ -35,7 +35,8 @@ from . import identifier_parameters
 from .arm_client import Aborted, ArmClient, DISCOVERY_TIMEOUT, StageError
 from .core import default_initial_positions, find_config, load_arm, NatoscError
 from .core.dynamics.model import build_model, Factors
-from .core.dynamics.moves import move_limits
+from .core.dynamics.motion_peaks import largest, preview_summary
+from .core.dynamics.moves import move_limits, nearest, tour_seconds
 from .core.identification.experiments import Record
 from .core.identification.stage import PoseStage
 from .core.identification.strategy import Identification
@@ -116,6 +117,7 @@ class IdentifierNode(Node):
         self.move_limits = move_limits(self.arm, model.lowerPositionLimit,
                                        model.upperPositionLimit)
         self._park: Optional[np.ndarray] = None
+        self._last_move = None
         self.experiment_publisher = self.create_publisher(String, '~/experiments', 100)
         self.progress_publisher = self.create_publisher(String, '~/progress', 10)
         self.event_subscription = self.create_subscription(
@@ -131,6 +133,7 @@ class IdentifierNode(Node):
             self.create_service(Trigger, '~/identify_inertia', self._on_identify_inertia,
                                 callback_group=group),
             self.create_service(Trigger, '~/identify', self._on_identify, callback_group=group),
+            self.create_service(Trigger, '~/preview', self._on_preview, callback_group=group),
             self.create_service(Trigger, '~/sweep', self._on_sweep, callback_group=group),
             self.create_service(Trigger, '~/abort', self._on_abort, callback_group=group),
         ]
@@ -201,21 +204,40 @@ class IdentifierNode(Node):
         omega = self.get_parameter('placement_omega').value
         return {'hold_kp': omega * omega, 'hold_kv': 2.0 * omega}
 
-    async def _move_to(self, pose: np.ndarray, amplitude: float, **values) -> None:
-        """Move the arm to a pose on a planned move and wait until it has settled."""
+    async def _move_to(self, pose: np.ndarray, amplitude: float, to: str, **values) -> None:
+        """Move the arm to a pose on a planned move, wait until it has settled, log it."""
         self._report('moving')
-        await self.placer.place(pose, amplitude, self.get_parameter('settle_timeout').value,
-                                **values)
+        self.placer.forget_moves()
+        try:
+            await self.placer.place(pose, amplitude,
+                                    self.get_parameter('settle_timeout').value, **values)
+        finally:
+            self._last_move = self.placer.forget_moves()
+            self._log_move(to, self._last_move)
+
+    def _log_move(self, to: str, peaks) -> None:
+        """Keep what a placement's moves measured in moves.jsonl, beside the experiments."""
+        if peaks is None or self._run_dir is None:
+            return
+        entry = {'to': to, **peaks.to_dict()}
+        append_jsonl(self._run_dir / 'moves.jsonl', entry)
+        limits = self.move_limits
+        share = peaks.velocity / limits.velocity
+        effort = ('' if peaks.effort is None else
+                  f', peak effort {np.max(peaks.effort / limits.effort):.2f} of the limit')
+        self.get_logger().info(
+            f'moved to {to} in {peaks.seconds:.2f} s, peak velocity {share.max():.2f} of the '
+            f'limit ({limits.names[int(np.argmax(share))]}){effort}')
 
     async def _place(self, gravity, inertia, kp, start: np.ndarray, amplitude: float = 0.0,
-                     **extra) -> None:
+                     label: str = '', **extra) -> None:
         values = dict(gravity_factors=gravity, inertia_factors=inertia, kp=kp, free_joints=[],
                       fall_limit=self.get_parameter('fall_limit').value, **extra)
         if self._moves:
             values.update(self._placement_gains())
             # The hold's steady error (the model error over the hold gain) stays in the
             # record's start, which the fit estimates.
-            await self._move_to(start, amplitude, **values)
+            await self._move_to(start, amplitude, label, **values)
             self._report('experiment')
             return
         # Hold the arm at the release with this experiment's model; the hold's steady
@@ -310,10 +332,11 @@ class IdentifierNode(Node):
             self.get_logger().warning(
                 f'/joint_states has {publishers} publishers: if another arm or simulator is '
                 'on this ROS domain, stop it', throttle_duration_sec=10.0)
+        gains = {} if run.hold_gains is None else {'hold_kp': run.hold_gains[0],
+                                                   'hold_kv': run.hold_gains[1]}
         await self._place(run.gravity_factors, run.inertia_factors, run.kp, start=run.start,
                           amplitude=float(np.max(np.abs(run.start - run.q0))),
-                          estimates_file='', **({} if run.hold_gains is None else {
-                              'hold_kp': run.hold_gains[0], 'hold_kv': run.hold_gains[1]}))
+                          label=run.label, estimates_file='', **gains)
         free = [] if run.free.all() else [
             name for name, on in zip(self.arm.joint_names, run.free) if on]
         compensation = (run.coulomb_compensation if run.coulomb_compensation is not None
@@ -430,8 +453,16 @@ class IdentifierNode(Node):
             if fewer:
                 again = f' of {wanted} asked: no more candidate poses are admissible'
             say = self.get_logger().warning if fewer else self.get_logger().info
-            say(f'{stage.name}: {len(plan.experiments) - plan.done} experiments planned{again},'
-                f' information rank {plan.rank}, condition number {plan.condition:.3g}')
+            left = plan.experiments[plan.done:]
+            seconds = sum(e.duration for e in left)
+            moves = ''
+            if self._moves and self.placer.position() is not None:
+                tour = tour_seconds(self.placer.position(), [e.start for e in left],
+                                    self.move_limits, end=self._park)
+                moves = f' and about {tour:.0f} s of moves'
+            say(f'{stage.name}: {len(left)} experiments planned{again} ({seconds:.0f} s of '
+                f'records{moves}), information rank {plan.rank}, condition number '
+                f'{plan.condition:.3g}')
 
     def _interface_arm(self):
         """Give the arm with the time step its joint states come at, which plans are for."""
@@ -453,7 +484,7 @@ class IdentifierNode(Node):
             stage = p('sweep_stage').value
             return [self._paper_stage(stage, identifier_parameters.array(self, 'sweep_factors'),
                                       name=f'sweep_{stage}')]
-        if strategy == 'poses':
+        if strategy == 'poses' or name == 'preview':
             return [PoseStage(self._interface_arm(), identifier_parameters.pose_settings(self))]
         wanted = {'identify_gravity': ['gravity'], 'identify_inertia': ['inertia'],
                   'identify': ['gravity', 'inertia']}[name]
@@ -509,6 +540,11 @@ class IdentifierNode(Node):
             if not isinstance(stages[0], PoseStage):
                 # The pose strategy places every release itself (from the joint limits).
                 await self.client.set_initial_positions(self.displacement)
+            if name == 'preview':
+                response.success = True
+                response.message = f'{await self._preview(stages[0])} in {self._run_dir}'
+                self._report('done')
+                return response
             for stage in stages:
                 try:
                     summary.append(await self._drive(stage))
@@ -592,10 +628,33 @@ class IdentifierNode(Node):
 
     async def _move_to_park(self) -> None:
         """Move the arm to its park pose on the prior model, all joints held."""
+        await self._move_to(self._park, 0.0, 'park', **self._prior_hold())
+
+    def _prior_hold(self) -> dict:
+        """Give the controller values of a move on the prior model, every joint held."""
         ones = np.ones(self.arm.dof)
-        await self._move_to(self._park, 0.0, estimates_file='', free_joints=[],
-                            gravity_factors=ones, inertia_factors=ones,
-                            **self._placement_gains())
+        return dict(estimates_file='', free_joints=[], gravity_factors=ones,
+                    inertia_factors=ones, **self._placement_gains())
+
+    async def _preview(self, stage: PoseStage) -> str:
+        """Plan, then move through every release pose and back to park, releasing none."""
+        self._report('planning')
+        try:
+            stage.prepared(await self._while_held(stage.prepare_job()))
+        except NatoscError as err:
+            raise StageError(f'no experiment plan: {err}') from None
+        self._log_plan(stage)
+        left = list(stage.plan.experiments)
+        velocity = self.move_limits.speed * self.move_limits.velocity
+        peaks = []
+        while left:
+            experiment = left.pop(nearest([e.start for e in left], self.placer.position(),
+                                          velocity))
+            await self._move_to(experiment.start, 0.0, experiment.label, **self._prior_hold())
+            peaks.append(self._last_move)
+        await self._move_to_park()
+        peaks.append(self._last_move)
+        return preview_summary(len(peaks), largest(peaks), self.move_limits)
 
     def _last_position(self) -> np.ndarray:
         here = self.placer.position()
@@ -652,6 +711,14 @@ class IdentifierNode(Node):
 
     async def _on_identify(self, request, response):
         return await self._run('identify', response)
+
+    async def _on_preview(self, request, response):
+        if not self._moves:
+            response.success = False
+            response.message = ('preview runs the planned moves of the pose strategy: set '
+                                "strategy 'poses' and poses_placement 'move'")
+            return response
+        return await self._run('preview', response)
 
     async def _on_sweep(self, request, response):
         p = self.get_parameter

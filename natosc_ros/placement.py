@@ -14,11 +14,12 @@ still moving or off the pose ``settle_timeout`` of the arm's time after the move
 """
 
 from dataclasses import replace
-from typing import Callable, Optional
+from typing import Callable, List, Optional
 
 import numpy as np
 
 from .arm_client import Aborted, ArmClient, StageError
+from .core.dynamics.motion_peaks import largest, motion_peaks, MotionPeaks
 from .core.identification.settling import (position_noise, settle_tolerance, settled,
                                            unsettled)
 from .recorder import StateRecorder
@@ -51,6 +52,17 @@ class Placer:
         self.names = tuple(joint_names)
         self._aborted = aborted
         self.noise = 0.0
+        #: What the moves since :meth:`forget_moves` measured (None: too short to tell).
+        self.moves: List[Optional[MotionPeaks]] = []
+
+    def forget_moves(self) -> Optional[MotionPeaks]:
+        """
+        Give what the moves since the last call measured, combined, and forget them.
+
+        :return: Each joint's peaks over those moves and their seconds, or None.
+        """
+        peaks, self.moves = largest(self.moves), []
+        return peaks
 
     def position(self) -> Optional[np.ndarray]:
         """
@@ -81,15 +93,19 @@ class Placer:
         """
         self.recorder.expect_move()
         start = self._stamp()
-        await self.client.set_controller(mode='move', q0=np.asarray(goal, dtype=float),
-                                         **values)
-        while self.recorder.moved is None:
-            await self._states()
-            self._check_fall('during the move to its release')
-            # The controller said the move's duration in its event; a lost event is not
-            # waited for forever.
-            if self._stamp() - start > 600.0:
-                raise StageError('the controller did not say the move arrived in 600 s')
+        self.recorder.track()
+        try:
+            await self.client.set_controller(mode='move', q0=np.asarray(goal, dtype=float),
+                                             **values)
+            while self.recorder.moved is None:
+                await self._states()
+                self._check_fall('during the move to its release')
+                # The controller said the move's duration in its event; a lost event is not
+                # waited for forever.
+                if self._stamp() - start > 600.0:
+                    raise StageError('the controller did not say the move arrived in 600 s')
+        finally:
+            self.moves.append(motion_peaks(*self.recorder.tracked()))
 
     async def place(self, pose: np.ndarray, amplitude: float, timeout: float,
                     **values) -> None:

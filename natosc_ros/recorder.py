@@ -67,6 +67,7 @@ class StateRecorder:
         #: The controller's latest ``moved`` and ``fall`` events since :meth:`expect_move`.
         self.moved: Optional[dict] = None
         self.fall: Optional[dict] = None
+        self._tracked: Optional[list] = None
 
     def period(self) -> Optional[float]:
         """
@@ -121,6 +122,8 @@ class StateRecorder:
         # that does not report it leaves it out.
         sample = (stamp, q, dq, effort if len(msg.effort) == len(msg.name) else None)
         self._history.append(sample)
+        if self._tracked is not None and (not self._tracked or stamp > self._tracked[-1][0]):
+            self._tracked.append(sample)
         if self._recording is not None:
             after = self._released_after()
             if after is not None:
@@ -194,6 +197,23 @@ class StateRecorder:
     def expect_move(self) -> None:
         """Forget the last ``moved`` and ``fall`` events: a move is about to start."""
         self.moved = self.fall = None
+
+    def track(self) -> None:
+        """Keep every new state from now on, until :meth:`tracked` (a move's states)."""
+        self._tracked = []
+
+    def tracked(self):
+        """
+        Give the states kept since :meth:`track`, and stop keeping them.
+
+        :return: (stamps [s], positions [rad], efforts [N.m] or None), oldest first.
+        """
+        samples, self._tracked = self._tracked or [], None
+        if not samples:
+            return np.zeros(0), np.zeros((0, 0)), None
+        effort = (np.array([s[3] for s in samples])
+                  if all(s[3] is not None for s in samples) else None)
+        return (np.array([s[0] for s in samples]), np.array([s[1] for s in samples]), effort)
 
     def latest(self, span: float):
         """

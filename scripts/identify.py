@@ -27,12 +27,14 @@ from natosc_ros.conversions import step_timing
 from natosc_ros.core import find_config, load_arm, NatoscError
 from natosc_ros.core.dynamics.base import base_parameters
 from natosc_ros.core.dynamics.model import build_model, link_parameters, load_estimates
+from natosc_ros.core.dynamics.moves import move_limits
 from natosc_ros.core.identification.metrics import pose_errors
 from natosc_ros.core.identification.report import errors_line
 from natosc_ros.core.results.progress import describe
 from natosc_ros.core.stages import ParameterValues
 from natosc_ros.identified_files import write_plots
 from natosc_ros.rig import Rig, RigError
+import numpy as np
 from rclpy.executors import ExternalShutdownException
 import yaml
 
@@ -85,6 +87,14 @@ def main() -> int:
     parser.add_argument('--rate', type=float, default=1000.0,
                         help="the interface's rate [Hz] (joint states and commands), physics "
                              'at 0.1 ms under it; default 1000')
+    parser.add_argument('--start', default='',
+                        help='where sim_node starts the arm, comma-separated [rad]; default '
+                             "the arm file's park, else +-15 deg alternating")
+    parser.add_argument('--reset', action='store_true',
+                        help="place each release by sim_node's reset (a simulator's shortcut) "
+                             'instead of a planned move')
+    parser.add_argument('--summary', default='',
+                        help='also write the figures printed at the end to this JSON file')
     args = parser.parse_args()
     if args.speed != 1.0 and not args.realtime:
         print('--speed needs --realtime (in lockstep the loop runs as fast as it can)',
@@ -97,6 +107,14 @@ def main() -> int:
         return 2
     rate_args = ['-p', f'time_step:={substeps * 1e-4:.4g}', '-p',
                  f'physics_substeps:={substeps}']
+    if args.start:
+        try:
+            start_pose = [float(x) for x in args.start.split(',')]
+        except ValueError:
+            print(f'--start {args.start}: comma-separated joint positions [rad]',
+                  file=sys.stderr)
+            return 2
+        rate_args += ['-p', f'initial_positions:={start_pose!r}']
     prior_file, truth_file = resolve(args.arm, args.truth)
     arm = load_arm(find_config(truth_file))
     prior_arm = load_arm(find_config(prior_file))
@@ -109,6 +127,8 @@ def main() -> int:
               file=sys.stderr)
         return 2
     identifier_args = ['--params-file', params, '-p', f'results_dir:={args.results}']
+    if args.reset:
+        identifier_args += ['-p', 'poses_placement:=reset']
     preset = str(find_config('real_arm.yaml'))
     if args.ideal:
         # The pose strategy replays the continuous arm: the truth is finer than its model
@@ -165,8 +185,19 @@ def main() -> int:
     print(f'\n{arm.name}: {len(log)} experiments, {wall:.0f} s wall ({split})\n')
     if args.realtime:
         print(realtime_line(timing, [json.loads(line) for line in log]) + '\n')
-    print_report(identified, arm, prior_arm, folder)
+    errors = print_report(identified, arm, prior_arm, folder)
+    moves = moves_line(folder, prior_arm)
+    if moves:
+        print(moves[0])
     plot_with_truth(identified, arm, prior_arm, folder)
+    if args.summary:
+        Path(args.summary).write_text(json.dumps({
+            'arm': arm.name, 'experiments': len(log), 'wall_seconds': wall,
+            'phase_seconds': phases,
+            'falls': sum(1 for line in log if json.loads(line).get('fell')),
+            'max_error': max_errors(identified, arm, prior_arm),
+            'gravity_rms': errors.gravity, 'mass_matrix_rms': errors.mass_matrix,
+            **(moves[1] if moves else {})}, indent=1))
     print(f'\ntrue values from {truth_file} (sim_node); prior {prior_file}')
     kept = [name for name in ('experiments.jsonl', 'identified.yaml', 'identified.urdf',
                               'traces', 'plots') if (folder / name).exists()]
@@ -277,7 +308,47 @@ def print_report(identified: dict, arm, prior_arm, folder: Path) -> None:
     prior = link_parameters(build_model(prior_arm))
     print('\nwhat a controller sees, against the truth:')
     print(errors_line('prior', pose_errors(model, truth, prior)))
-    print(errors_line('estimate', pose_errors(model, truth, estimate)))
+    errors = pose_errors(model, truth, estimate)
+    print(errors_line('estimate', errors))
+    return errors
+
+
+def max_errors(identified: dict, arm, prior_arm) -> dict:
+    """Give the largest relative error of the first and of the second moments (kg.m, kg.m^2)."""
+    base = base_parameters(build_model(prior_arm), planar=prior_arm.is_planar)
+    true_base = base.as_dict(base.of(link_parameters(build_model(arm))))
+    worst = {'first': 0.0, 'second': 0.0}
+    for name, row in identified['report'].items():
+        kind = {'kg.m': 'first', 'kg.m^2': 'second'}.get(row['unit'])
+        if kind is None:
+            continue
+        true = true_base[name]
+        error = abs(row['estimate'] - true) / (abs(true) if abs(true) > 1e-12 else 1.0)
+        worst[kind] = max(worst[kind], error)
+    return worst
+
+
+def moves_line(folder: Path, prior_arm):
+    """Say how fast the planned moves went, measured, against the limits times move_speed."""
+    path = folder / 'moves.jsonl'
+    if not path.is_file():
+        return None
+    moves = [json.loads(line) for line in path.read_text().splitlines() if line]
+    if not moves:
+        return None
+    model = build_model(prior_arm)
+    limits = move_limits(prior_arm, model.lowerPositionLimit, model.upperPositionLimit)
+    velocity = np.max([m['peak_velocity'] for m in moves], axis=0) / limits.velocity
+    acceleration = (np.max([m['peak_acceleration'] for m in moves], axis=0)
+                    / limits.acceleration)
+    figures = {'moves': len(moves), 'move_seconds': sum(m['seconds'] for m in moves),
+               'peak_velocity_share': float(velocity.max()),
+               'peak_acceleration_share': float(acceleration.max()),
+               'move_speed': limits.speed}
+    return (f'moves: {len(moves)} in {figures["move_seconds"]:.0f} s of the arm\'s time; '
+            f'measured peaks {velocity.max():.2f} of the velocity limit, '
+            f'{acceleration.max():.2f} of the acceleration limit (move_speed '
+            f'{limits.speed:g})'), figures
 
 
 if __name__ == '__main__':

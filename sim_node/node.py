@@ -240,8 +240,9 @@ class SimulatorNode(Node):
             'joints are braked until one comes [s]; 0: never, the last command stays',
             low=0.0, high=10.0))
         self.declare_parameter('initial_positions', Parameter.Type.DOUBLE_ARRAY, describe(
-            'Joint positions [rad] that ~/reset puts the arm at, at rest; unset: +-15 deg '
-            "alternating (the paper's initial displacement)", read_only=False))
+            'Joint positions [rad] the arm starts at and ~/reset puts it at, at rest; unset: '
+            "the arm file's park, else +-15 deg alternating (the paper's initial "
+            'displacement)', read_only=False))
         self.declare_parameter('position_noise', 0.0, describe(
             'Standard deviation of the measured joint positions [rad]', low=0.0, high=0.1))
         self.declare_parameter('noise_seed', 0, describe('Seed of the position noise'))
@@ -290,6 +291,8 @@ class SimulatorNode(Node):
     def _check_initial(self, values) -> np.ndarray:
         values = list(values or [])
         if not values:
+            if self.arm.park is not None:
+                return np.array(self.arm.park, dtype=float)
             return default_initial_positions(self.arm.dof)
         q = np.asarray(values, dtype=float)
         if q.size != self.arm.dof or not np.all(np.isfinite(q)):

@@ -72,6 +72,16 @@ def test_exact_gravity_compensation_holds_the_displaced_arm(ros, arm):
     np.testing.assert_allclose(np.abs(q[0]), Q0)
 
 
+def test_without_q0_the_hold_keeps_the_arm_where_its_first_state_finds_it(ros):
+    """Started at [0.8, -0.6] rad, no q0: the hold stays there (gravity's sag aside)."""
+    loop = Loop(ros, 'arm_2dof.yaml', sim_params=[('initial_positions', [0.8, -0.6])],
+                mode='hold', hold_kp=900.0, hold_kv=60.0)
+    _, q = loop.run(200)
+    # The exact model's feed-forward: the hold stands at the start, not pulled to zeros.
+    np.testing.assert_allclose(q[-1], [0.8, -0.6], atol=1e-3)
+    np.testing.assert_allclose(loop.controller.get_parameter('q0').value, [0.8, -0.6])
+
+
 def test_overcompensated_bar_oscillates_at_the_predicted_frequency(ros):
     """Gravity factor 1.02: the exact pendulum period with k = (fm - 1) m g c, within 1 %."""
     loop = Loop(ros, 'arm_1dof.yaml', mode='gravity', gravity_factors=[1.02])

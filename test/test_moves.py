@@ -2,8 +2,8 @@
 
 import math
 
-from natosc_ros.core import find_config, load_arm
-from natosc_ros.core.dynamics.model import ArmModel
+from natosc_ros.core import default_initial_positions, find_config, load_arm
+from natosc_ros.core.dynamics.model import ArmModel, build_model
 from natosc_ros.core.dynamics.moves import (Move, move_limits, MoveLimits, MoveRefused,
                                             plan_move, POSITION_MARGIN)
 from natosc_ros.core.identification.settling import (position_noise, settle_tolerance,
@@ -56,9 +56,13 @@ def test_a_move_starts_at_the_state_and_ends_at_rest_at_the_goal():
     np.testing.assert_allclose(ddq[1], 0.0, atol=1e-9)
 
 
-def test_a_move_from_a_moving_state_is_stretched_within_the_limits():
-    """Starting at 0.9 of the velocity limit, away from the goal: peaks stay within."""
+def test_a_moving_arm_brakes_to_rest_at_the_acceleration_limit_first():
+    """From -0.9 rad/s: T_b = 1.5 |v0| / a, at rest v0 T_b / 2 on, peaks within the limits."""
     move = plan_move(np.zeros(1), np.array([0.2]), limits(1), start_velocity=np.array([-0.9]))
+    assert move.brake == pytest.approx(1.5 * 0.9 / 4.0)
+    q, dq, _ = move.path(np.array([move.brake]))
+    assert q[0, 0] == pytest.approx(-0.9 * move.brake / 2.0)
+    assert dq[0, 0] == pytest.approx(0.0, abs=1e-12)
     peak_v, peak_a = move.peaks()
     assert peak_v[0] <= 1.0 + 1e-6 and peak_a[0] <= 4.0 + 1e-6
 
@@ -71,6 +75,15 @@ def test_a_move_from_faster_than_its_velocity_brakes_without_running_away():
     q, _, _ = move.path(np.linspace(0.0, move.duration, 101))
     assert peak_v[0] <= 1.0 + 1e-6 and peak_a[0] <= 2.0 + 1e-6
     assert move.duration < 5.0 and np.abs(q).max() < 1.0
+
+
+def test_a_swing_towards_a_limit_brakes_at_the_full_acceleration_to_stay_in_range():
+    """0.05 rad from the limit at 1 rad/s: the move speed's brake would pass it, the full not."""
+    slow = limits(1, acceleration=20.0, speed=0.2, span=1.0)
+    move = plan_move(np.array([0.95]), np.array([0.0]), slow, start_velocity=np.array([1.0]))
+    assert move.brake == pytest.approx(1.5 / 20.0)
+    q, _, _ = move.path(move.samples())
+    assert q.max() <= 1.0
 
 
 def test_the_reference_is_the_quintic_derivative():
@@ -157,3 +170,15 @@ def test_fewer_states_than_the_window_never_settle():
     tolerance = settle_tolerance(1e-5, 0.1)
     t, q = noisy_rest(np.zeros(1), 1e-5, seconds=tolerance.window / 2)
     assert not settled(t, q, np.zeros(1), tolerance)
+
+
+@pytest.mark.parametrize('name', sorted(
+    p.name for p in find_config('identifier.yaml').parent.glob('*.yaml')
+    if p.name not in ('identifier.yaml', 'identifier_paper.yaml', 'real_arm.yaml')))
+def test_every_shipped_arm_parks_and_starts_inside_its_joint_range(name):
+    """The park pose (or where sim_node starts the arm without one) is a pose a move reaches."""
+    arm = load_arm(find_config(name))
+    model = build_model(arm)
+    park = arm.park if arm.park is not None else default_initial_positions(arm.dof)
+    assert np.all(park >= model.lowerPositionLimit + POSITION_MARGIN)
+    assert np.all(park <= model.upperPositionLimit - POSITION_MARGIN)

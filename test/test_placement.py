@@ -2,6 +2,8 @@
 
 import json
 
+from natosc_ros.core import find_config, load_arm
+from natosc_ros.core.dynamics.moves import move_limits
 import numpy as np
 from pose_rig import assert_planar_goals
 import pytest
@@ -85,3 +87,24 @@ def test_the_unequal_arm_is_identified_without_the_reset_from_a_folded_start(ros
     identified = yaml.safe_load((folder / 'identified.yaml').read_text())
     assert_planar_goals(identified['base_parameters'],
                         offaxis_base_parameters('arm_2dof_unequal.yaml'), 1e-3, 5e-3)
+
+
+def test_preview_moves_through_the_planned_poses_within_the_limits_releasing_none(
+        ros, tmp_path):
+    """Every planned pose then park, no experiment; peak velocities within move_speed."""
+    rig = Rig(ros, tmp_path, **POSES, sim_node='')
+    events = events_of(rig)
+    response = rig.call('preview')
+    assert response.success, response.message
+    folder = tmp_path / results_dir(response).split('/')[-1]
+    moves = [json.loads(line) for line in (folder / 'moves.jsonl').read_text().splitlines()]
+    # Where it was (no park in this arm file), three poses, back.
+    assert [m['to'] for m in moves][-1] == 'park' and len(moves) == 4
+    assert not (folder / 'experiments.jsonl').exists()
+    modes = {e.get('mode') for e in events if e['event'] == 'configured'}
+    assert modes <= {'hold', 'move'}
+    arm = load_arm(find_config(POSES['arm']))
+    limits = move_limits(arm, np.full(2, -np.inf), np.full(2, np.inf))
+    # The reference peaks at speed x limit; the measured arm follows it within 10 %.
+    peak = np.max([m['peak_velocity'] for m in moves], axis=0)
+    assert np.all(peak <= 1.1 * limits.speed * limits.velocity)

@@ -2,7 +2,7 @@
 
 import dataclasses
 
-from natosc_ros.core import arm_from_dict, find_config, load_arm
+from natosc_ros.core import arm_from_dict, find_config, load_arm, NatoscError
 from natosc_ros.core.dynamics.control import control_torque
 from natosc_ros.core.dynamics.model import ArmModel, build_model, link_parameters
 from natosc_ros.core.identification.consistency import is_physically_consistent
@@ -360,6 +360,20 @@ def test_a_fall_is_replaced_by_the_next_admissible_pose():
     strategy.propose()
     replacement = strategy._queue[-1]
     np.testing.assert_array_equal(replacement.q0, reserve.q0)
+
+
+def test_a_fall_names_the_joint_that_left_the_release_and_how_far():
+    """The second joint 1.2 rad from q0 at the end: the record and max_falls say so."""
+    prior = load_arm(find_config('arm_2dof_offaxis_prior.yaml'))
+    strategy = PoseStrategy(prior, PoseSettings(plan=PlanSettings(experiments=2), max_falls=0))
+    first = strategy.propose()
+    t = np.arange(3) * prior.time_step
+    q = np.tile(first.q0, (3, 1))
+    q[-1, 1] += 1.2
+    record = Record(first, t, q, np.zeros((3, 2)), fell=True)
+    assert record.fall(prior.joint_names).startswith('joint_2 left the release by 1.2 rad')
+    with pytest.raises(NatoscError, match='joint_2 left the release by 1.2 rad'):
+        strategy.tell(record)
 
 
 def test_a_fall_after_the_first_records_plans_the_rest_from_them():

@@ -330,7 +330,8 @@ def test_a_controller_in_the_arms_cycle_answers_every_state(ros):
     """Attached in realtime, the controller's answer to state k is the effort of step k+1."""
     sim, arm = start_sim(ros, arm='arm_2dof.yaml', step_mode='realtime')
     controller = ros.add(ControllerNode(context=ros.context, parameter_overrides=[
-        Parameter('arm', value='arm_2dof.yaml'), Parameter('mode', value='hold')]))
+        Parameter('arm', value='arm_2dof.yaml'), Parameter('mode', value='hold'),
+        Parameter('q0', value=[0.0, 0.0])]))
     couple([sim, controller])
     # The states from the fifth on: the earlier ones may predate the coupling.
     count = len(arm.states) + 5

@@ -4,18 +4,20 @@ Planned moves between poses: one quintic per joint, one duration, within the arm
 A real arm has no reset: it goes from pose to pose under its controller, and a step of the
 hold target is a violent move (the whole effort limit, a velocity nothing bounds). A move
 here starts from the arm's state (positions and velocities; the acceleration taken as zero)
-and ends at rest at the goal, each joint on the quintic ``q(s)`` with zero end velocity and
-acceleration. From rest the peaks are analytic, velocity ``15/8 h/T`` and acceleration
-``10/sqrt(3) h/T^2`` for a travel ``h`` in ``T``; from a moving state they are sampled and the
-duration stretched until every joint is within its velocity and acceleration limits times the
-move speed. Before the move runs its effort is checked along the path with the controller's
-model, and its path against the position limits: a move that would exceed one is refused, with
-the joint and the figures.
+and ends at rest at the goal. A moving arm (a swing just ended) first brakes to rest on the
+quintic whose velocity falls as ``v0 (1 - 3x^2 + 2x^3)``: its peak deceleration is
+``1.5 |v0| / T_b``, so ``T_b`` puts it at the acceleration limit, and it stops ``v0 T_b / 2``
+further on. From rest each joint follows the quintic with zero end velocity and acceleration,
+all joints on one duration, whose peaks are analytic: velocity ``15/8 h/T`` and acceleration
+``10/sqrt(3) h/T^2`` for a travel ``h`` in ``T``; the shortest ``T`` within the velocity and
+acceleration limits times the move speed is taken. Before the move runs its effort is checked
+along the path with the controller's model, and its path against the position limits: a move
+that would exceed one is refused, with the joint and the figures.
 """
 
 from dataclasses import dataclass
 import math
-from typing import Callable, Optional, Tuple
+from typing import Callable, Optional, Sequence, Tuple
 
 import numpy as np
 
@@ -105,18 +107,29 @@ def move_limits(arm: ArmDescription, lower: np.ndarray, upper: np.ndarray) -> Mo
 @dataclass(frozen=True, eq=False)
 class Move:
     """
-    A quintic move from a state to a pose at rest.
+    A move from a state to a pose at rest: a brake to rest (if moving), then a quintic.
 
     :ivar start: Positions at the start [rad].
     :ivar start_velocity: Velocities at the start [rad/s].
     :ivar goal: Positions at the end, at rest [rad].
-    :ivar duration: How long it takes [s].
+    :ivar duration: How long it takes, the brake included [s].
+    :ivar brake: How long the brake to rest takes [s]; 0 from rest.
     """
 
     start: np.ndarray
     start_velocity: np.ndarray
     goal: np.ndarray
     duration: float
+    brake: float = 0.0
+
+    @property
+    def stop(self) -> np.ndarray:
+        """
+        Give where the brake brings the arm to rest.
+
+        :return: Positions [rad]: the start, moved on by ``v0 T_b / 2``.
+        """
+        return self.start + 0.5 * self.start_velocity * self.brake
 
     def at(self, t: float) -> Tuple[np.ndarray, np.ndarray, np.ndarray]:
         """
@@ -138,18 +151,17 @@ class Move:
         :return: (positions [rad], velocities [rad/s], accelerations [rad/s^2]), one row per
             time.
         """
-        big_t = self.duration
-        h = self.goal - self.start
-        v0 = self.start_velocity
-        # Zero start acceleration, zero end velocity and acceleration.
-        c3 = (20.0 * h - 12.0 * v0 * big_t) / (2.0 * big_t ** 3)
-        c4 = (-30.0 * h + 16.0 * v0 * big_t) / (2.0 * big_t ** 4)
-        c5 = (12.0 * h - 6.0 * v0 * big_t) / (2.0 * big_t ** 5)
         s = np.asarray(t, dtype=float)[:, None]
-        q = self.start + v0 * s + c3 * s ** 3 + c4 * s ** 4 + c5 * s ** 5
-        dq = v0 + 3.0 * c3 * s ** 2 + 4.0 * c4 * s ** 3 + 5.0 * c5 * s ** 4
-        ddq = 6.0 * c3 * s + 12.0 * c4 * s ** 2 + 20.0 * c5 * s ** 3
-        return q, dq, ddq
+        zero = np.zeros_like(self.start)
+        braking = s < self.brake
+        if self.brake > 0.0:
+            first = _quintic(self.start, self.start_velocity, self.stop - self.start,
+                             self.brake, np.minimum(s, self.brake))
+        else:
+            first = (self.start + 0 * s,) * 3
+        second = _quintic(self.stop, zero, self.goal - self.stop, self.duration - self.brake,
+                          np.maximum(s - self.brake, 0.0))
+        return tuple(np.where(braking, a, b) for a, b in zip(first, second))
 
     def peaks(self) -> Tuple[np.ndarray, np.ndarray]:
         """
@@ -157,8 +169,42 @@ class Move:
 
         :return: (|velocity| [rad/s], |acceleration| [rad/s^2]) per joint.
         """
-        _, dq, ddq = self.path(np.linspace(0.0, self.duration, PATH_SAMPLES))
+        _, dq, ddq = self.path(self.samples())
         return np.abs(dq).max(axis=0), np.abs(ddq).max(axis=0)
+
+    def samples(self) -> np.ndarray:
+        """
+        Give times along the move where it is checked: both segments, each end included.
+
+        :return: Times [s].
+        """
+        rest = np.linspace(self.brake, self.duration, PATH_SAMPLES)
+        if self.brake <= 0.0:
+            return rest
+        return np.concatenate([np.linspace(0.0, self.brake, PATH_SAMPLES)[:-1], rest])
+
+
+def _quintic(start: np.ndarray, v0: np.ndarray, h: np.ndarray, big_t: float,
+             s: np.ndarray) -> Tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Give the quintic from (start, v0, 0) to (start + h, 0, 0) in big_t at times s."""
+    c3 = (20.0 * h - 12.0 * v0 * big_t) / (2.0 * big_t ** 3)
+    c4 = (-30.0 * h + 16.0 * v0 * big_t) / (2.0 * big_t ** 4)
+    c5 = (12.0 * h - 6.0 * v0 * big_t) / (2.0 * big_t ** 5)
+    q = start + v0 * s + c3 * s ** 3 + c4 * s ** 4 + c5 * s ** 5
+    dq = v0 + 3.0 * c3 * s ** 2 + 4.0 * c4 * s ** 3 + 5.0 * c5 * s ** 4
+    ddq = 6.0 * c3 * s + 12.0 * c4 * s ** 2 + 20.0 * c5 * s ** 3
+    return q, dq, ddq
+
+
+def brake_duration(v0: np.ndarray, acceleration: np.ndarray) -> float:
+    """
+    Give the shortest brake from v0 to rest whose deceleration stays within the limits.
+
+    :param v0: Velocities now [rad/s].
+    :param acceleration: Acceleration limits [rad/s^2].
+    :return: The duration [s] (``1.5 |v0| / a`` of the joint that needs longest); 0 at rest.
+    """
+    return float(np.max(1.5 * np.abs(np.asarray(v0, dtype=float)) / acceleration))
 
 
 def rest_duration(travel: np.ndarray, velocity: np.ndarray, acceleration: np.ndarray) -> float:
@@ -206,20 +252,16 @@ def plan_move(start: np.ndarray, goal: np.ndarray, limits: MoveLimits,
                               f'[{low:.3f}, {high:.3f}] rad')
     velocity = limits.speed * limits.velocity
     acceleration = limits.speed * limits.acceleration
-    move = Move(start, v0, goal, rest_duration(goal - start, velocity, acceleration))
-    if np.any(v0):
-        # From a moving state the peaks have no closed form: stretch until they fit. A joint
-        # already faster than the move velocity (a swing just ended) may keep its speed while
-        # it brakes: no duration brings its peak under |v0|, and a longer move coasts further.
-        bound = np.maximum(velocity, np.abs(v0))
-        for _ in range(30):
-            peak_v, peak_a = move.peaks()
-            stretch = max(float(np.max(peak_v / bound)),
-                          math.sqrt(float(np.max(peak_a / acceleration))))
-            if stretch <= 1.0 + 1e-6:
-                break
-            move = Move(start, v0, goal, move.duration * min(stretch, 2.0) * 1.01)
-    t = np.linspace(0.0, move.duration, PATH_SAMPLES)
+    brake = brake_duration(v0, acceleration)
+    stop = start + 0.5 * v0 * brake
+    if np.any((stop < limits.lower) | (stop > limits.upper)):
+        # Braking at the move's own rate would carry the arm out of its range: brake as hard
+        # as the arm allows (its full acceleration limit), as a robot stops before a limit.
+        brake = brake_duration(v0, limits.acceleration)
+    move = Move(start, v0, goal, 0.0, brake)
+    move = Move(start, v0, goal, brake + rest_duration(goal - move.stop, velocity,
+                                                       acceleration), brake)
+    t = move.samples()
     q, dq, ddq = move.path(t)
     outside = (q < limits.lower) | (q > limits.upper)
     if outside.any():
@@ -236,3 +278,44 @@ def plan_move(start: np.ndarray, goal: np.ndarray, limits: MoveLimits,
                               f'{abs(tau[k, j]):.3g} N.m on {names[j]} at {t[k]:.2f} s of '
                               f'{move.duration:.2f} s (effort limit {limits.effort[j]:.3g} N.m)')
     return move
+
+
+def nearest(poses: Sequence[np.ndarray], here: np.ndarray,
+            velocity: Optional[np.ndarray] = None) -> int:
+    """
+    Give the pose the shortest move away: the least largest joint travel over its velocity.
+
+    :param poses: Candidate poses [rad].
+    :param here: Where the arm is [rad].
+    :param velocity: Each joint's move velocity, which weighs its travel [rad/s]; default
+        1 rad/s on every joint.
+    :return: The index of the nearest pose.
+    """
+    weight = 1.0 if velocity is None else 1.0 / np.asarray(velocity, dtype=float)
+    times = [float(np.max(np.abs(np.asarray(p) - here) * weight)) for p in poses]
+    return int(np.argmin(times))
+
+
+def tour_seconds(here: np.ndarray, poses: Sequence[np.ndarray], limits: MoveLimits,
+                 end: Optional[np.ndarray] = None) -> float:
+    """
+    Give how long the moves through poses take, nearest first, from rest to rest.
+
+    :param here: Where the arm starts [rad].
+    :param poses: The poses to visit [rad].
+    :param limits: The arm's move limits (their move speed applied).
+    :param end: Where the arm goes after the last pose [rad]; None: it stays.
+    :return: The moves' total duration [s] (settling not included).
+    """
+    velocity = limits.speed * limits.velocity
+    acceleration = limits.speed * limits.acceleration
+    left = [np.asarray(p, dtype=float) for p in poses]
+    here = np.asarray(here, dtype=float)
+    total = 0.0
+    while left:
+        pose = left.pop(nearest(left, here, velocity))
+        total += rest_duration(pose - here, velocity, acceleration)
+        here = pose
+    if end is not None:
+        total += rest_duration(np.asarray(end, dtype=float) - here, velocity, acceleration)
+    return total

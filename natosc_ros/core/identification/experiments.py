@@ -15,7 +15,7 @@ dg~/dq)`` (the mass matrix against the model's); the record carries both.
 """
 
 from dataclasses import dataclass
-from typing import Any, Optional
+from typing import Any, Optional, Sequence
 
 import numpy as np
 
@@ -187,3 +187,20 @@ class Record:
         for name, array in arrays:
             array.setflags(write=False)
             object.__setattr__(self, name, array)
+
+    def fall(self, names: Sequence[str]) -> str:
+        """
+        Say how a record that fell left its release: the joint furthest from ``q0``.
+
+        :param names: The arm's joint names.
+        :return: For example ``joint_2 left the release by 1.02 rad (fall limit 1.0 rad)``;
+            empty if the record did not fall.
+        """
+        q0 = getattr(self.experiment, 'q0', None)
+        if not self.fell or q0 is None:
+            return ''
+        excursion = np.abs(self.q - np.asarray(q0)).max(axis=0)
+        j = int(np.argmax(excursion))
+        limit = getattr(self.experiment, 'fall_limit', None)
+        of = f' (fall limit {limit:.3g} rad)' if limit is not None else ''
+        return f'{names[j]} left the release by {excursion[j]:.3g} rad{of}'

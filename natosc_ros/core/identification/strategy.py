@@ -35,6 +35,7 @@ from .timing import estimate_delay, sample_interval
 from ..dynamics.arm import ArmDescription
 from ..dynamics.base import base_parameters, BaseParameters, link_scales
 from ..dynamics.model import ArmModel
+from ..dynamics.moves import nearest
 from ..exceptions import NatoscError
 
 
@@ -170,9 +171,10 @@ class PoseStrategy:
         """
         Name the experiments that fell.
 
-        :return: Their labels, in order.
+        :return: Their labels and how each fell, in order.
         """
-        return [r.experiment.label for r in self.fell_records]
+        return [f'{r.experiment.label}: {r.fall(self.arm.joint_names)}'
+                for r in self.fell_records]
 
     @property
     def plan_settings(self) -> PlanSettings:
@@ -267,9 +269,8 @@ class PoseStrategy:
             return None
         if near is not None:
             # Greedy, nearest first: a real arm spends its time on the moves between poses.
-            weight = 1.0 if speed is None else 1.0 / np.asarray(speed, dtype=float)
-            times = [float(np.max(np.abs(e.start - near) * weight)) for e in self._queue]
-            self._queue.insert(0, self._queue.pop(int(np.argmin(times))))
+            index = nearest([e.start for e in self._queue], near, speed)
+            self._queue.insert(0, self._queue.pop(index))
         return self._queue[0]
 
     def replanned(self) -> Plan:

@@ -1,0 +1,110 @@
+#!/usr/bin/env python3
+"""
+Benchmark the real-arm route without a reset: the main job's own nodes, moves between poses.
+
+Each row is one ``scripts/identify.py`` run (sim_node, controller and identifier as separate
+processes on a domain of their own): the arm starts where a row says, far from every planned
+pose, and the identifier moves it to each release on planned moves and parks it, as on a
+real arm. ``lockstep`` is config/real_arm.yaml in lockstep with one step of delay (the main
+job); ``1 kHz`` is the same preset on the wall clock with the controller in the arm's cycle
+(``--realtime``); ``reset`` rows place every release by sim_node's reset instead, the
+shortcut only a simulator has, for comparison. Each row reports the largest relative error of
+the first and second moments (planar arms), the gravity-torque and mass-matrix errors over
+200 poses within the joint limits, falls, the measured peak velocity and acceleration as a
+share of the limits (the moves are planned at ``move_speed`` of them), and the wall time
+split into plan, moves, records and fit. Writes ``results/bench_no_reset.md`` and prints it.
+"""
+
+import argparse
+import json
+from pathlib import Path
+import subprocess
+import sys
+import tempfile
+import time
+
+ROOT = Path(__file__).resolve().parents[1]
+
+#: (arm, start [rad], route): each planar arm folded, the Panda at Franka's ready pose.
+ROWS = [
+    ('arm_2dof_unequal', '1.0,-1.3', 'lockstep'),
+    ('arm_2dof_offaxis', '1.0,-1.3', 'lockstep'),
+    ('arm_3dof_unequal', '0.9,-1.2,1.1', 'lockstep'),
+    ('arm_3dof_offaxis', '0.9,-1.2,1.1', 'lockstep'),
+    ('panda', '0,-0.785,0,-2.356,0,1.571,0.785', 'lockstep'),
+    ('panda', '0,-0.785,0,-2.356,0,1.571,0.785', 'reset'),
+    ('arm_2dof_unequal', '1.0,-1.3', '1 kHz'),
+    ('arm_3dof_unequal', '0.9,-1.2,1.1', '1 kHz'),
+]
+
+ROUTE_ARGS = {'lockstep': [], 'reset': ['--reset'], '1 kHz': ['--realtime']}
+
+
+def run_row(arm: str, start: str, route: str, results: Path) -> dict:
+    """Run one row; give its summary, or the failure's last line."""
+    with tempfile.NamedTemporaryFile(suffix='.json', delete=False) as out:
+        summary = Path(out.name)
+    command = [sys.executable, str(ROOT / 'scripts' / 'identify.py'), '--arm', arm,
+               '--start', start, '--results', str(results), '--summary', str(summary),
+               *ROUTE_ARGS[route]]
+    begun = time.monotonic()
+    done = subprocess.run(command, capture_output=True, text=True)
+    wall = time.monotonic() - begun
+    if done.returncode != 0 or not summary.read_text().strip():
+        lines = (done.stderr or done.stdout).strip().splitlines()
+        return {'failed': lines[-1] if lines else f'exit {done.returncode}', 'wall': wall}
+    figures = json.loads(summary.read_text())
+    summary.unlink()
+    return figures
+
+
+def row_line(arm: str, route: str, figures: dict) -> str:
+    """Format one table row."""
+    if 'failed' in figures:
+        return f'| {arm} | {route} | FAILED: {figures["failed"][:120]} |' + ' |' * 9
+    phases = figures.get('phase_seconds', {})
+    split = ' / '.join(f'{phases.get(key, 0.0):.0f}' for key in
+                       ('planning', 'moving', 'experiment', 'fitting'))
+    worst = figures['max_error']
+    velocity = figures.get('peak_velocity_share')
+    acceleration = figures.get('peak_acceleration_share')
+    shares = ('-' if velocity is None else
+              f'{velocity:.2f} / {acceleration:.2f} (of {figures["move_speed"]:g})')
+    return (f'| {arm} | {route} | {figures["experiments"]} | {worst["first"]:.1e} | '
+            f'{worst["second"]:.1e} | {figures["gravity_rms"]:.1e} | '
+            f'{figures["mass_matrix_rms"]:.1e} | {figures["falls"]} | {shares} | '
+            f'{figures["wall_seconds"]:.0f} | {split} |')
+
+
+def main() -> int:
+    """Run the rows; print and write the table."""
+    parser = argparse.ArgumentParser(description=__doc__.split('\n\n')[1])
+    parser.add_argument('--only', default='', help='run only the rows of this arm')
+    parser.add_argument('--out', default=str(ROOT / 'results' / 'bench_no_reset.md'))
+    args = parser.parse_args()
+    results = Path(tempfile.mkdtemp(prefix='bench_no_reset_'))
+    lines = ['| arm | route | experiments | first moments | second moments | gravity torque '
+             '| mass matrix | falls | peak velocity / acceleration | wall [s] | '
+             'plan / moves / records / fit [s] |',
+             '|' + '---|' * 11]
+    for arm, start, route in ROWS:
+        if args.only and arm != args.only:
+            continue
+        figures = run_row(arm, start, route, results)
+        lines.append(row_line(arm, route, figures))
+        print(lines[-1], flush=True)
+    table = '\n'.join(
+        ['# Without the reset: scripts/identify.py from a far start', '',
+         'Relative errors: the largest over the first (kg.m) and the second (kg.m^2) '
+         'moments; gravity torque and mass matrix rms over 200 poses within the limits, '
+         'relative to the truth. Peaks measured on /joint_states, as a share of the '
+         'velocity and acceleration limits; moves are planned at move_speed of them.', '',
+         *lines, ''])
+    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+    Path(args.out).write_text(table)
+    print('\n' + table)
+    return 0 if all('FAILED' not in line for line in lines) else 1
+
+
+if __name__ == '__main__':
+    sys.exit(main())
