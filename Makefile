@@ -7,7 +7,7 @@ SOURCES := $(shell find natosc_ros sim_node config scripts -type f -not -name '*
 STAMP := $(VENV)/.natosc_installed
 
 .PHONY: install test test-slow test-all test-fast test-spatial lint faults identify identify-ideal identify-panda identify-realtime reproduce demo \
-        bench bench-identify bench-figaroh clean
+        bench bench-identify bench-no-reset bench-figaroh clean
 
 install: $(STAMP)
 
@@ -71,6 +71,9 @@ bench: install
 
 bench-identify: install
 	$(PY) bench/bench_identify.py
+
+bench-no-reset: install
+	$(PY) bench/bench_no_reset.py
 
 # FIGAROH on the records bench-identify writes, in its own lean environment (no natosc_ros).
 FIGAROH_VENV ?= .venv-figaroh

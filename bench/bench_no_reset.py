@@ -66,12 +66,16 @@ def row_line(arm: str, route: str, figures: dict) -> str:
     split = ' / '.join(f'{phases.get(key, 0.0):.0f}' for key in
                        ('planning', 'moving', 'experiment', 'fitting'))
     worst = figures['max_error']
+    # A spatial arm's small parameters make relative errors of nothing: its figures are the
+    # gravity torque and the mass matrix.
+    first, second = ((f'{worst["first"]:.1e}', f'{worst["second"]:.1e}')
+                     if figures.get('planar') else ('-', '-'))
     velocity = figures.get('peak_velocity_share')
     acceleration = figures.get('peak_acceleration_share')
     shares = ('-' if velocity is None else
               f'{velocity:.2f} / {acceleration:.2f} (of {figures["move_speed"]:g})')
-    return (f'| {arm} | {route} | {figures["experiments"]} | {worst["first"]:.1e} | '
-            f'{worst["second"]:.1e} | {figures["gravity_rms"]:.1e} | '
+    return (f'| {arm} | {route} | {figures["experiments"]} | {first} | {second} | '
+            f'{figures["gravity_rms"]:.1e} | '
             f'{figures["mass_matrix_rms"]:.1e} | {figures["falls"]} | {shares} | '
             f'{figures["wall_seconds"]:.0f} | {split} |')
 

@@ -265,7 +265,7 @@ class ControllerNode(Node):
         if elapsed >= self.move.duration and not self._moved:
             self._moved = True
             self.hold_target = self.move.goal.copy()
-            self._event('moved', stamp, duration=self.move.duration,
+            self._event('moved', stamp, duration=self.move.duration, brake=self.move.brake,
                         goal=self.move.goal.tolist())
         return self.move.at(elapsed)
 

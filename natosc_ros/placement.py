@@ -105,7 +105,10 @@ class Placer:
                 if self._stamp() - start > 600.0:
                     raise StageError('the controller did not say the move arrived in 600 s')
         finally:
-            self.moves.append(motion_peaks(*self.recorder.tracked()))
+            # While it brakes a swing the arm is as fast as the experiment left it: the
+            # move's own velocity is after the brake.
+            brake = (self.recorder.moved or {}).get('brake', 0.0)
+            self.moves.append(motion_peaks(*self.recorder.tracked(), brake=float(brake)))
 
     async def place(self, pose: np.ndarray, amplitude: float, timeout: float,
                     **values) -> None:

@@ -195,7 +195,7 @@ def main() -> int:
             'arm': arm.name, 'experiments': len(log), 'wall_seconds': wall,
             'phase_seconds': phases,
             'falls': sum(1 for line in log if json.loads(line).get('fell')),
-            'max_error': max_errors(identified, arm, prior_arm),
+            'max_error': max_errors(identified, arm, prior_arm), 'planar': arm.is_planar,
             'gravity_rms': errors.gravity, 'mass_matrix_rms': errors.mass_matrix,
             **(moves[1] if moves else {})}, indent=1))
     print(f'\ntrue values from {truth_file} (sim_node); prior {prior_file}')

@@ -254,10 +254,11 @@ def offaxis_base_parameters(arm_name):
 
 @pytest.mark.spatial
 @pytest.mark.slow
-def test_pose_strategy_identifies_the_panda_through_the_service(ros, tmp_path):
-    """The 7-DOF Panda from a prior 15 % off: gravity 1e-3 and mass matrix 1e-2 (RMS)."""
+def test_pose_strategy_identifies_the_panda_without_the_reset(ros, tmp_path):
+    """From Franka's ready pose, moved to each release: gravity 1e-3, mass matrix 3e-3 (RMS)."""
+    # sim_node starts the arm at the arm file's park, the ready pose; no reset is offered.
     rig = Rig(ros, tmp_path, 'panda_prior.yaml', truth='panda.yaml', sim=FINE_PHYSICS,
-              quick={'settle_updates': 100}, strategy='poses')
+              quick={}, strategy='poses', sim_node='', poses_placement='move')
     response = rig.call('identify')
     assert response.success, response.message
     folder = tmp_path / results_dir(response).split('/')[-1]
@@ -277,7 +278,7 @@ def test_pose_strategy_identifies_the_panda_through_the_service(ros, tmp_path):
         mass.append(np.linalg.norm(np.triu(pin.crba(estimate, estimate_data, q) - a))
                     / np.linalg.norm(np.triu(a)))
     assert np.sqrt(np.mean(np.square(gravity))) <= 1e-3
-    assert np.sqrt(np.mean(np.square(mass))) <= 1e-2
+    assert np.sqrt(np.mean(np.square(mass))) <= 3e-3
     gravity_names = [n for n, r in identified['report'].items() if r['gravity']]
     assert gravity_names and all(identified['report'][n]['determined'] for n in gravity_names)
     log = read_jsonl(folder / 'experiments.jsonl')

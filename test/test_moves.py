@@ -4,6 +4,7 @@ import math
 
 from natosc_ros.core import default_initial_positions, find_config, load_arm
 from natosc_ros.core.dynamics.model import ArmModel, build_model
+from natosc_ros.core.dynamics.motion_peaks import motion_peaks
 from natosc_ros.core.dynamics.moves import (Move, move_limits, MoveLimits, MoveRefused,
                                             plan_move, POSITION_MARGIN)
 from natosc_ros.core.identification.settling import (position_noise, settle_tolerance,
@@ -182,3 +183,21 @@ def test_every_shipped_arm_parks_and_starts_inside_its_joint_range(name):
     park = arm.park if arm.park is not None else default_initial_positions(arm.dof)
     assert np.all(park >= model.lowerPositionLimit + POSITION_MARGIN)
     assert np.all(park <= model.upperPositionLimit - POSITION_MARGIN)
+
+
+def test_measured_peaks_of_a_sampled_quintic_are_its_analytic_peaks():
+    """1 kHz states of a 2 s quintic of 1 rad in 2e-5 rad counts: 15/8 h/T, 10/sqrt3 h/T^2."""
+    move = Move(np.zeros(1), np.zeros(1), np.ones(1), 2.0)
+    t = np.arange(0.0, 2.0, 1e-3)
+    q, _, _ = move.path(t)
+    counts = 2e-5 * np.round(q / 2e-5)
+    peaks = motion_peaks(t, counts)
+    assert peaks.velocity[0] == pytest.approx(15.0 / 8.0 / 2.0, rel=0.01)
+    assert peaks.acceleration[0] == pytest.approx(10.0 / math.sqrt(3.0) / 4.0, rel=0.05)
+
+
+def test_the_swing_a_move_starts_from_is_not_counted_as_the_moves():
+    """An arm at 20 rad/s^2 for the first 20 ms, then still: its peak is not the swing's."""
+    t = np.arange(0.0, 0.5, 1e-3)
+    q = np.where(t < 0.02, 10.0 * t ** 2, 10.0 * 0.02 ** 2)[:, None]
+    assert motion_peaks(t, q).acceleration[0] < 1.0

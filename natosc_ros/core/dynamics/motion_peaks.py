@@ -6,7 +6,10 @@ construction; what the arm did is in its joint states. The velocities a real arm
 differenced encoder counts, and a second difference of them is noise: both rates here come
 from the positions, by a Savitzky-Golay fit over :data:`WINDOW` of the arm's time (a cubic,
 whose first and second derivatives at each sample are the rates). A move's reference is a
-quintic, which a cubic over 50 ms follows to well under a percent.
+quintic, which a cubic over 50 ms follows to well under a percent. The first window of a move
+is left out: there the arm still has the acceleration of the swing it was in (24 rad/s^2 on a
+light link at the end of a record, against the move's 2), which the move inherits and does
+not make. So is the velocity while the move brakes that swing to rest (it only slows).
 """
 
 from dataclasses import dataclass
@@ -53,15 +56,19 @@ class MotionPeaks:
                                 else np.round(self.effort, 4).tolist())}
 
 
-def motion_peaks(t: np.ndarray, q: np.ndarray,
-                 effort: Optional[np.ndarray] = None) -> Optional[MotionPeaks]:
+def motion_peaks(t: np.ndarray, q: np.ndarray, effort: Optional[np.ndarray] = None,
+                 brake: float = 0.0) -> Optional[MotionPeaks]:
     """
     Measure the peak rates of a stretch of joint states.
 
     :param t: Stamps, increasing [s].
     :param q: Positions, one row per stamp [rad].
     :param effort: Efforts the arm reported, one row per stamp [N.m], or None.
-    :return: The peaks, or None with fewer than :data:`LEAST_SAMPLES` states.
+    :param brake: How long the move braked a swing first [s]: the velocity is the move's
+        own only after it (braking, no faster than the swing it stops).
+    :return: The peaks after the first :data:`WINDOW` (what the arm brought into the move
+        is not the move's), the velocity's after the brake too, or None with fewer than
+        :data:`LEAST_SAMPLES` states after the window.
     """
     t = np.asarray(t, dtype=float)
     q = np.asarray(q, dtype=float)
@@ -73,9 +80,16 @@ def motion_peaks(t: np.ndarray, q: np.ndarray,
         window = len(t) if len(t) % 2 else len(t) - 1
     velocity = savgol_filter(q, window, 3, deriv=1, delta=dt, axis=0)
     acceleration = savgol_filter(q, window, 3, deriv=2, delta=dt, axis=0)
-    peak_effort = None if effort is None else np.abs(np.asarray(effort, dtype=float)).max(axis=0)
-    return MotionPeaks(float(t[-1] - t[0]), np.abs(velocity).max(axis=0),
-                       np.abs(acceleration).max(axis=0), peak_effort)
+    after = t >= t[0] + WINDOW - 1e-9
+    if np.count_nonzero(after) < LEAST_SAMPLES:
+        return None
+    peak_effort = (None if effort is None
+                   else np.abs(np.asarray(effort, dtype=float)[after]).max(axis=0))
+    own = t >= t[0] + max(WINDOW, brake) - 1e-9
+    peak_velocity = (np.abs(velocity[own]).max(axis=0) if own.any()
+                     else np.zeros(q.shape[1]))
+    return MotionPeaks(float(t[-1] - t[0]), peak_velocity,
+                       np.abs(acceleration[after]).max(axis=0), peak_effort)
 
 
 def largest(peaks) -> Optional[MotionPeaks]:
