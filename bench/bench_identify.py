@@ -30,6 +30,7 @@ from natosc_ros.core.dynamics.base import base_parameters, link_scales  # noqa: 
 from natosc_ros.core.dynamics.base import nearest_parameters  # noqa: E402
 from natosc_ros.core.dynamics.model import build_model, link_parameters  # noqa: E402
 from natosc_ros.core.dynamics.model import planar_base_parameters  # noqa: E402
+from natosc_ros.core.identification.metrics import planar_goal_errors  # noqa: E402
 from natosc_ros.core.identification.metrics import pose_errors  # noqa: E402
 from natosc_ros.core.identification.planning import PlanSettings  # noqa: E402
 from natosc_ros.core.identification.strategy import PoseSettings  # noqa: E402
@@ -127,22 +128,6 @@ def pose_row(truth, prior, condition: str, exact: dict, options: WorldOptions):
             f'{worst(values, exact, "MZR"):.1e} | {worst(values, exact, "ZZR"):.1e} | '
             f'{result["experiments"]} | {seconds:.1f} | {result["wall_seconds"]:.1f} | '
             f'1 kHz, 0.1 ms physics |'), seconds
-
-
-def planar_goal_errors(values: dict, truth: dict) -> tuple:
-    """
-    Give the worst first-moment and second-moment errors as the goals define them.
-
-    :param values: Identified base parameters by name.
-    :param truth: True base parameters by name (``MZR``, ``MXR`` [kg.m], ``ZZR`` [kg.m^2]).
-    :return: (worst MZR/MXR error, relative; MXR relative to max |MZR| where it is small,
-        worst ZZR relative error).
-    """
-    largest = max(abs(v) for k, v in truth.items() if k.startswith('MZR'))
-    first = max(abs(values[k] - v) / (max(abs(v), largest) if k.startswith('MXR') else abs(v))
-                for k, v in truth.items() if k[:3] in ('MZR', 'MXR'))
-    second = max(abs(values[k] / v - 1.0) for k, v in truth.items() if k.startswith('ZZR'))
-    return first, second
 
 
 def any_arm_rows(truth_name: str, prior_name: str, condition: str, values: dict) -> list:

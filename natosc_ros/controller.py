@@ -266,7 +266,7 @@ class ControllerNode(Node):
             self._moved = True
             self.hold_target = self.move.goal.copy()
             self._event('moved', stamp, duration=self.move.duration, brake=self.move.brake,
-                        goal=self.move.goal.tolist())
+                        started=self._move_started, goal=self.move.goal.tolist())
         return self.move.at(elapsed)
 
     def _on_joint_state(self, msg: JointState) -> None:

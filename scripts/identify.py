@@ -28,7 +28,7 @@ from natosc_ros.core import find_config, load_arm, NatoscError
 from natosc_ros.core.dynamics.base import base_parameters
 from natosc_ros.core.dynamics.model import build_model, link_parameters, load_estimates
 from natosc_ros.core.dynamics.moves import move_limits
-from natosc_ros.core.identification.metrics import pose_errors
+from natosc_ros.core.identification.metrics import planar_goal_errors, pose_errors
 from natosc_ros.core.identification.report import errors_line
 from natosc_ros.core.results.progress import describe
 from natosc_ros.core.stages import ParameterValues
@@ -314,18 +314,13 @@ def print_report(identified: dict, arm, prior_arm, folder: Path) -> None:
 
 
 def max_errors(identified: dict, arm, prior_arm) -> dict:
-    """Give the largest relative error of the first and of the second moments (kg.m, kg.m^2)."""
-    base = base_parameters(build_model(prior_arm), planar=prior_arm.is_planar)
-    true_base = base.as_dict(base.of(link_parameters(build_model(arm))))
-    worst = {'first': 0.0, 'second': 0.0}
-    for name, row in identified['report'].items():
-        kind = {'kg.m': 'first', 'kg.m^2': 'second'}.get(row['unit'])
-        if kind is None:
-            continue
-        true = true_base[name]
-        error = abs(row['estimate'] - true) / (abs(true) if abs(true) > 1e-12 else 1.0)
-        worst[kind] = max(worst[kind], error)
-    return worst
+    """Give a planar arm's worst first- and second-moment errors as the goals define them."""
+    if not arm.is_planar:
+        return {'first': None, 'second': None}
+    base = base_parameters(build_model(prior_arm), planar=True)
+    truth = base.as_dict(base.of(link_parameters(build_model(arm))))
+    first, second = planar_goal_errors(identified['base_parameters'], truth)
+    return {'first': first, 'second': second}
 
 
 def moves_line(folder: Path, prior_arm):

@@ -57,7 +57,7 @@ class MotionPeaks:
 
 
 def motion_peaks(t: np.ndarray, q: np.ndarray, effort: Optional[np.ndarray] = None,
-                 brake: float = 0.0) -> Optional[MotionPeaks]:
+                 brake: float = 0.0, start: Optional[float] = None) -> Optional[MotionPeaks]:
     """
     Measure the peak rates of a stretch of joint states.
 
@@ -66,9 +66,11 @@ def motion_peaks(t: np.ndarray, q: np.ndarray, effort: Optional[np.ndarray] = No
     :param effort: Efforts the arm reported, one row per stamp [N.m], or None.
     :param brake: How long the move braked a swing first [s]: the velocity is the move's
         own only after it (braking, no faster than the swing it stops).
-    :return: The peaks after the first :data:`WINDOW` (what the arm brought into the move
-        is not the move's), the velocity's after the brake too, or None with fewer than
-        :data:`LEAST_SAMPLES` states after the window.
+    :param start: The stamp the move started at [s] (earlier states are the law before it);
+        default: the first state's.
+    :return: The peaks from :data:`WINDOW` after the start (what the arm brought into the
+        move is not the move's), the velocity's after the brake too, and the seconds from
+        the start; or None with fewer than :data:`LEAST_SAMPLES` states after the window.
     """
     t = np.asarray(t, dtype=float)
     q = np.asarray(q, dtype=float)
@@ -80,15 +82,16 @@ def motion_peaks(t: np.ndarray, q: np.ndarray, effort: Optional[np.ndarray] = No
         window = len(t) if len(t) % 2 else len(t) - 1
     velocity = savgol_filter(q, window, 3, deriv=1, delta=dt, axis=0)
     acceleration = savgol_filter(q, window, 3, deriv=2, delta=dt, axis=0)
-    after = t >= t[0] + WINDOW - 1e-9
+    begin = float(t[0]) if start is None else max(float(start), float(t[0]))
+    after = t >= begin + WINDOW - 1e-9
     if np.count_nonzero(after) < LEAST_SAMPLES:
         return None
     peak_effort = (None if effort is None
                    else np.abs(np.asarray(effort, dtype=float)[after]).max(axis=0))
-    own = t >= t[0] + max(WINDOW, brake) - 1e-9
+    own = t >= begin + max(WINDOW, brake) - 1e-9
     peak_velocity = (np.abs(velocity[own]).max(axis=0) if own.any()
                      else np.zeros(q.shape[1]))
-    return MotionPeaks(float(t[-1] - t[0]), peak_velocity,
+    return MotionPeaks(float(t[-1] - begin), peak_velocity,
                        np.abs(acceleration[after]).max(axis=0), peak_effort)
 
 

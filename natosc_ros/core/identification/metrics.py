@@ -149,3 +149,19 @@ def _mass_matrix(model: pin.Model, data: pin.Data, q: np.ndarray) -> np.ndarray:
 
 def _rms(values: np.ndarray) -> float:
     return float(np.sqrt(np.mean(np.square(values))))
+
+
+def planar_goal_errors(values: dict, truth: dict) -> tuple:
+    """
+    Give the worst first-moment and second-moment errors as the goals define them.
+
+    :param values: Identified base parameters by name.
+    :param truth: True base parameters by name (``MZR``, ``MXR`` [kg.m], ``ZZR`` [kg.m^2]).
+    :return: (worst MZR/MXR error, relative; MXR relative to max |MZR| where it is small,
+        worst ZZR relative error).
+    """
+    largest = max(abs(v) for k, v in truth.items() if k.startswith('MZR'))
+    first = max(abs(values[k] - v) / (max(abs(v), largest) if k.startswith('MXR') else abs(v))
+                for k, v in truth.items() if k[:3] in ('MZR', 'MXR'))
+    second = max(abs(values[k] / v - 1.0) for k, v in truth.items() if k.startswith('ZZR'))
+    return first, second
