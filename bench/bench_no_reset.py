@@ -50,18 +50,19 @@ def run_row(arm: str, start: str, route: str, results: Path) -> dict:
     begun = time.monotonic()
     done = subprocess.run(command, capture_output=True, text=True)
     wall = time.monotonic() - begun
-    if done.returncode != 0 or not summary.read_text().strip():
-        lines = (done.stderr or done.stdout).strip().splitlines()
-        return {'failed': lines[-1] if lines else f'exit {done.returncode}', 'wall': wall}
-    figures = json.loads(summary.read_text())
-    summary.unlink()
-    return figures
+    try:
+        if done.returncode != 0 or not summary.read_text().strip():
+            lines = (done.stderr or done.stdout).strip().splitlines()
+            return {'failed': lines[-1] if lines else f'exit {done.returncode}', 'wall': wall}
+        return json.loads(summary.read_text())
+    finally:
+        summary.unlink(missing_ok=True)
 
 
 def row_line(arm: str, route: str, figures: dict) -> str:
     """Format one table row."""
     if 'failed' in figures:
-        return f'| {arm} | {route} | FAILED: {figures["failed"][:120]} |' + ' |' * 9
+        return f'| {arm} | {route} | FAILED: {figures["failed"][:120]} |' + ' |' * 8
     phases = figures.get('phase_seconds', {})
     split = ' / '.join(f'{phases.get(key, 0.0):.0f}' for key in
                        ('planning', 'moving', 'experiment', 'fitting'))

@@ -82,9 +82,9 @@ class ControllerNode(Node):
         self._moved = False
         self._last_q: Optional[np.ndarray] = None
         self._last_dq: Optional[np.ndarray] = None
-        #: No q0 given: a real arm must not be pulled to zeros (or to any pose) at start.
+        #: No q0 given and holding: the hold keeps the arm where the first joint state finds
+        #: it, so that a real arm is never pulled to zeros (outside the Panda's joint-4 range).
         self._hold_first = not self._values()['q0']
-        self.hold_target = np.zeros(n)
         self.config = self._apply(self._values())
         self.hold_target = self.config.q0.copy()
         self._reader = JointStateReader(self.arm.joint_names)
@@ -130,10 +130,11 @@ class ControllerNode(Node):
             'Proportional gain of hold and of the held joints [1/s^2]', False, 0.0, 1e5))
         self.declare_parameter('hold_kv', 20.0, describe(
             'Derivative gain of hold and of the held joints [1/s]', False, 0.0, 1e3))
-        # Typed without a default: unset, the arm is held where its first state finds it.
+        # Typed without a default: unset, a hold holds the arm where it is.
         self.declare_parameter('q0', Parameter.Type.DOUBLE_ARRAY, describe(
-            'Experiment centre and target of the held joints [rad]; unset: where the first '
-            'joint state finds the arm', read_only=False))
+            'Experiment centre and target of the held joints [rad]; unset: a hold keeps the '
+            'arm where it is (at start: where the first joint state finds it), the laws '
+            'centre on zeros (upright), a move is refused', read_only=False))
         self.declare_parameter('gravity_factors', [1.0] * n, describe(
             "The paper's factors on each link's lumped first moment (gravity) [-]", False))
         self.declare_parameter('inertia_factors', [1.0] * n, describe(
@@ -179,8 +180,7 @@ class ControllerNode(Node):
         config = ControlConfig(
             mode=values['mode'], kp=float(values['kp']), kv=float(values['kv']),
             hold_kp=float(values['hold_kp']), hold_kv=float(values['hold_kv']),
-            q0=np.array(values['q0'] if values['q0'] else self.hold_target, dtype=float),
-            free=free,
+            q0=self._centre(values), free=free,
             fall_limit=float(values['fall_limit']),
             coulomb=_compensation(values['coulomb_compensation'], n),
             coulomb_velocity=float(values['coulomb_velocity']),
@@ -192,6 +192,16 @@ class ControllerNode(Node):
             estimates = load_estimates(find_config(values['estimates_file']), self.arm)
         self.model.update(estimates if estimates is not None else self.model.prior, factors)
         return config
+
+    def _centre(self, values: dict) -> np.ndarray:
+        """Give q0: as set; unset, where the arm is for a hold, else upright (zeros)."""
+        if values['q0']:
+            return np.array(values['q0'], dtype=float)
+        if values['mode'] == 'move':
+            raise NatoscError('mode move needs q0, the pose to move to [rad]')
+        if values['mode'] == 'hold' and self._last_q is not None:
+            return self._last_q.copy()
+        return np.zeros(self.arm.dof)
 
     def _on_set_parameters(self, parameters: List[Parameter]) -> SetParametersResult:
         with self.lock:
@@ -250,7 +260,9 @@ class ControllerNode(Node):
             # as the old one did, so that the torque does not step: a stiffer placement hold
             # from the same reference kicked a light link to 1.2 rad/s.
             q = self._last_q
-            start = q - (self.config.hold_kp / max(hold_kp, 1e-9)) * (q - reference)
+            # A softer new gain would push the start past the arm: then from the reference.
+            ratio = min(1.0, self.config.hold_kp / hold_kp) if hold_kp > 0.0 else 1.0
+            start = q - ratio * (q - reference)
         return plan_move(start, goal, self.move_limits, velocity,
                          torque=lambda q, dq, ddq: self.model.inverse_dynamics(q, dq, ddq))
 

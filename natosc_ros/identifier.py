@@ -484,7 +484,7 @@ class IdentifierNode(Node):
             stage = p('sweep_stage').value
             return [self._paper_stage(stage, identifier_parameters.array(self, 'sweep_factors'),
                                       name=f'sweep_{stage}')]
-        if strategy == 'poses' or name == 'preview':
+        if strategy == 'poses':
             return [PoseStage(self._interface_arm(), identifier_parameters.pose_settings(self))]
         wanted = {'identify_gravity': ['gravity'], 'identify_inertia': ['inertia'],
                   'identify': ['gravity', 'inertia']}[name]
@@ -650,7 +650,10 @@ class IdentifierNode(Node):
         while left:
             experiment = left.pop(nearest([e.start for e in left], self.placer.position(),
                                           velocity))
-            await self._move_to(experiment.start, 0.0, experiment.label, **self._prior_hold())
+            # Settled as identify settles it: within the tolerance of this release.
+            amplitude = float(np.max(np.abs(experiment.start - experiment.q0)))
+            await self._move_to(experiment.start, amplitude, experiment.label,
+                                **self._prior_hold())
             peaks.append(self._last_move)
         await self._move_to_park()
         peaks.append(self._last_move)

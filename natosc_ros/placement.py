@@ -105,14 +105,16 @@ class Placer:
                 if self._stamp() - start > 600.0:
                     raise StageError('the controller did not say the move arrived in 600 s')
         finally:
-            # The states before the controller took the move up are the experiment's (a
-            # service call's time of them in lockstep); while it brakes a swing the arm is as
-            # fast as the experiment left it: the move's own velocity is after the brake.
-            moved = self.recorder.moved or {}
-            started = moved.get('started')
-            self.moves.append(motion_peaks(
-                *self.recorder.tracked(), brake=float(moved.get('brake', 0.0)),
-                start=float(started) if isinstance(started, (int, float)) else None))
+            states = self.recorder.tracked()
+        # The states before the controller took the move up are the experiment's (a service
+        # call's time of them in lockstep); while it brakes a swing the arm is as fast as the
+        # experiment left it: the move's own velocity is after the brake. A move that did not
+        # arrive raised above, and has no peaks of its own.
+        moved = self.recorder.moved
+        started = moved.get('started')
+        self.moves.append(motion_peaks(
+            *states, brake=float(moved.get('brake', 0.0)),
+            start=float(started) if isinstance(started, (int, float)) else None))
 
     async def place(self, pose: np.ndarray, amplitude: float, timeout: float,
                     **values) -> None:

@@ -21,6 +21,7 @@ from pathlib import Path
 import shutil
 import sys
 import time
+from typing import Optional, Tuple
 
 from diagnostic_msgs.msg import DiagnosticArray
 from natosc_ros.conversions import step_timing
@@ -28,7 +29,7 @@ from natosc_ros.core import find_config, load_arm, NatoscError
 from natosc_ros.core.dynamics.base import base_parameters
 from natosc_ros.core.dynamics.model import build_model, link_parameters, load_estimates
 from natosc_ros.core.dynamics.moves import move_limits
-from natosc_ros.core.identification.metrics import planar_goal_errors, pose_errors
+from natosc_ros.core.identification.metrics import planar_goal_errors, pose_errors, PoseErrors
 from natosc_ros.core.identification.report import errors_line
 from natosc_ros.core.results.progress import describe
 from natosc_ros.core.stages import ParameterValues
@@ -287,8 +288,8 @@ def plot_with_truth(identified: dict, arm, prior_arm, folder: Path) -> None:
                 true=[truth[n] for n in names], caption='with the true values (sim_node)')
 
 
-def print_report(identified: dict, arm, prior_arm, folder: Path) -> None:
-    """Print the report with the truth beside it, and the pose errors of prior and estimate."""
+def print_report(identified: dict, arm, prior_arm, folder: Path) -> PoseErrors:
+    """Print the report with the truth beside it, and the pose errors; give the estimate's."""
     model = build_model(arm)
     truth = link_parameters(model)
     base = base_parameters(build_model(prior_arm), planar=prior_arm.is_planar)
@@ -323,7 +324,7 @@ def max_errors(identified: dict, arm, prior_arm) -> dict:
     return {'first': first, 'second': second}
 
 
-def moves_line(folder: Path, prior_arm):
+def moves_line(folder: Path, prior_arm) -> Optional[Tuple[str, dict]]:
     """Say how fast the planned moves went, measured, against the limits times move_speed."""
     path = folder / 'moves.jsonl'
     if not path.is_file():

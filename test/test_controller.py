@@ -82,6 +82,28 @@ def test_without_q0_the_hold_keeps_the_arm_where_its_first_state_finds_it(ros):
     np.testing.assert_allclose(loop.controller.get_parameter('q0').value, [0.8, -0.6])
 
 
+def test_without_q0_a_hold_set_later_catches_the_arm_where_it_is(ros):
+    """Off, falling from [0.8, -0.6] rad, no q0: a hold then stops it where it is, not at 0."""
+    loop = Loop(ros, 'arm_2dof.yaml', sim_params=[('initial_positions', [0.8, -0.6])],
+                mode='off', hold_kp=900.0, hold_kv=60.0)
+    loop.run(10)
+    assert loop.controller.set_parameters([Parameter('mode', value='hold')])[0].successful
+    caught = loop.controller.hold_target.copy()
+    _, held = loop.run(300)
+    # The target is the last state answered; the fall goes on for the steps until it acts.
+    np.testing.assert_allclose(held[-1], caught, atol=0.05)
+    assert np.any(np.abs(caught) > 0.5)
+
+
+def test_a_move_without_q0_is_refused_with_the_reason(ros):
+    """A move with q0 never set is refused, naming q0; the law goes on."""
+    loop = Loop(ros, 'arm_2dof.yaml', mode='gravity')
+    loop.run(5)
+    result = loop.controller.set_parameters([Parameter('mode', value='move')])[0]
+    assert not result.successful and 'q0' in result.reason
+    assert loop.controller.get_parameter('mode').value == 'gravity'
+
+
 def test_overcompensated_bar_oscillates_at_the_predicted_frequency(ros):
     """Gravity factor 1.02: the exact pendulum period with k = (fm - 1) m g c, within 1 %."""
     loop = Loop(ros, 'arm_1dof.yaml', mode='gravity', gravity_factors=[1.02])

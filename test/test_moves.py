@@ -68,6 +68,16 @@ def test_a_moving_arm_brakes_to_rest_at_the_acceleration_limit_first():
     assert peak_v[0] <= 1.0 + 1e-6 and peak_a[0] <= 4.0 + 1e-6
 
 
+def test_the_brake_hands_over_to_the_move_at_rest_without_a_step():
+    """At t = T_b both segments give the stop, zero velocity and zero acceleration."""
+    move = plan_move(np.zeros(2), np.array([0.5, -0.3]), limits(),
+                     start_velocity=np.array([0.6, 0.2]))
+    q, dq, ddq = move.path(np.array([move.brake - 1e-9, move.brake + 1e-9]))
+    np.testing.assert_allclose(q, np.tile(move.stop, (2, 1)), atol=1e-8)
+    np.testing.assert_allclose(dq, 0.0, atol=1e-7)
+    np.testing.assert_allclose(ddq, 0.0, atol=1e-6)
+
+
 def test_a_move_from_faster_than_its_velocity_brakes_without_running_away():
     """Starting at twice the move velocity: no faster than the start, within the range."""
     move = plan_move(np.zeros(1), np.array([0.2]), limits(1, speed=0.5),

@@ -362,17 +362,28 @@ def test_a_fall_is_replaced_by_the_next_admissible_pose():
     np.testing.assert_array_equal(replacement.q0, reserve.q0)
 
 
-def test_a_fall_names_the_joint_that_left_the_release_and_how_far():
-    """The second joint 1.2 rad from q0 at the end: the record and max_falls say so."""
-    prior = load_arm(find_config('arm_2dof_offaxis_prior.yaml'))
-    strategy = PoseStrategy(prior, PoseSettings(plan=PlanSettings(experiments=2), max_falls=0))
+def fallen_record(strategy):
+    """Propose an experiment and give a record of it that ends with joint 2 1.2 rad off q0."""
     first = strategy.propose()
-    t = np.arange(3) * prior.time_step
+    t = np.arange(3) * strategy.arm.time_step
     q = np.tile(first.q0, (3, 1))
     q[-1, 1] += 1.2
-    record = Record(first, t, q, np.zeros((3, 2)), fell=True)
-    assert record.fall(prior.joint_names).startswith('joint_2 left the release by 1.2 rad')
-    with pytest.raises(NatoscError, match='joint_2 left the release by 1.2 rad'):
+    return Record(first, t, q, np.zeros((3, 2)), fell=True)
+
+
+def test_a_fall_names_the_joint_that_left_and_how_far_from_q0():
+    """The second joint 1.2 rad from q0 at the end: the record says joint_2 and 1.2 rad."""
+    prior = load_arm(find_config('arm_2dof_offaxis_prior.yaml'))
+    record = fallen_record(PoseStrategy(prior, PoseSettings(plan=PlanSettings(experiments=2))))
+    assert record.fall(prior.joint_names).startswith('joint_2 went 1.2 rad from the centre q0')
+
+
+def test_more_falls_than_max_falls_fail_listing_each_fall():
+    """max_falls 0: the first fall fails the strategy, naming the joint and the excursion."""
+    prior = load_arm(find_config('arm_2dof_offaxis_prior.yaml'))
+    strategy = PoseStrategy(prior, PoseSettings(plan=PlanSettings(experiments=2), max_falls=0))
+    record = fallen_record(strategy)
+    with pytest.raises(NatoscError, match='joint_2 went 1.2 rad from the centre q0'):
         strategy.tell(record)
 
 

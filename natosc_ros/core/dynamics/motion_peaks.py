@@ -13,7 +13,7 @@ not make. So is the velocity while the move brakes that swing to rest (it only s
 """
 
 from dataclasses import dataclass
-from typing import Optional
+from typing import Optional, Sequence
 
 import numpy as np
 from scipy.signal import savgol_filter
@@ -76,6 +76,8 @@ def motion_peaks(t: np.ndarray, q: np.ndarray, effort: Optional[np.ndarray] = No
     q = np.asarray(q, dtype=float)
     if len(t) < LEAST_SAMPLES:
         return None
+    # The median step: a late or dropped state (a wall clock's) shows as a spike, which
+    # over-states a peak rather than hiding one.
     dt = float(np.median(np.diff(t)))
     window = max(LEAST_SAMPLES, int(round(WINDOW / dt)) | 1)
     if window > len(t):
@@ -95,7 +97,7 @@ def motion_peaks(t: np.ndarray, q: np.ndarray, effort: Optional[np.ndarray] = No
                        np.abs(acceleration[after]).max(axis=0), peak_effort)
 
 
-def largest(peaks) -> Optional[MotionPeaks]:
+def largest(peaks: Sequence[Optional[MotionPeaks]]) -> Optional[MotionPeaks]:
     """
     Combine the peaks of several stretches: each joint's largest, the seconds summed.
 
@@ -116,18 +118,18 @@ def preview_summary(moves: int, peaks: Optional[MotionPeaks], limits: MoveLimits
     """
     Say what a dry run through the planned poses measured, against the arm's limits.
 
-    :param moves: How many moves it made.
+    :param moves: How many placements it made (each a move and its corrections).
     :param peaks: Their combined peaks, or None if none was measured.
     :param limits: The arm's move limits.
     :return: The summary: the moves' seconds, each joint's peak velocity and effort, and the
         largest share of a limit.
     """
     if peaks is None:
-        return f'preview: {moves} moves, none long enough to measure'
+        return f'preview: {moves} placements, none long enough to measure'
     names = limits.names
     share = peaks.velocity / limits.velocity
     j = int(np.argmax(share))
-    text = (f'preview: {moves} moves in {peaks.seconds:.1f} s; peak velocity '
+    text = (f'preview: {moves} placements, {peaks.seconds:.1f} s of moves; peak velocity '
             f'{np.round(peaks.velocity, 3).tolist()} rad/s, at most {share[j]:.2f} of the '
             f'limit ({names[j]}; move_speed {limits.speed:g})')
     if peaks.effort is not None:

@@ -1,5 +1,5 @@
 """
-Planned moves between poses: one quintic per joint, one duration, within the arm's limits.
+Planned moves between poses: a brake to rest, then one quintic per joint, within the limits.
 
 A real arm has no reset: it goes from pose to pose under its controller, and a step of the
 hold target is a violent move (the whole effort limit, a velocity nothing bounds). A move
@@ -122,6 +122,12 @@ class Move:
     duration: float
     brake: float = 0.0
 
+    def __post_init__(self):
+        """Check the timing: a brake within the move, a quintic after it."""
+        if not 0.0 <= self.brake < self.duration:
+            raise ValueError(f'a move needs 0 <= brake < duration, got brake {self.brake} s '
+                             f'and duration {self.duration} s')
+
     @property
     def stop(self) -> np.ndarray:
         """
@@ -152,15 +158,13 @@ class Move:
             time.
         """
         s = np.asarray(t, dtype=float)[:, None]
-        zero = np.zeros_like(self.start)
+        second = _quintic(self.stop, np.zeros_like(self.start), self.goal - self.stop,
+                          self.duration - self.brake, np.maximum(s - self.brake, 0.0))
+        if self.brake <= 0.0:
+            return second
+        first = _quintic(self.start, self.start_velocity, self.stop - self.start, self.brake,
+                         np.minimum(s, self.brake))
         braking = s < self.brake
-        if self.brake > 0.0:
-            first = _quintic(self.start, self.start_velocity, self.stop - self.start,
-                             self.brake, np.minimum(s, self.brake))
-        else:
-            first = (self.start + 0 * s,) * 3
-        second = _quintic(self.stop, zero, self.goal - self.stop, self.duration - self.brake,
-                          np.maximum(s - self.brake, 0.0))
         return tuple(np.where(braking, a, b) for a, b in zip(first, second))
 
     def peaks(self) -> Tuple[np.ndarray, np.ndarray]:
@@ -258,9 +262,9 @@ def plan_move(start: np.ndarray, goal: np.ndarray, limits: MoveLimits,
         # Braking at the move's own rate would carry the arm out of its range: brake as hard
         # as the arm allows (its full acceleration limit), as a robot stops before a limit.
         brake = brake_duration(v0, limits.acceleration)
-    move = Move(start, v0, goal, 0.0, brake)
-    move = Move(start, v0, goal, brake + rest_duration(goal - move.stop, velocity,
-                                                       acceleration), brake)
+    stop = start + 0.5 * v0 * brake
+    move = Move(start, v0, goal, brake + rest_duration(goal - stop, velocity, acceleration),
+                brake)
     t = move.samples()
     q, dq, ddq = move.path(t)
     outside = (q < limits.lower) | (q > limits.upper)

@@ -190,11 +190,12 @@ class Record:
 
     def fall(self, names: Sequence[str]) -> str:
         """
-        Say how a record that fell left its release: the joint furthest from ``q0``.
+        Say how a record that fell left its experiment: the joint furthest from ``q0``.
 
         :param names: The arm's joint names.
-        :return: For example ``joint_2 left the release by 1.02 rad (fall limit 1.0 rad)``;
-            empty if the record did not fall.
+        :return: For example ``joint_2 went 1.02 rad from the centre q0 (fall limit 1 rad)``
+            (the fall guard measures from the law's centre, not from the release); empty if
+            the record did not fall.
         """
         q0 = getattr(self.experiment, 'q0', None)
         if not self.fell or q0 is None:
@@ -203,4 +204,4 @@ class Record:
         j = int(np.argmax(excursion))
         limit = getattr(self.experiment, 'fall_limit', None)
         of = f' (fall limit {limit:.3g} rad)' if limit is not None else ''
-        return f'{names[j]} left the release by {excursion[j]:.3g} rad{of}'
+        return f'{names[j]} went {excursion[j]:.3g} rad from the centre q0{of}'

@@ -11,7 +11,7 @@ so it also checks them.
 
 from dataclasses import dataclass
 import math
-from typing import Optional
+from typing import Dict, Optional, Tuple
 
 import numpy as np
 import pinocchio as pin
@@ -151,7 +151,7 @@ def _rms(values: np.ndarray) -> float:
     return float(np.sqrt(np.mean(np.square(values))))
 
 
-def planar_goal_errors(values: dict, truth: dict) -> tuple:
+def planar_goal_errors(values: Dict[str, float], truth: Dict[str, float]) -> Tuple[float, float]:
     """
     Give the worst first-moment and second-moment errors as the goals define them.
 

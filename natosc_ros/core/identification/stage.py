@@ -104,11 +104,12 @@ class PoseStage(Stage):
             raise StageFailed(str(err)) from None
         entry = {'strategy': 'poses', **experiment.to_dict(),
                  'mean_offset': (np.mean(record.q, axis=0) - experiment.q0).tolist()}
+        fall = record.fall(self.arm.joint_names)
         line = (f'kp {experiment.kp:.3g} 1/s^2: '
-                + (f'fell: {record.fall(self.arm.joint_names)}; the fall guard held the arm'
+                + (f'fell: {fall}; the fall guard held the arm'
                    if record.fell else f'{record.t[-1] - record.t[0]:.2f} s recorded'))
         if record.fell:
-            entry['fall'] = record.fall(self.arm.joint_names)
+            entry['fall'] = fall
         return entry, line
 
     def result_job(self) -> Job:
