@@ -615,6 +615,7 @@ class IdentifierNode(Node):
 
     async def _go_to_park(self) -> None:
         """Measure the noise where the arm is, and take it to its park pose."""
+        self._last_move = None
         here = self.placer.position()
         if here is None:
             await self._wait_states(21)
@@ -646,7 +647,8 @@ class IdentifierNode(Node):
         self._log_plan(stage)
         left = list(stage.plan.experiments)
         velocity = self.move_limits.speed * self.move_limits.velocity
-        peaks = []
+        # The move to the park pose before the plan, if the arm file has one, counts too.
+        peaks = [] if self._last_move is None else [self._last_move]
         while left:
             experiment = left.pop(nearest([e.start for e in left], self.placer.position(),
                                           velocity))

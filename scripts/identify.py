@@ -94,6 +94,9 @@ def main() -> int:
     parser.add_argument('--reset', action='store_true',
                         help="place each release by sim_node's reset (a simulator's shortcut) "
                              'instead of a planned move')
+    parser.add_argument('--preview', action='store_true',
+                        help='call /identifier/preview instead: the planned moves through every '
+                             'release and back, nothing released, and their measured peaks')
     parser.add_argument('--summary', default='',
                         help='also write the figures printed at the end to this JSON file')
     args = parser.parse_args()
@@ -161,8 +164,9 @@ def main() -> int:
     if args.realtime:
         rig.listen(DiagnosticArray, '/diagnostics', lambda msg: timing.update(
             step_timing(msg)))
+    service = '/identifier/preview' if args.preview else '/identifier/identify'
     try:
-        response = rig.call('/identifier/identify')
+        response = rig.call(service)
     except RigError as err:
         print(f'\nnot identified: {err}; the records so far are in {args.results}',
               file=sys.stderr)
@@ -171,10 +175,13 @@ def main() -> int:
         progress.end()
         rig.close()
     wall = time.monotonic() - start
-    print(f'\n/identifier/identify: {"ok" if response.success else "FAILED"}: '
-          f'{response.message}')
+    print(f'\n{service}: {"ok" if response.success else "FAILED"}: {response.message}')
     if not response.success:
         return 1
+    if args.preview:
+        moves = moves_line(Path(response.message.rsplit(' in ', 1)[-1]), prior_arm)
+        print(f'{wall:.0f} s wall' + (f'; {moves[0]}' if moves else ''))
+        return 0
     folder = Path(response.message.rsplit(' in ', 1)[-1])
     identified = yaml.safe_load((folder / 'identified.yaml').read_text())
     log = [line for line in (folder / 'experiments.jsonl').read_text().splitlines() if line]
@@ -341,7 +348,8 @@ def moves_line(folder: Path, prior_arm) -> Optional[Tuple[str, dict]]:
                'peak_velocity_share': float(velocity.max()),
                'peak_acceleration_share': float(acceleration.max()),
                'move_speed': limits.speed}
-    return (f'moves: {len(moves)} in {figures["move_seconds"]:.0f} s of the arm\'s time; '
+    return (f'placements: {len(moves)}, {figures["move_seconds"]:.0f} s of moves in the arm\'s '
+            'time; '
             f'measured peaks {velocity.max():.2f} of the velocity limit, '
             f'{acceleration.max():.2f} of the acceleration limit (move_speed '
             f'{limits.speed:g})'), figures
