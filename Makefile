@@ -31,8 +31,11 @@ XDIST := -n auto --dist loadfile
 test: install
 	$(PY) -m pytest -m 'not slow' $(XDIST)
 
+# The lockstep identifications side by side; the wall-clock one alone after them, on a quiet
+# machine (beside another identification its loop falls behind the arm's clock).
 test-slow: install
-	$(PY) -m pytest -m slow
+	$(PY) -m pytest -m 'slow and not wallclock' $(XDIST)
+	$(PY) -m pytest -m 'slow and wallclock'
 
 test-all: test test-slow
 

@@ -329,6 +329,7 @@ def test_an_unknown_parameter_name_is_named_with_the_closest_known_ones(ros, tmp
 
 
 @pytest.mark.slow
+@pytest.mark.wallclock
 def test_realtime_arm_at_1khz_is_identified_within_the_goals(tmp_path):
     """The real-arm preset on the 1 kHz wall clock, controller in its cycle: the goals hold."""
     preset = str(find_config('real_arm.yaml'))
