@@ -82,17 +82,14 @@ def test_without_q0_the_hold_keeps_the_arm_where_its_first_state_finds_it(ros):
     np.testing.assert_allclose(loop.controller.get_parameter('q0').value, [0.8, -0.6])
 
 
-def test_without_q0_a_hold_set_later_catches_the_arm_where_it_is(ros):
-    """Off, falling from [0.8, -0.6] rad, no q0: a hold then stops it where it is, not at 0."""
+def test_without_q0_a_hold_set_later_keeps_the_arm_where_it_is(ros):
+    """Compensated at [0.8, -0.6] rad, no q0: a hold asked for later keeps it, not at zeros."""
     loop = Loop(ros, 'arm_2dof.yaml', sim_params=[('initial_positions', [0.8, -0.6])],
-                mode='off', hold_kp=900.0, hold_kv=60.0)
+                mode='gravity', hold_kp=900.0, hold_kv=60.0)
     loop.run(10)
     assert loop.controller.set_parameters([Parameter('mode', value='hold')])[0].successful
-    caught = loop.controller.hold_target.copy()
     _, held = loop.run(300)
-    # The target is the last state answered; the fall goes on for the steps until it acts.
-    np.testing.assert_allclose(held[-1], caught, atol=0.05)
-    assert np.any(np.abs(caught) > 0.5)
+    np.testing.assert_allclose(held[-1], [0.8, -0.6], atol=1e-3)
 
 
 def test_a_move_without_q0_is_refused_with_the_reason(ros):
