@@ -9,7 +9,8 @@ real arm. ``lockstep`` is config/real_arm.yaml in lockstep with one step of dela
 job); ``1 kHz`` is the same preset on the wall clock with the controller in the arm's cycle
 (``--realtime``); ``reset`` rows place every release by sim_node's reset instead, the
 shortcut only a simulator has, for comparison. Each row reports the largest relative error of
-the first and second moments (planar arms), the gravity-torque and mass-matrix errors over
+the first and second moments (planar arms), the records' simulated seconds and the arm's
+steps per wall second while recording, the gravity-torque and mass-matrix errors over
 200 poses within the joint limits, falls, the measured peak velocity and acceleration as a
 share of the limits (the moves are planned at ``move_speed`` of them), and the wall time
 split into plan, moves, records and fit. Writes ``results/bench_no_reset.md`` and prints it.
@@ -62,7 +63,7 @@ def run_row(arm: str, start: str, route: str, results: Path) -> dict:
 def row_line(arm: str, route: str, figures: dict) -> str:
     """Format one table row."""
     if 'failed' in figures:
-        return f'| {arm} | {route} | FAILED: {figures["failed"][:120]} |' + ' |' * 8
+        return f'| {arm} | {route} | FAILED: {figures["failed"][:120]} |' + ' |' * 10
     phases = figures.get('phase_seconds', {})
     split = ' / '.join(f'{phases.get(key, 0.0):.0f}' for key in
                        ('planning', 'moving', 'experiment', 'fitting'))
@@ -75,7 +76,10 @@ def row_line(arm: str, route: str, figures: dict) -> str:
     acceleration = figures.get('peak_acceleration_share')
     shares = ('-' if velocity is None else
               f'{velocity:.2f} / {acceleration:.2f} (of {figures["move_speed"]:g})')
-    return (f'| {arm} | {route} | {figures["experiments"]} | {first} | {second} | '
+    rate = figures.get('steps_per_second')
+    return (f'| {arm} | {route} | {figures["experiments"]} | '
+            f'{figures.get("simulated_seconds", 0.0):.1f} | '
+            f'{"-" if rate is None else f"{rate:.0f}"} | {first} | {second} | '
             f'{figures["gravity_rms"]:.1e} | '
             f'{figures["mass_matrix_rms"]:.1e} | {figures["falls"]} | {shares} | '
             f'{figures["wall_seconds"]:.0f} | {split} |')
@@ -88,10 +92,11 @@ def main() -> int:
     parser.add_argument('--out', default=str(ROOT / 'results' / 'bench_no_reset.md'))
     args = parser.parse_args()
     results = Path(tempfile.mkdtemp(prefix='bench_no_reset_'))
-    lines = ['| arm | route | experiments | first moments | second moments | gravity torque '
+    lines = ['| arm | route | experiments | simulated [s] | steps/s recording | first moments '
+             '| second moments | gravity torque '
              '| mass matrix | falls | peak velocity / acceleration | wall [s] | '
              'plan / moves / records / fit [s] |',
-             '|' + '---|' * 11]
+             '|' + '---|' * 13]
     for arm, start, route in ROWS:
         if args.only and arm != args.only:
             continue

@@ -203,6 +203,7 @@ def main() -> int:
             'arm': arm.name, 'experiments': len(log), 'wall_seconds': wall,
             'phase_seconds': phases,
             'falls': sum(1 for line in log if json.loads(line).get('fell')),
+            **record_figures([json.loads(line) for line in log]),
             'max_error': max_errors(identified, arm, prior_arm), 'planar': arm.is_planar,
             'gravity_rms': errors.gravity, 'mass_matrix_rms': errors.mass_matrix,
             **(moves[1] if moves else {})}, indent=1))
@@ -319,6 +320,13 @@ def print_report(identified: dict, arm, prior_arm, folder: Path) -> PoseErrors:
     errors = pose_errors(model, truth, estimate)
     print(errors_line('estimate', errors))
     return errors
+
+
+def record_figures(log: list) -> dict:
+    """Give the records' simulated seconds and the arm's steps per wall second while recording."""
+    wall = sum(e.get('record_wall_seconds') or 0.0 for e in log)
+    return {'simulated_seconds': sum(e['simulated_seconds'] for e in log),
+            'steps_per_second': sum(e['updates'] for e in log) / wall if wall > 0.0 else None}
 
 
 def max_errors(identified: dict, arm, prior_arm) -> dict:
