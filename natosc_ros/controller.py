@@ -78,7 +78,7 @@ class ControllerNode(Node):
                                        self.model.model.upperPositionLimit)
         self.move: Optional[Move] = None
         self._move_started: Optional[float] = None
-        self._move_offset = np.zeros(self.arm.dof)
+        self._move_offset: Optional[np.ndarray] = None
         self._moved = False
         self._last_q: Optional[np.ndarray] = None
         self._last_dq: Optional[np.ndarray] = None
@@ -228,8 +228,12 @@ class ControllerNode(Node):
             self.model.update(*previous)
             return SetParametersResult(successful=False, reason=str(err))
         if move is not None:
-            # Its clock starts at the next state answered: the arm's time, not the wall's.
-            self.move, self._move_started, self._moved = move, None, False
+            # Its clock is the arm's (stamps), from the state it was planned from: the next
+            # state answered is one step along it. Started at that next state instead, the
+            # reference lagged the arm by a step, and the stiff hold pulled it back by
+            # hold_kp v dt at the takeover.
+            self.move, self._move_started, self._moved = move, self._last_stamp, False
+            self._move_offset = None
         if config.mode == 'hold' and (self.config.mode != 'hold' or 'q0' in changed):
             # A hold asked for (or moved) by a user goes to q0: the place to put the arm.
             # Only the fall guard holds elsewhere, where it caught the arm.
@@ -245,8 +249,7 @@ class ControllerNode(Node):
         if self._last_q is None:
             raise MoveRefused('no joint state yet: the arm is not there to move')
         if self.config.mode == 'move' and self.move is not None:
-            elapsed = 0.0 if self._move_started is None else \
-                self._last_stamp - self._move_started
+            elapsed = self._last_stamp - self._move_started
             reference, velocity, _ = self.move.at(elapsed)
         elif self.config.mode == 'hold':
             reference, velocity = self.hold_target, np.zeros(self.arm.dof)
@@ -268,18 +271,18 @@ class ControllerNode(Node):
 
     def _reference(self, stamp: float, q: np.ndarray):
         """Give the move's reference at a state's stamp; say ``moved`` when it arrives."""
-        if self._move_started is None:
-            self._move_started = stamp
+        elapsed = stamp - self._move_started
+        reference = self.move.at(elapsed)
+        if self._move_offset is None:
             # Where the hold stood off its target (its steady error) is no tracking error:
             # the fall guard watches what the move adds to it.
-            self._move_offset = q - self.move.start
-        elapsed = stamp - self._move_started
+            self._move_offset = q - reference[0]
         if elapsed >= self.move.duration and not self._moved:
             self._moved = True
             self.hold_target = self.move.goal.copy()
             self._event('moved', stamp, duration=self.move.duration, brake=self.move.brake,
                         started=self._move_started, goal=self.move.goal.tolist())
-        return self.move.at(elapsed)
+        return reference
 
     def _on_joint_state(self, msg: JointState) -> None:
         try:

@@ -97,6 +97,9 @@ def main() -> int:
     parser.add_argument('--preview', action='store_true',
                         help='call /identifier/preview instead: the planned moves through every '
                              'release and back, nothing released, and their measured peaks')
+    parser.add_argument('--sim-param', action='append', default=[], metavar='NAME:=VALUE',
+                        help="a sim_node parameter, after the preset's (repeat it for more), "
+                             'e.g. command_delay:=0 to take one real-arm effect away')
     parser.add_argument('--summary', default='',
                         help='also write the figures printed at the end to this JSON file')
     args = parser.parse_args()
@@ -149,6 +152,11 @@ def main() -> int:
         # The preset as it is, realtime: the loop's own latency is the delay.
         sim_args = ['--params-file', preset, '-p',
                     f'real_time_factor:={float(args.speed)!r}'] + rate_args
+    for value in args.sim_param:
+        if ':=' not in value:
+            print(f'--sim-param {value}: NAME:=VALUE, e.g. position_noise:=0.0', file=sys.stderr)
+            return 2
+        sim_args += ['-p', value]
     start = time.monotonic()
     # The progress line replaces the identifier's log on the terminal (the log of every
     # experiment is in experiments.jsonl); warnings and errors still show.
