@@ -112,6 +112,15 @@ BAD_FILES = [
     (f'name: ""\nlinks: [{GOOD_LINK}]\n', 'name', 'non-empty string'),
     ('urdf: missing.urdf\n', 'urdf', 'cannot read'),
     ('urdf: 3\n', 'urdf', 'a path'),
+    (f'links: [{GOOD_LINK}]\narmature: -0.1\n', 'armature', r'must be >= 0, got -0\.1'),
+    (f'links: [{GOOD_LINK}, {GOOD_LINK}]\ndamping: [0.1, -0.2]\n', 'damping',
+     r'must be >= 0, got \[0\.1, -0\.2\]'),
+    (f'links: [{GOOD_LINK}]\nfrictionloss: .nan\n', 'frictionloss', 'finite'),
+    (f'links: [{GOOD_LINK}, {GOOD_LINK}]\ntorque_offset: [0.1, .nan]\n',
+     r'torque_offset\[1\]', 'finite'),
+    (f'links: [{GOOD_LINK}]\narmature: [0.1, 0.1]\n', 'armature', 'list of 1 numbers'),
+    (f'links: [{GOOD_LINK}]\ndamping: lots\n', 'damping', 'a number or a list'),
+    (f'links: [{GOOD_LINK}]\nfrictionloss: [x]\n', r'frictionloss\[0\]', 'a number'),
 ]
 
 
@@ -164,3 +173,36 @@ def test_every_problem_of_a_file_is_reported_at_once(tmp_path):
     for part in ('colour: unknown key', 'time_step: must be > 0', 'links[0].mass: must be > 0',
                  'links[1].length: must be finite', 'links[1].effort_limit: missing'):
         assert part in message, part
+
+
+def test_drive_keys_default_to_zero_on_every_joint():
+    """An arm file without armature, damping, frictionloss or torque_offset has zeros."""
+    arm = load_arm(find_config('arm_2dof'))
+    for key in ('armature', 'damping', 'frictionloss', 'torque_offset'):
+        np.testing.assert_array_equal(getattr(arm, key), [0.0, 0.0])
+        assert not getattr(arm, key).flags.writeable, key
+
+
+def test_drive_keys_take_one_number_or_one_per_joint(tmp_path):
+    """A drive key's single number applies to every joint; a list gives each its own."""
+    path = tmp_path / 'arm.yaml'
+    path.write_text(f'links: [{GOOD_LINK}, {GOOD_LINK}]\narmature: 0.1\ndamping: [0.2, 0.3]\n'
+                    'frictionloss: 0\ntorque_offset: [-0.5, 0.25]\n')
+    arm = load_arm(path)
+    np.testing.assert_array_equal(arm.armature, [0.1, 0.1])
+    np.testing.assert_array_equal(arm.damping, [0.2, 0.3])
+    np.testing.assert_array_equal(arm.frictionloss, [0.0, 0.0])
+    np.testing.assert_array_equal(arm.torque_offset, [-0.5, 0.25])
+
+
+def test_urdf_arm_reads_the_drive_keys(tmp_path):
+    """A URDF arm takes the drive keys too, one value per URDF joint."""
+    urdf = Path(find_config('panda')).parent / 'panda.urdf'
+    path = tmp_path / 'panda.yaml'
+    path.write_text(f'urdf: {urdf}\narmature: 0.1\ntorque_offset: [0, 0, 0, 0, 0, 0, 0.3]\n')
+    arm = load_arm(path)
+    np.testing.assert_array_equal(arm.armature, [0.1] * 7)
+    np.testing.assert_array_equal(arm.torque_offset, [0.0] * 6 + [0.3])
+    with pytest.raises(ArmFileError, match=r'panda\.yaml: damping: must be a list of 7'):
+        path.write_text(f'urdf: {urdf}\ndamping: [1, 2]\n')
+        load_arm(path)

@@ -6,6 +6,8 @@ A planar arm has ``n`` links in the vertical x-z plane, every joint axis along +
 towards +x. Per link the file gives its length [m], mass [kg], centre of mass along and across
 the link [m], inertia about the centre of mass [kg.m^2] and the joint's effort limit [N.m].
 A URDF arm names its file instead; joint names and effort limits then come from the URDF.
+Either kind may give each joint's drive: the rotor's armature [kg.m^2], viscous damping
+[N.m.s/rad], Coulomb friction [N.m] and a torque offset on the commands [N.m].
 
 Both sides build from the :class:`ArmDescription` this module returns: the simulator its
 true body, the controller its Pinocchio model (whose inertial parameters it then overwrites
@@ -27,8 +29,12 @@ from ..exceptions import ArmFileError
 #: before the fall guard does, finite because a revolute joint needs one.
 PLANAR_POSITION_LIMIT = 3.0 * math.pi
 
+#: The joint drive's keys, each one number for every joint or a list of one per joint, and
+#: whether a value must be >= 0 [kg.m^2], [N.m.s/rad], [N.m], [N.m].
+DRIVE_KEYS = {'armature': True, 'damping': True, 'frictionloss': True, 'torque_offset': False}
 _TOP_KEYS = frozenset({'name', 'time_step', 'gravity', 'links', 'urdf', 'effort_limits',
-                       'velocity_limits', 'acceleration_limits', 'move_speed', 'park'})
+                       'velocity_limits', 'acceleration_limits', 'move_speed', 'park',
+                       *DRIVE_KEYS})
 _LINK_KEYS = frozenset({'name', 'joint', 'length', 'mass', 'com', 'inertia', 'effort_limit'})
 
 
@@ -88,6 +94,12 @@ class ArmDescription:
     :ivar park: Where the arm waits before the first and after the last experiment [rad];
         None: where it was when the identification started.
     :ivar urdf_velocity_limits: The URDF's velocity limits [rad/s]; None for a planar arm.
+    :ivar armature: Per joint rotor inertia through the gearbox, on the diagonal of the mass
+        matrix [kg.m^2] (read-only array; zeros unless the file gives it).
+    :ivar damping: Per joint viscous friction of the drive [N.m.s/rad].
+    :ivar frictionloss: Per joint Coulomb friction of the drive [N.m].
+    :ivar torque_offset: Per joint torque added to every command before the arm applies it
+        [N.m] (either sign).
     """
 
     name: str
@@ -104,6 +116,17 @@ class ArmDescription:
     move_speed: float = 0.2
     park: Optional[np.ndarray] = None
     urdf_velocity_limits: Optional[np.ndarray] = None
+    armature: Optional[np.ndarray] = None
+    damping: Optional[np.ndarray] = None
+    frictionloss: Optional[np.ndarray] = None
+    torque_offset: Optional[np.ndarray] = None
+
+    def __post_init__(self):
+        """Give the drive terms left out their default: zero on every joint."""
+        for key in DRIVE_KEYS:
+            if getattr(self, key) is None:
+                # A frozen dataclass: the one way to fill a field after __init__.
+                object.__setattr__(self, key, _frozen(np.zeros(len(self.joint_names))))
 
     @property
     def dof(self) -> int:
@@ -212,6 +235,7 @@ def arm_from_dict(data: Any, source: str = '<arm>',
         moves = _moves(data, len(links), source, problems,
                        np.full(len(links), -PLANAR_POSITION_LIMIT),
                        np.full(len(links), PLANAR_POSITION_LIMIT))
+        moves.update(_drive(data, len(links), source, problems))
         problems.raise_any()
         return ArmDescription(
             name=name, source=source, urdf=planar_urdf(name, links),
@@ -244,6 +268,34 @@ def _moves(data: Mapping, n: int, source: str, problems: '_Problems', lower: np.
                                            f'[{lower[i]:.4g}, {upper[i]:.4g}] rad')
             values['park'] = _frozen(park)
     return {k: v for k, v in values.items() if v is not None}
+
+
+def _drive(data: Mapping, n: int, source: str, problems: '_Problems') -> dict:
+    """Read the joint drive's keys that the file gives (the others stay zero)."""
+    values = {}
+    for key, non_negative in DRIVE_KEYS.items():
+        if key in data:
+            value = problems.check(_joint_values, data[key], n, source, key, non_negative)
+            if value is not None:
+                values[key] = value
+    return values
+
+
+def _joint_values(raw: Any, n: int, source: str, key: str, non_negative: bool) -> np.ndarray:
+    """Read one finite number for every joint, or a list of one per joint."""
+    if isinstance(raw, (list, tuple)):
+        values = _vector(raw, n, source, key)
+    elif isinstance(raw, bool) or not isinstance(raw, (int, float)):
+        raise ArmFileError(source, key, f'must be a number or a list of {n} numbers, got '
+                                        f'{_kind(raw)} {raw!r}')
+    elif not math.isfinite(raw):
+        raise ArmFileError(source, key, f'must be finite, got {raw}')
+    else:
+        values = (float(raw),) * n
+    if non_negative and min(values) < 0.0:
+        shown = list(values) if isinstance(raw, (list, tuple)) else values[0]
+        raise ArmFileError(source, key, f'must be >= 0, got {shown}')
+    return _frozen(values)
 
 
 def _per_joint(raw: Any, n: int, source: str, key: str) -> np.ndarray:
@@ -444,6 +496,7 @@ def _urdf_arm(data: Mapping, name: str, source: str, base_dir: Optional[Path],
     problems = _Problems(source)
     moves = _moves(data, len(joint_names), source, problems,
                    np.asarray(model.lowerPositionLimit), np.asarray(model.upperPositionLimit))
+    moves.update(_drive(data, len(joint_names), source, problems))
     problems.raise_any()
     return ArmDescription(name=name, source=source, urdf=text, joint_names=joint_names,
                           effort_limits=_frozen(limits), time_step=time_step,
