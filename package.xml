@@ -5,7 +5,8 @@
   <version>0.1.0</version>
   <description>
     Identify the mass, centre of mass and moments of inertia of a torque-controlled arm from
-    its natural oscillations (gravity and inertia stages), with a pybullet simulated arm.
+    its natural oscillations (gravity and inertia stages), with a simulated arm (pybullet or
+    MuJoCo).
   </description>
   <maintainer email="natosc@example.com">natosc_ros developers</maintainer>
   <license>Apache-2.0</license>
@@ -25,6 +26,7 @@
   <exec_depend>python3-matplotlib</exec_depend>
   <exec_depend>pinocchio</exec_depend>
   <exec_depend>python3-pybullet-pip</exec_depend>
+  <exec_depend>python3-mujoco-pip</exec_depend>
 
   <test_depend>ament_copyright</test_depend>
   <test_depend>ament_flake8</test_depend>

@@ -6,7 +6,8 @@ Publishes ``/joint_states`` (and ``/clock`` when asked), applies the torques rec
 offers ``~/reset`` (``/sim/reset``) to put the arm at rest at ``initial_positions``. In
 ``realtime`` it brakes the joints when no valid command came for ``command_timeout``, as a
 real arm's driver stops on a communication loss, and publishes how well the wall-clock timer
-keeps its period on ``/diagnostics``, once a second.
+keeps its period on ``/diagnostics``, once a second. The physics is pybullet's or MuJoCo's
+(``engine``), behind one world interface: nothing else here depends on the engine.
 """
 
 import os
@@ -31,7 +32,8 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray, Header
 from std_srvs.srv import Trigger
 
-from .world import ArmWorld, WorldOptions
+from .engines import ENGINES, open_world
+from .world import WorldOptions
 
 STEP_MODES = ('lockstep', 'realtime')
 # Wall-clock period of the /diagnostics report [s].
@@ -111,7 +113,7 @@ class StepTiming:
 
 
 class SimulatorNode(Node):
-    """pybullet arm behind the topics and services of a torque-controlled arm."""
+    """A simulated arm (pybullet or MuJoCo) behind the topics and services of a real one."""
 
     def __init__(self, **kwargs):
         """
@@ -139,6 +141,9 @@ class SimulatorNode(Node):
         if self.step_mode not in STEP_MODES:
             raise NatoscError(f'step_mode must be one of {STEP_MODES}, '
                               f'got {self.step_mode!r}')
+        self.engine = get('engine').value
+        if self.engine not in ENGINES:
+            raise NatoscError(f'engine must be one of {tuple(ENGINES)}, got {self.engine!r}')
         options = WorldOptions(
             position_noise=get('position_noise').value,
             viscous_friction=self._array('viscous_friction'),
@@ -151,7 +156,7 @@ class SimulatorNode(Node):
             effort_noise=get('effort_noise').value,
             command_delay=get('command_delay').value)
         self._initial_positions = self._check_initial(self._array('initial_positions'))
-        self.world = ArmWorld(self.arm, time_step=time_step, options=options)
+        self.world = open_world(self.engine, self.arm, time_step=time_step, options=options)
         self._state = self.world.reset(self._initial_positions)
         self._command = np.zeros(self.arm.dof)
         self._local = None
@@ -222,7 +227,8 @@ class SimulatorNode(Node):
             self._pace(get('lockstep_rate').value)
         self.get_logger().info(
             f'arm {self.arm.name!r} ({self.arm.dof} joints {list(self.arm.joint_names)}) '
-            f'from {self.arm.source}, time step {self.world.time_step} s, {self.step_mode}')
+            f'from {self.arm.source}, time step {self.world.time_step} s, {self.step_mode}, '
+            f'{self.engine}')
         self._publish_state()
         if self._cycle is not None:
             self._cycle.start()
@@ -230,6 +236,9 @@ class SimulatorNode(Node):
     def _declare_parameters(self) -> None:
         self.declare_parameter('arm', 'arm_2dof.yaml', describe(
             'Arm description: a YAML path, or a file name in the package config/'))
+        self.declare_parameter('engine', 'pybullet', describe(
+            "Physics engine: pybullet or mujoco (MuJoCo also simulates the arm file's "
+            'armature)'))
         self.declare_parameter('time_step', 0.0, describe(
             "Physics and control time step [s]; 0 takes the arm file's", low=0.0, high=0.1))
         self.declare_parameter('step_mode', 'lockstep', describe(
@@ -247,19 +256,22 @@ class SimulatorNode(Node):
             'Standard deviation of the measured joint positions [rad]', low=0.0, high=0.1))
         self.declare_parameter('noise_seed', 0, describe('Seed of the position noise'))
         self.declare_parameter('viscous_friction', Parameter.Type.DOUBLE_ARRAY, describe(
-            'Per joint viscous friction [N.m.s/rad]; unset: none'))
+            "Per joint viscous friction [N.m.s/rad], added to the arm file's damping; unset: "
+            'none'))
         self.declare_parameter('coulomb_friction', Parameter.Type.DOUBLE_ARRAY, describe(
-            'Per joint Coulomb friction [N.m]; unset: none'))
+            "Per joint Coulomb friction [N.m], added to the arm file's frictionloss; unset: "
+            'none'))
         self.declare_parameter('watchdog_period', 2.0, describe(
             'lockstep: re-send the state after this long without a command [s]',
             low=0.01, high=10.0))
         self.declare_parameter('publish_clock', False, describe(
             'Publish the simulated time on /clock (for use_sim_time nodes)'))
-        self.declare_parameter('gui', False, describe('Open the pybullet GUI (needs a display)'))
+        self.declare_parameter('gui', False, describe(
+            'Open the pybullet GUI (needs a display; pybullet only)'))
         self.declare_parameter('physics_substeps', 1, _integers(describe(
-            'pybullet steps per time step, the command held over them'), 1, 1000))
+            'Engine steps per time step, the command held over them'), 1, 1000))
         self.declare_parameter('velocity_source', 'exact', describe(
-            "exact: pybullet's joint velocities; difference: backward difference of the "
+            "exact: the engine's joint velocities; difference: backward difference of the "
             'measured positions over the time step'))
         self.declare_parameter('velocity_cutoff', 0.0, describe(
             'difference: cutoff of a first-order low-pass on the velocities [Hz]; 0: none',
@@ -496,7 +508,7 @@ class SimulatorNode(Node):
         return response
 
     def destroy_node(self) -> None:
-        """Stop the cycle, disconnect pybullet, then destroy the node."""
+        """Stop the cycle, close the physics engine, then destroy the node."""
         if getattr(self, '_cycle', None) is not None and self._cycle.is_alive():
             self._stop.set()
             self._cycle.join()

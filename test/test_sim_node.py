@@ -7,7 +7,7 @@ import time
 from diagnostic_msgs.msg import DiagnosticArray
 from natosc_ros.controller import ControllerNode
 from natosc_ros.conversions import effort_command_message, from_time, step_timing
-from natosc_ros.core import find_config, load_arm
+from natosc_ros.core import find_config, load_arm, NatoscError
 from natosc_ros.core.dynamics.control import control_torque, ControlConfig
 from natosc_ros.core.dynamics.model import ArmModel
 import numpy as np
@@ -360,3 +360,42 @@ def test_a_paced_lockstep_arm_answers_every_command_at_most_at_its_rate(ros):
     sim.set_parameters([Parameter('lockstep_rate', value=0.0)])
     assert sim._pace_timer is None
     arm.step([0.0])
+
+
+def test_mujoco_engine_publishes_states_and_moves_under_commands(ros):
+    """On MuJoCo, g(q) + I alpha commands over the topics accelerate the bar uniformly."""
+    sim, arm = start_sim(ros, engine='mujoco', initial_positions=[0.0])
+    assert sim.world.engine == 'mujoco'
+    arm.reset()
+    alpha = 0.5  # [rad/s^2]
+    inertia = bar_inertia_about_joint(1.0, 0.25)
+    state = arm.states[-1]
+    assert list(state.name) == ['joint_1']
+    for _ in range(50):
+        tau = planar_holding_torque(state.position, [0.25], [1.0], [(0.125, 0.0)])
+        state = arm.step(tau + inertia * alpha)
+    assert state.position[0] == pytest.approx(alpha * DT * DT * 50 * 51 / 2.0, rel=1e-9)
+
+
+def test_mujoco_engine_runs_in_realtime_and_brakes(ros):
+    """On MuJoCo in realtime the timer steps the arm, and without commands it is braked."""
+    sim, arm = start_sim(ros, arm='arm_2dof.yaml', engine='mujoco', step_mode='realtime')
+    count = len(arm.states)
+    assert arm.ros.spin_until(lambda: len(arm.states) >= count + 20)
+    assert sim.world.braked
+    np.testing.assert_array_equal(arm.states[-1].velocity, [0.0, 0.0])
+
+
+def test_an_unknown_engine_stops_the_node_with_a_clear_error(ros):
+    """An engine other than pybullet or mujoco refuses to start, naming the parameter."""
+    with pytest.raises(NatoscError, match=r"engine must be one of \('pybullet', 'mujoco'\)"):
+        SimulatorNode(context=ros.context, parameter_overrides=[
+            Parameter('arm', value='arm_1dof.yaml'), Parameter('engine', value='ode')])
+
+
+def test_pybullet_engine_refuses_an_arm_with_armature(ros, tmp_path):
+    """The default engine refuses an arm file with an armature, pointing to engine mujoco."""
+    path = tmp_path / 'heavy.yaml'
+    path.write_text(WEIGHTLESS_BAR + 'armature: 0.01\n')
+    with pytest.raises(NatoscError, match=r'heavy\.yaml: armature: .*engine: mujoco'):
+        SimulatorNode(context=ros.context, parameter_overrides=[Parameter('arm', value=str(path))])
