@@ -21,7 +21,7 @@ setup(
     maintainer='natosc_ros developers',
     maintainer_email='natosc@example.com',
     description='Identify mass, centre of mass and inertia of a torque-controlled arm from '
-                'its natural oscillations; with a pybullet simulated arm.',
+                'its natural oscillations; with a simulated arm (pybullet or MuJoCo).',
     license='Apache-2.0',
     entry_points={
         'console_scripts': [
