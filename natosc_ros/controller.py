@@ -29,9 +29,11 @@ from std_msgs.msg import Float64MultiArray, String
 
 from .conversions import EffortCommandWriter, JointStateReader
 from .core import find_config, load_arm, NatoscError
-from .core.dynamics.control import control_torque, ControlConfig, fallen_joint, MODES
+from .core.dynamics.control import (control_torque, ControlConfig, fallen_joint, MODES,
+                                    overspeed_joint)
 from .core.dynamics.model import ArmModel, Factors, load_estimates
-from .core.dynamics.moves import Move, move_limits, MoveRefused, plan_move
+from .core.dynamics.moves import (Move, move_limits, MoveRefused, plan_move,
+                                  stated_velocity_limits)
 from .node_tools import (describe, quiet_publisher, quiet_subscription, run_node,
                          warn_unknown_parameters)
 
@@ -113,6 +115,10 @@ class ControllerNode(Node):
             event_callbacks=quiet_subscription())
         # Read-only: read once, not per state in the 1 kHz path.
         self._state_timeout = timeout = self.get_parameter('state_timeout').value
+        share = self.get_parameter('velocity_guard').value
+        stated = stated_velocity_limits(self.arm)
+        #: The guard's speed per joint [rad/s], or None: off.
+        self.velocity_guard = None if stated is None or share <= 0.0 else share * stated
         self.watchdog_timer = self.create_timer(timeout / 2.0, self._on_watchdog_timer)
         warn_unknown_parameters(self)
         self.get_logger().info(
@@ -158,6 +164,11 @@ class ControllerNode(Node):
         self.declare_parameter('move_tolerance', 0.5, describe(
             'Fall guard of move: largest tracking error of a joint beyond the offset the move '
             'started at [rad]', False, 1e-3, 10.0))
+        self.declare_parameter('velocity_guard', 0.95, describe(
+            "Velocity guard: the share of each joint's velocity limit (the arm file's "
+            "velocity_limits, else its URDF's; none on a joint that states none) beyond which "
+            'a law or a move is stopped and the arm held where it is, before the robot stops '
+            'itself with a reflex; 0: off [-]', True, 0.0, 1.0))
         self.declare_parameter('state_timeout', 1.0, describe(
             'Watchdog: no joint state for this long is stale; if the arm ran on meanwhile, '
             'the controller holds it where the states resume [s]', True, 1e-3, 60.0))
@@ -327,6 +338,11 @@ class ControllerNode(Node):
         if joint is not None:
             self._trip(joint, stamp, q, watched)
             reference = None
+        else:
+            joint = overspeed_joint(self.config.mode, dq, self.velocity_guard)
+            if joint is not None:
+                self._trip(joint, stamp, q, speed=dq)
+                reference = None
         tau = control_torque(self.model, self.config, q, dq, self.hold_target, self.limits,
                              reference=reference)
         self._answered = stamp
@@ -374,12 +390,20 @@ class ControllerNode(Node):
                 self._following = False
 
     def _trip(self, joint: int, stamp: float, q: np.ndarray,
-              reference: Optional[np.ndarray] = None) -> None:
+              reference: Optional[np.ndarray] = None,
+              speed: Optional[np.ndarray] = None) -> None:
         name = self.arm.joint_names[joint]
         mode = self.config.mode
         # Hold where it was caught: driving it back to q0 from a fall would be violent.
         self._hold_here(q)
-        if reference is not None:
+        fields = {}
+        if speed is not None:
+            limit = self.velocity_guard[joint]
+            excursion = float(q[joint] - self.config.q0[joint])
+            what = (f'{name} at {speed[joint]:.3f} rad/s is faster than the velocity guard '
+                    f'{limit:.3g} rad/s')
+            fields = {'velocity': float(speed[joint]), 'velocity_guard': float(limit)}
+        elif reference is not None:
             excursion = float(q[joint] - reference[joint])
             what = (f'{name} at {q[joint]:.3f} rad is {abs(excursion):.3f} rad from the '
                     f"move's reference {reference[joint]:.3f} (with the offset it started "
@@ -390,7 +414,7 @@ class ControllerNode(Node):
                     f'rad from q0 = {self.config.q0[joint]:.3f}')
         self.get_logger().warning(f'fall guard: {what} in {mode}; holding the arm')
         self._event('fall', stamp, joint=name, mode=mode, positions=q.tolist(),
-                    excursion=excursion)
+                    excursion=excursion, cause=what, **fields)
 
     def _resume(self, stamp: float, q: np.ndarray) -> None:
         mode = self.config.mode

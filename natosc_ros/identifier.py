@@ -353,7 +353,8 @@ class IdentifierNode(Node):
                                                       run.still)
         self.experiments_done += 1
         self._save_trace(t, q, dq)
-        return run.record(t, q, dq, self.recorder.fell, effort=effort)
+        return run.record(t, q, dq, self.recorder.fell, effort=effort,
+                          cause=self.recorder.fall_cause)
 
     async def _drive(self, stage: Stage) -> str:
         """Run a stage: the one loop every strategy's stages go through."""

@@ -50,6 +50,9 @@ class StateRecorder:
         self.count = 0
         self.last_state_wall = time.monotonic()
         self.fell = False
+        #: What the controller's guard said when it ended the record, or empty.
+        self.fall_cause = ''
+        self._until = math.inf
         self._waiters: List[Tuple[float, Future]] = []
         self._recording: Optional[list] = None
         self._watched = np.ones(len(joint_names), dtype=bool)
@@ -162,7 +165,8 @@ class StateRecorder:
     def _take(self, sample: tuple, after: float) -> None:
         # By stamp: a re-sent state is not a new sample, and a state the controller
         # answered before the release belongs to the hold.
-        if sample[0] > after and (not self._recording or sample[0] > self._recording[-1][0]):
+        if after < sample[0] <= self._until and (not self._recording
+                                                 or sample[0] > self._recording[-1][0]):
             self._recording.append(sample)
 
     def on_controller_event(self, msg: String) -> None:
@@ -188,6 +192,16 @@ class StateRecorder:
             self.moved = event
         elif event.get('event') == 'fall':
             self.fall = event
+            if self._recording is not None and isinstance(event.get('stamp'), (int, float)):
+                # The controller's guard ended the law (a joint too fast: the excursion check
+                # here sees a fall first). What follows its state is the hold it switched to.
+                self._until = float(event['stamp'])
+                self._recording = [s for s in self._recording if s[0] <= self._until]
+                self.fell = True
+                # A fall beyond the limit is told by its excursion, as the check here does.
+                self.fall_cause = str(event.get('cause', '')) if 'velocity' in event else ''
+                self.resolve(None)
+                return
         if event.get('event') == 'configured':
             self._configured.append((event.get('stamp'), event.get('mode')))
             # Only the events since the last release matter; a user's changes between
@@ -260,6 +274,7 @@ class StateRecorder:
             over the last :data:`STILL_WINDOW` [rad]; 0: never.
         """
         self._recording, self.fell, self._seeded = [], False, False
+        self.fall_cause, self._until = '', math.inf
         self.stopped_early = False
         self._still = float(still)
         if first is not None:

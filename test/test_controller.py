@@ -18,6 +18,7 @@ from scipy.special import ellipk
 from sensor_msgs.msg import JointState
 from sim_node.node import SimulatorNode
 from std_msgs.msg import Float64MultiArray, String
+import yaml
 
 G, C, DT = 9.81, 0.125, 0.01
 INERTIA = bar_inertia_about_joint(1.0, 0.25)
@@ -120,6 +121,22 @@ def test_undercompensated_bar_is_caught_by_the_fall_guard_and_held(ros):
     assert len(falls) == 1 and falls[0]['joint'] == 'joint_1'
     assert np.max(np.abs(q[:, 0])) < 0.5 + 0.1
     assert abs(loop.states[-1].velocity[0]) < 1e-3
+
+
+def test_a_swing_faster_than_the_velocity_guard_is_caught_and_held(ros, tmp_path):
+    """1-DOF bar limited to 0.5 rad/s, swinging at 1.6: caught past 0.475 rad/s and held."""
+    spec = yaml.safe_load(find_config('arm_1dof.yaml').read_text())
+    spec['velocity_limits'] = [0.5]
+    (tmp_path / 'slow_bar.yaml').write_text(yaml.safe_dump(spec))
+    loop = Loop(ros, str(tmp_path / 'slow_bar.yaml'), mode='proportional',
+                kp=(2.0 * math.pi) ** 2, q0=[0.0])
+    loop.run(300)
+    falls = [e for e in loop.events if e['event'] == 'fall']
+    assert len(falls) == 1 and falls[0]['velocity_guard'] == pytest.approx(0.95 * 0.5)
+    assert abs(falls[0]['velocity']) > 0.475 and 'faster than the velocity guard' in \
+        falls[0]['cause']
+    assert loop.controller.get_parameter('mode').value == 'hold'
+    assert abs(loop.states[-1].velocity[0]) < 1e-2
 
 
 @pytest.mark.parametrize('factor', [1.0, 1.1])

@@ -6,7 +6,7 @@ from natosc_ros.core import default_initial_positions, find_config, load_arm
 from natosc_ros.core.dynamics.model import ArmModel, build_model
 from natosc_ros.core.dynamics.motion_peaks import motion_peaks
 from natosc_ros.core.dynamics.moves import (Move, move_limits, MoveLimits, MoveRefused,
-                                            plan_move, POSITION_MARGIN)
+                                            plan_move, POSITION_MARGIN, stated_velocity_limits)
 from natosc_ros.core.identification.settling import (position_noise, settle_tolerance,
                                                      settled, unsettled)
 import numpy as np
@@ -211,3 +211,10 @@ def test_the_swing_a_move_starts_from_is_not_counted_as_the_moves():
     t = np.arange(0.0, 0.5, 1e-3)
     q = np.where(t < 0.02, 10.0 * t ** 2, 10.0 * 0.02 ** 2)[:, None]
     assert motion_peaks(t, q).acceleration[0] < 1.0
+
+
+def test_a_planar_arm_states_no_velocity_limit_and_the_panda_its_urdfs():
+    """No limit stands in for one nobody stated; the Panda's URDF says Franka's."""
+    assert stated_velocity_limits(load_arm(find_config('arm_2dof_unequal.yaml'))) is None
+    panda = stated_velocity_limits(load_arm(find_config('panda.yaml')))
+    np.testing.assert_allclose(panda, [2.175] * 4 + [2.61] * 3)

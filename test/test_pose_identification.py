@@ -362,6 +362,42 @@ def test_a_fall_is_replaced_by_the_next_admissible_pose():
     np.testing.assert_array_equal(replacement.q0, reserve.q0)
 
 
+def test_a_plan_keeps_every_predicted_swing_within_the_stated_velocity_limits():
+    """Limits of 0.5 rad/s on the unequal 2-DOF arm at 1 kHz: every swing under 80 %."""
+    prior = dataclasses.replace(load_arm(find_config('arm_2dof_unequal_prior.yaml')),
+                                time_step=0.001)
+    limits = (0.5, 0.5)
+    strategy = PoseStrategy(prior, PoseSettings(plan=PlanSettings(
+        experiments=4, candidates=12, velocity_limits=limits)))
+    plan = strategy.planned()
+    assert len(plan.experiments) >= 2
+    shots = [Shot(e, np.asarray(e.start, dtype=float), np.zeros(2),
+                  int(round(e.duration / prior.time_step))) for e in plan.experiments]
+    for trajectory in strategy.loop.run_many(shots, prior.time_step,
+                                             np.zeros(4)):
+        assert np.all(np.abs(trajectory.dq).max(axis=0) <= 0.8 * np.array(limits) + 1e-9)
+
+
+def test_a_swing_faster_than_the_velocity_limit_is_refused_with_the_figures():
+    """Limits of 0.01 rad/s: no pose can swing that slowly, and the refusal says so."""
+    prior = load_arm(find_config('arm_2dof_unequal_prior.yaml'))
+    strategy = PoseStrategy(prior, PoseSettings(plan=PlanSettings(
+        experiments=2, candidates=4, velocity_limits=(0.01, 0.01))))
+    with pytest.raises(PlanningError, match=r'rad/s, above 80% of its 0.01 rad/s velocity'):
+        strategy.planned()
+
+
+def test_a_record_the_velocity_guard_ended_says_the_guards_words():
+    """A fall with the guard's cause is told by it, not by the excursion."""
+    prior = load_arm(find_config('arm_2dof_offaxis_prior.yaml'))
+    first = PoseStrategy(prior, PoseSettings(plan=PlanSettings(experiments=2))).propose()
+    t = np.arange(3) * prior.time_step
+    cause = 'joint_2 at 2.100 rad/s is faster than the velocity guard 1.9 rad/s'
+    record = Record(first, t, np.tile(first.q0, (3, 1)), np.zeros((3, 2)), fell=True,
+                    cause=cause)
+    assert record.fall(prior.joint_names) == cause
+
+
 def fallen_record(strategy):
     """Propose an experiment and give a record of it that ends with joint 2 1.2 rad off q0."""
     first = strategy.propose()

@@ -123,7 +123,7 @@ class Run:
     kv: float = 0.0
 
     def record(self, t: np.ndarray, q: np.ndarray, dq: np.ndarray, fell: bool,
-               effort: Optional[np.ndarray] = None) -> Record:
+               effort: Optional[np.ndarray] = None, cause: str = '') -> Record:
         """
         Wrap what the arm did in this run as the record its stage is told.
 
@@ -133,11 +133,12 @@ class Run:
         :param fell: The fall guard ended the run.
         :param effort: Motor torque of the step that ended at each sample [N.m], if the arm
             reports it.
+        :param cause: What the controller's guard said, if it ended the run.
         :return: The record; a pose experiment's record carries the pose experiment, the
             pose strategy's own bookkeeping key.
         """
         experiment = self.experiment if isinstance(self.experiment, PoseExperiment) else self
-        return Record(experiment, t, q, dq, fell=fell, effort=effort)
+        return Record(experiment, t, q, dq, fell=fell, effort=effort, cause=cause)
 
 
 class Stage:

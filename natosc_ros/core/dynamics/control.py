@@ -230,3 +230,21 @@ def fallen_joint(config: ControlConfig, q: np.ndarray,
         excursion[config.held] = 0.0
     worst = int(excursion.argmax())
     return worst if excursion[worst] > config.fall_limit else None
+
+
+def overspeed_joint(mode: str, dq: np.ndarray,
+                    limit: Optional[np.ndarray]) -> Optional[int]:
+    """
+    Find a joint faster than the velocity guard allows (before the robot's own reflex).
+
+    :param mode: The control mode: ``off`` and ``hold`` are not watched (the guard's own
+        answer is a hold).
+    :param dq: Measured joint velocities [rad/s].
+    :param limit: The guard's speed per joint [rad/s] (infinite: not watched), or None.
+    :return: The index of the joint furthest beyond its limit, in shares of it, or None.
+    """
+    if limit is None or mode in ('off', 'hold'):
+        return None
+    ratio = np.abs(dq) / limit
+    worst = int(ratio.argmax())
+    return worst if ratio[worst] > 1.0 else None

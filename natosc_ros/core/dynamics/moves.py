@@ -104,6 +104,26 @@ def move_limits(arm: ArmDescription, lower: np.ndarray, upper: np.ndarray) -> Mo
                       np.asarray(arm.effort_limits, dtype=float), float(arm.move_speed))
 
 
+def stated_velocity_limits(arm: ArmDescription) -> Optional[np.ndarray]:
+    """
+    Give the velocity limits an arm states: its arm file's, else its URDF's.
+
+    Unlike :func:`move_limits`, no default stands in for a limit nobody stated: that default
+    paces the moves of an arm without limits, and bounds nothing else.
+
+    :param arm: The arm description.
+    :return: Per joint limit [rad/s], infinite where none is stated (a URDF velocity above
+        :data:`UNBOUNDED_VELOCITY` states none); None if no joint has one.
+    """
+    if arm.velocity_limits is not None:
+        return np.asarray(arm.velocity_limits, dtype=float)
+    if arm.urdf_velocity_limits is None:
+        return None
+    urdf = np.asarray(arm.urdf_velocity_limits, dtype=float)
+    limits = np.where((urdf > 0.0) & (urdf <= UNBOUNDED_VELOCITY), urdf, math.inf)
+    return None if np.all(np.isinf(limits)) else limits
+
+
 @dataclass(frozen=True, eq=False)
 class Move:
     """

@@ -153,6 +153,8 @@ class Record:
     :ivar fell: The fall guard ended it.
     :ivar effort: Motor torque of the step that ended at each sample, as the arm reports it
         (``joint_states.effort``) [N.m], or None if it does not.
+    :ivar cause: What the controller's guard said when it ended the record (a joint faster
+        than its velocity guard), or empty: the fall is told by the excursion.
     """
 
     experiment: Any
@@ -161,6 +163,7 @@ class Record:
     dq: np.ndarray
     fell: bool = False
     effort: Optional[np.ndarray] = None
+    cause: str = ''
 
     def __post_init__(self):
         """Check the shapes and freeze the arrays."""
@@ -194,10 +197,12 @@ class Record:
 
         :param names: The arm's joint names.
         :return: For example ``joint_2 went 1.02 rad from the centre q0 (fall limit 1 rad)``
-            (the fall guard measures from the law's centre, not from the release); empty if
-            the record did not fall.
+            (the fall guard measures from the law's centre, not from the release), or the
+            guard's :attr:`cause` if it gave one; empty if the record did not fall.
         """
         q0 = getattr(self.experiment, 'q0', None)
+        if self.fell and self.cause:
+            return self.cause
         if not self.fell or q0 is None:
             return ''
         excursion = np.abs(self.q - np.asarray(q0)).max(axis=0)

@@ -84,6 +84,13 @@ class PlanSettings:
         turns too far within a step for the lag's first-order picture (and its damping) to
         hold. None by default; a slow interface's plan tries 0.15 first (``kp`` 225 1/s^2
         at 100 Hz), which keeps the Panda on its feet there.
+    :ivar velocity_limits: Each joint's velocity limit [rad/s], infinite where none is stated
+        (:func:`.moves.stated_velocity_limits`), or None: swings are not bounded. A robot that
+        exceeds one stops with a reflex, so the experiments stay inside them by construction:
+        a release is narrowed on a joint whose swing would exceed them, and a candidate whose
+        predicted swing does is refused.
+    :ivar velocity_share: Share of each velocity limit a swing predicted on the prior may
+        reach; on the arms within the prior's uncertainty, the whole limit [-].
     :ivar workers: Processes the candidates are judged in; 0: as many as pay for the arm
         (:func:`.workers.default_workers`); 1: none (in this process). The plan is the same
         whatever the count.
@@ -112,6 +119,8 @@ class PlanSettings:
     delay: int = 0
     lag_damping: bool = False
     stiffest: float = math.inf
+    velocity_limits: Optional[Tuple[float, ...]] = None
+    velocity_share: float = 0.8
     workers: int = 0
 
     def validated(self) -> 'PlanSettings':
@@ -141,7 +150,10 @@ class PlanSettings:
                   ('compensated_ratio', self.compensated_ratio >= 1.0),
                   ('coulomb_velocity', 0.0 < self.coulomb_velocity < 1e3),
                   ('delay', 0 <= self.delay <= 100),
-                  ('stiffest', self.stiffest > 0.0))
+                  ('stiffest', self.stiffest > 0.0),
+                  ('velocity_share', 0.0 < self.velocity_share <= 1.0),
+                  ('velocity_limits', self.velocity_limits is None
+                   or all(v > 0.0 for v in self.velocity_limits)))
         for name, ok in checks:
             if not ok:
                 raise NatoscError(f'plan setting {name} is out of range: '
@@ -244,7 +256,8 @@ def offset_gain(loop: ClosedLoop, q: np.ndarray, error: np.ndarray, offset: floa
 def outlast_friction(loop: ClosedLoop, q0: np.ndarray, gain: float,
                      displacement: np.ndarray, coulomb: float, largest: float,
                      pulled_at: Optional[float] = None,
-                     ratio: float = 25.0) -> Tuple[float, np.ndarray]:
+                     ratio: float = 25.0,
+                     fastest: Optional[np.ndarray] = None) -> Tuple[float, np.ndarray]:
     """
     Size a release and a gain so that Coulomb friction does not stop the swing.
 
@@ -266,10 +279,14 @@ def outlast_friction(loop: ClosedLoop, q0: np.ndarray, gain: float,
     :param pulled_at: Gain the energy-balanced release's pull is taken at; default:
         ``gain`` [1/s^2].
     :param ratio: Least pull of any joint, in Coulomb frictions [-].
+    :param fastest: Each joint's fastest swing allowed [rad/s], or None: a joint whose
+        release would swing faster, at about ``sqrt(kp) |e_j|``, is released less, and
+        pulled less than ``ratio c`` (a light wrist: a Panda's joint 7 was released by
+        0.25 rad at kp 800, and swung at 7.5 rad/s against its 2.61 rad/s limit).
     :return: (the gain [1/s^2], the displacement [rad]).
     """
     if coulomb <= 0.0:
-        return gain, displacement
+        return gain, _within_velocity(displacement, gain, fastest)
     largest = max(largest, float(np.abs(displacement).max()))
     mass = loop.controller.mass_matrix(q0)
     pull = (gain if pulled_at is None else pulled_at) * mass @ displacement
@@ -281,7 +298,16 @@ def outlast_friction(loop: ClosedLoop, q0: np.ndarray, gain: float,
         # The same pull from a stiffer law: a narrower swing.
         gain *= widest / largest
         release *= largest / widest
-    return gain, release
+    return gain, _within_velocity(release, gain, fastest)
+
+
+def _within_velocity(release: np.ndarray, gain: float,
+                     fastest: Optional[np.ndarray]) -> np.ndarray:
+    """Narrow each joint's release to a swing of about ``sqrt(kp) |e_j|`` within fastest."""
+    if fastest is None:
+        return release
+    widest = np.asarray(fastest, dtype=float) / math.sqrt(gain)
+    return np.clip(release, -widest, widest)
 
 
 #: Candidates drawn at most, in multiples of ``candidates``, while too few are admissible.
@@ -411,6 +437,17 @@ def _swing_check(loop: ClosedLoop, experiment: PoseExperiment, settings: PlanSet
         if not np.all(np.isfinite(excursion)) or excursion.max() > settings.fall_limit:
             worst = int(np.argmax(np.nan_to_num(excursion, nan=np.inf)))
             return f'{names[worst]} falls on an arm within the prior uncertainty', None
+    if settings.velocity_limits is not None:
+        limits = np.asarray(settings.velocity_limits, dtype=float)
+        for swing, share, which in [(trajectory, settings.velocity_share, 'predicted swing')] \
+                + [(other, 1.0, 'swing on an arm within the prior uncertainty')
+                   for other in others]:
+            ratio = np.abs(swing.dq).max(axis=0) / (share * limits)
+            worst = int(np.argmax(ratio))
+            if ratio[worst] > 1.0:
+                return (f'the {which} of {names[worst]} reaches '
+                        f'{ratio[worst] * share * limits[worst]:.3g} rad/s, above '
+                        f'{share:.0%} of its {limits[worst]:.3g} rad/s velocity limit'), None
     t = dt * np.arange(len(trajectory.q))
     return None, Record(experiment, t, trajectory.q, trajectory.dq)
 
@@ -591,6 +628,10 @@ def evaluate_candidates(loop: ClosedLoop, context: _Candidates, draws: Sequence[
     settings, dt, names = context.settings, context.dt, context.names
     nb = len(loop.base.names)
     perturbed = [loop.plant_of(x[:nb]) for x in context.perturbed]
+    # Sized for the prior's swing at half the share the check allows: the coupled swing of a
+    # joint can be faster than its own release alone would make it.
+    fastest = (None if settings.velocity_limits is None else
+               0.5 * settings.velocity_share * np.asarray(settings.velocity_limits, dtype=float))
     pending = []
     for k, q0, signs in draws:
         balanced = release_displacement(loop, q0, settings.amplitude, signs)
@@ -609,7 +650,7 @@ def evaluate_candidates(loop: ClosedLoop, context: _Candidates, draws: Sequence[
             # A stiffer law against friction: the same pull, a narrower release.
             gain, displacement = outlast_friction(loop, q0, gain, balanced, settings.coulomb,
                                                   settings.friction_amplitude, first_gain,
-                                                  context.ratio)
+                                                  context.ratio, fastest)
             pending[i][3] = gain
             kv = gain * (settings.delay + 0.5) * dt if settings.lag_damping else 0.0
             experiments[i] = PoseExperiment(f'pose {k + 1}', q0, q0 + displacement, gain,

@@ -35,7 +35,7 @@ from .timing import estimate_delay, sample_interval
 from ..dynamics.arm import ArmDescription
 from ..dynamics.base import base_parameters, BaseParameters, link_scales
 from ..dynamics.model import ArmModel
-from ..dynamics.moves import nearest
+from ..dynamics.moves import nearest, stated_velocity_limits
 from ..exceptions import NatoscError
 
 
@@ -195,6 +195,10 @@ class PoseStrategy:
         """
         if self.plan is None:
             settings = slow_interface(self.settings.plan, self.arm.time_step, self.arm.dof)
+            stated = stated_velocity_limits(self.arm)
+            if settings.velocity_limits is None and stated is not None:
+                # The swings stay within the velocity limits the arm states.
+                settings = replace(settings, velocity_limits=tuple(stated.tolist()))
             fallbacks = []
             if settings.coulomb > 0.0 and not settings.compensate:
                 # An arm near its effort limits may not give every joint the pull that keeps
@@ -210,7 +214,12 @@ class PoseStrategy:
             if not settings.lag_damping:
                 # A slow interface's late command pumps the swings up beyond the fall limit:
                 # a law that damps the lag away holds them.
-                attempts += [replace(a, lag_damping=True) for a in attempts]
+                damped = [replace(a, lag_damping=True) for a in attempts]
+                # Within stated velocity limits the damped laws come first: on the Panda every
+                # undamped one was refused (its wrist too fast on an arm within the prior's
+                # uncertainty), after 20 s of candidates each.
+                attempts = (damped + attempts if settings.velocity_limits is not None
+                            else attempts + damped)
             # As few as half the experiments, where no more candidates are admissible, if
             # those still determine what is required.
             self.adopt(self._first_plan(
