@@ -282,6 +282,9 @@ class ControllerNode(Node):
 
     def _reference(self, stamp: float, q: np.ndarray):
         """Give the move's reference at a state's stamp; say ``moved`` when it arrives."""
+        if self._move_offset is None and stamp < self._move_started:
+            # The arm's clock went back (a restart) since the state the move was planned from.
+            self._move_started = stamp
         elapsed = stamp - self._move_started
         reference = self.move.at(elapsed)
         if self._move_offset is None:

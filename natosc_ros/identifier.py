@@ -247,8 +247,12 @@ class IdentifierNode(Node):
         await self.client.set_initial_positions(start)
         # At rest at the start under the hold: what the arm does until the reset after the
         # release is then the experiment's own first swing, which was planned not to fall.
+        # The hold takes up the command a delayed interface still had queued from before the
+        # reset (the hold's answer to an arm still far from the start, up to the effort
+        # limit): two states after it a Panda's joint 3 was released at 3.2 rad/s, past the
+        # velocity guard.
         if await self.client.reset_arm() is not None:
-            await self._wait_states(2)
+            await self._wait_states(self.get_parameter('settle_updates').value)
 
     def _save_trace(self, t: np.ndarray, q: np.ndarray, dq: np.ndarray) -> None:
         folder = self._run_dir / 'traces'
@@ -272,8 +276,11 @@ class IdentifierNode(Node):
             # The recording's own wall time: beside its simulated seconds it says whether the
             # loop kept the arm's clock (wall_seconds adds placement and analysis).
             self._record_wall = time.monotonic() - started
-        if len(trace) < 10:
-            raise StageError(f'only {len(trace)} joint states recorded')
+        # A record the guard ended early is a fall, which the strategy replaces: it needs a
+        # record of a few states only.
+        if len(trace) < (3 if self.recorder.fell else 10):
+            cause = f' ({self.recorder.fall_cause})' if self.recorder.fall_cause else ''
+            raise StageError(f'only {len(trace)} joint states recorded{cause}')
         t = np.array([sample[0] for sample in trace])
         q = np.array([sample[1] for sample in trace])
         dq = np.array([sample[2] for sample in trace])

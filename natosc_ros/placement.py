@@ -14,6 +14,7 @@ still moving or off the pose ``settle_timeout`` of the arm's time after the move
 """
 
 from dataclasses import replace
+import math
 from typing import Callable, List, Optional
 
 import numpy as np
@@ -52,6 +53,8 @@ class Placer:
         self.names = tuple(joint_names)
         self._aborted = aborted
         self.noise = 0.0
+        #: The arm's stamp when the latest move was asked for [s].
+        self._asked = -math.inf
         #: What the moves since :meth:`forget_moves` measured (None: too short to tell).
         self.moves: List[Optional[MotionPeaks]] = []
 
@@ -92,7 +95,7 @@ class Placer:
             the fall guard stops it, or no ``moved`` comes in time.
         """
         self.recorder.expect_move()
-        start = self._stamp()
+        start = self._asked = self._stamp()
         self.recorder.track()
         try:
             await self.client.set_controller(mode='move', q0=np.asarray(goal, dtype=float),
@@ -163,8 +166,15 @@ class Placer:
 
     def _check_fall(self, when: str) -> None:
         fall = self.recorder.fall
-        if fall is None:
+        stamp = None if fall is None else fall.get('stamp')
+        # A trip of the law before the move took over (its event late) is not the move's:
+        # the move, set after it, replaced the guard's hold.
+        if fall is None or fall.get('mode') != 'move' or (
+                isinstance(stamp, (int, float)) and stamp < self._asked):
             return
+        if 'velocity' in fall:
+            raise StageError(f'{fall.get("cause")} {when} (mode {fall.get("mode")}); the '
+                             'velocity guard held the arm')
         excursion = fall.get('excursion')
         size = f' by {abs(excursion):.3f} rad' if isinstance(excursion, (int, float)) else ''
         raise StageError(f'{fall.get("joint")} left the planned reference{size} {when} '

@@ -134,6 +134,10 @@ class StateRecorder:
                 for past in (self._history if not self._seeded else (sample,)):
                     self._take(past, after)
                 self._seeded = True
+            if stamp >= self._until:
+                # The state the controller's guard tripped at (on_controller_event).
+                self.resolve(None)
+                return
             if not self._recording:
                 self.resolve(None, due_only=True)
                 return
@@ -193,20 +197,41 @@ class StateRecorder:
         elif event.get('event') == 'fall':
             self.fall = event
             if self._recording is not None and isinstance(event.get('stamp'), (int, float)):
-                # The controller's guard ended the law (a joint too fast: the excursion check
-                # here sees a fall first). What follows its state is the hold it switched to.
-                self._until = float(event['stamp'])
-                self._recording = [s for s in self._recording if s[0] <= self._until]
-                self.fell = True
-                # A fall beyond the limit is told by its excursion, as the check here does.
-                self.fall_cause = str(event.get('cause', '')) if 'velocity' in event else ''
-                self.resolve(None)
+                self._fall_in_record(event)
                 return
         if event.get('event') == 'configured':
             self._configured.append((event.get('stamp'), event.get('mode')))
             # Only the events since the last release matter; a user's changes between
             # experiments must not pile up.
             del self._configured[:-100]
+
+    def _fall_in_record(self, event: dict) -> None:
+        """End the record at the controller's trip, or fail it if the trip came first."""
+        stamp = float(event['stamp'])
+        released = -math.inf
+        if self._release is not None:
+            stamps = [s for s, mode in self._configured
+                      if mode == self._release[0] and isinstance(s, (int, float))]
+            released = float(stamps[0]) if stamps else math.inf
+        if stamp < released:
+            # Before this release (the event late): the release, set after it, replaced the
+            # guard's hold.
+            return
+        cause = event.get('cause') or f'{event.get("joint")} tripped the fall guard'
+        after = self._released_after()
+        if after is None or stamp <= after:
+            # Between the release and a simulator's reset: the record would be the hold.
+            self.resolve(f'the controller stopped the experiment before its record began '
+                         f'({cause}); it holds the arm')
+            return
+        # The guard ended the law: what follows its state is the hold it switched to. A fall
+        # beyond the limit is told by its excursion, as the check on the states does.
+        self._until, self.fell = stamp, True
+        self.fall_cause = str(cause) if 'velocity' in event else ''
+        self._recording = [s for s in self._recording if s[0] <= stamp]
+        if self._history and self._history[-1][0] >= stamp:
+            self.resolve(None)
+        # Else the states up to the trip are still coming: the state of the trip resolves.
 
     def expect_move(self) -> None:
         """Forget the last ``moved`` and ``fall`` events: a move is about to start."""

@@ -120,25 +120,32 @@ class MujocoWorld(DriverWorld):
             # Held over the substeps; the damping and friction are the model's own.
             mujoco.mj_step(model, data, nstep=self._substeps)
             return
-        for _ in range(self._substeps):
-            # Split step: the brake torque needs this substep's M(q) and bias force.
-            mujoco.mj_step1(model, data)
-            data.qfrc_applied[self._dofs] = applied + self._brake_torque(applied)
-            mujoco.mj_step2(model, data)
+        # The friction loss is a constraint solved after the smooth forces: on top of a brake
+        # that already stops the joints it overshot, and they rang down over 70 steps instead
+        # of 2. While braked the brake takes the friction's part, up to its capacity plus it.
+        friction = model.dof_frictionloss[self._dofs].copy()
+        model.dof_frictionloss[self._dofs] = 0.0
+        try:
+            for _ in range(self._substeps):
+                # Split step: the brake torque needs this substep's M(q) and bias force.
+                mujoco.mj_step1(model, data)
+                data.qfrc_applied[self._dofs] = applied + self._brake_torque(applied, friction)
+                mujoco.mj_step2(model, data)
+        finally:
+            model.dof_frictionloss[self._dofs] = friction
 
-    def _brake_torque(self, acting: np.ndarray) -> np.ndarray:
+    def _brake_torque(self, acting: np.ndarray, friction: np.ndarray) -> np.ndarray:
         # The torque that, with the others acting, leaves the joints at rest after this
-        # substep, up to the brake's capacity. implicitfast integrates
+        # substep, up to the brake's capacity and the joint's friction (switched off in the
+        # solver meanwhile). implicitfast integrates
         # (M + h D) (v' - v) / h = tau - c - g - D v (D the damping, M with the armature), so
         # v' = 0 takes tau = c + g - M v / h: the damping drops out, being evaluated at v'.
-        # The Coulomb friction (a constraint solved after the smooth forces) is left out; it
-        # only helps the stop, within f, and holds nothing once the joints are at rest.
         model, data = self._model, self._data
         mujoco.mj_fullM(model, data, self._full)
         velocity = data.qvel[self._dofs]
         inertia = self._full[np.ix_(self._dofs, self._dofs)]
         stop = data.qfrc_bias[self._dofs] - inertia @ velocity / self.substep
-        return np.clip(stop - acting, -self._limits, self._limits)
+        return np.clip(stop - acting, -(self._limits + friction), self._limits + friction)
 
     def _place(self, q: np.ndarray) -> None:
         # From MuJoCo's reset state, so that no solver warm start carries over a reset.

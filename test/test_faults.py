@@ -301,6 +301,53 @@ def test_a_resent_state_is_not_the_arm_moving_on():
     assert recorder.last_state_wall > first
 
 
+def guard_event(stamp, mode='proportional'):
+    """Give the controller's event of a velocity trip at a stamp [s]."""
+    return String(data=json.dumps({
+        'event': 'fall', 'stamp': stamp, 'joint': 'joint_1', 'mode': mode,
+        'velocity': 2.1, 'velocity_guard': 1.9,
+        'cause': 'joint_1 at 2.100 rad/s is faster than the velocity guard 1.9 rad/s'}))
+
+
+def released_recorder(release):
+    """Give a recorder whose release took effect at a stamp [s], recording from it."""
+    recorder = StateRecorder(['joint_1'], rclpy.logging.get_logger('test_faults'))
+    recorder.expect_release('proportional')
+    recorder.on_controller_event(String(data=json.dumps({
+        'event': 'configured', 'stamp': release, 'mode': 'proportional'})))
+    recorder.start(1.0, np.ones(1, dtype=bool), np.zeros(1), 1.0)
+    return recorder
+
+
+def bar_state(stamp):
+    """Give a joint state of a 1-DOF arm at a stamp [s]."""
+    return joint_state_message(['joint_1'], stamp, np.zeros(1), np.zeros(1), np.zeros(1))
+
+
+def test_a_velocity_trip_ends_the_record_at_its_state_once_that_state_has_come():
+    """The event before its states: the record waits for them, ends at the trip, says why."""
+    recorder = released_recorder(5.0)
+    ended = recorder.wait(math.inf)
+    recorder.on_joint_state(bar_state(5.001))
+    recorder.on_controller_event(guard_event(5.003))
+    assert not ended.done()
+    for stamp in (5.002, 5.003, 5.004):
+        recorder.on_joint_state(bar_state(stamp))
+    assert ended.done() and ended.result() is None and recorder.fell
+    assert [s[0] for s in recorder.stop()] == [5.001, 5.002, 5.003]
+    assert 'faster than the velocity guard' in recorder.fall_cause
+
+
+def test_a_trip_from_before_the_release_leaves_the_record_alone():
+    """A late event of the law before this release: the release replaced the guard's hold."""
+    recorder = released_recorder(5.0)
+    ended = recorder.wait(math.inf)
+    recorder.on_joint_state(bar_state(5.001))
+    recorder.on_controller_event(guard_event(4.5))
+    recorder.on_joint_state(bar_state(5.002))
+    assert not ended.done() and not recorder.fell
+
+
 def test_a_second_arm_on_the_topic_ends_the_record_with_the_reason():
     """States whose clock goes back during a record (two publishers) end it, saying so."""
     recorder = StateRecorder(['joint_1'], rclpy.logging.get_logger('test_faults'))

@@ -187,6 +187,19 @@ def test_brake_stops_a_damped_arm_with_armature_in_one_step():
     np.testing.assert_allclose(stopped, [0.0, 0.0], rtol=0.0, atol=1e-12)
 
 
+def test_brake_stops_an_arm_with_friction_loss_in_one_step():
+    """With frictionloss 0.1 N.m the brake still stops the moving arm in one step."""
+    arm = config_with('arm_2dof.yaml', frictionloss=0.1)
+    with MujocoWorld(arm) as world:
+        run(world, 3, lambda s: [0.0, 0.0])
+        moving = world.true_velocities()
+        world.set_brake(True)
+        world.step([5.0, -5.0])
+        stopped = world.true_velocities()
+    assert np.min(np.abs(moving)) > 0.05
+    np.testing.assert_allclose(stopped, [0.0, 0.0], rtol=0.0, atol=1e-9)
+
+
 def test_brake_holds_a_falling_arm_against_gravity():
     """Engaged, the brake brings the falling 2-DOF arm to rest and then holds it exactly."""
     arm = config_with('arm_2dof.yaml', damping=0.05, armature=[0.02, 0.01])

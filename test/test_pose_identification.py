@@ -363,10 +363,10 @@ def test_a_fall_is_replaced_by_the_next_admissible_pose():
 
 
 def test_a_plan_keeps_every_predicted_swing_within_the_stated_velocity_limits():
-    """Limits of 0.5 rad/s on the unequal 2-DOF arm at 1 kHz: every swing under 80 %."""
+    """Limits of 0.8 rad/s on the unequal 2-DOF arm at 1 kHz: every swing under 80 %."""
     prior = dataclasses.replace(load_arm(find_config('arm_2dof_unequal_prior.yaml')),
                                 time_step=0.001)
-    limits = (0.5, 0.5)
+    limits = (0.8, 0.8)
     strategy = PoseStrategy(prior, PoseSettings(plan=PlanSettings(
         experiments=4, candidates=12, velocity_limits=limits)))
     plan = strategy.planned()

@@ -1,12 +1,14 @@
 """The pose strategy under real-arm conditions: friction, delay, noise, measured velocities."""
 
 import dataclasses
+import math
 
 from natosc_ros.core import arm_from_dict, find_config, load_arm
 from natosc_ros.core.dynamics.model import ArmModel
 from natosc_ros.core.identification.experiments import PoseExperiment
 from natosc_ros.core.identification.fit import FitSettings
-from natosc_ros.core.identification.planning import PlanningError, PlanSettings
+from natosc_ros.core.identification.planning import (outlast_friction, PlanningError,
+                                                     PlanSettings, release_displacement)
 from natosc_ros.core.identification.strategy import PoseSettings, PoseStrategy
 import numpy as np
 from physics import planar_bar_base_parameters
@@ -59,6 +61,22 @@ def test_planned_releases_pull_every_joint_well_past_its_coulomb_friction():
         mass = strategy.controller.mass_matrix(experiment.q0)
         pull = experiment.kp * mass @ (experiment.start - experiment.q0)
         assert np.all(np.abs(pull) >= 25 * 0.05 * (1 - 1e-9)), experiment.label
+
+
+def test_a_release_capped_for_a_velocity_limit_keeps_the_other_joints_pulls():
+    """The Panda, 0.05 N.m: capped joints swing within the cap, the others pull 25 c."""
+    prior = load_arm(find_config('panda_prior.yaml'))
+    loop = PoseStrategy(prior, PoseSettings()).loop
+    q0 = np.array(prior.park)
+    fastest = 0.6 * np.array([2.175] * 4 + [2.61] * 3)
+    signs = np.array([1.0, -1.0, 1.0, -1.0, 1.0, -1.0, 1.0])
+    gain, release = outlast_friction(loop, q0, 600.0, release_displacement(
+        loop, q0, 0.05, signs), 0.05, 0.25, fastest=fastest)
+    speed = math.sqrt(gain) * np.abs(release)
+    capped = speed >= fastest * (1.0 - 1e-9)
+    assert capped.any() and np.all(speed <= fastest * (1.0 + 1e-9))
+    pull = gain * loop.controller.mass_matrix(q0) @ release
+    assert np.all(np.abs(pull[~capped]) >= 25 * 0.05 * (1.0 - 1e-9))
 
 
 def swing_extremes(compensated: float) -> np.ndarray:

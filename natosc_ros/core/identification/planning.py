@@ -79,7 +79,8 @@ class PlanSettings:
         (:func:`.strategy.slow_interface`, with ``delay`` 1); at 1 kHz and 500 Hz the energy
         a step late pumps in offsets friction and lengthens the swings, and damping it away
         made the real-arm estimates worse (the 3-DOF off-axis arm's first moments 3.4e-4 ->
-        3.1e-3).
+        3.1e-3). An arm with stated velocity limits tries it first
+        (:meth:`.strategy.PoseStrategy.planned`).
     :ivar stiffest: Largest ``omega dt = sqrt(kp) dt`` a law may have [-]: a stiffer one
         turns too far within a step for the lag's first-order picture (and its damping) to
         hold. None by default; a slow interface's plan tries 0.15 first (``kp`` 225 1/s^2
@@ -90,7 +91,7 @@ class PlanSettings:
         a release is narrowed on a joint whose swing would exceed them, and a candidate whose
         predicted swing does is refused.
     :ivar velocity_share: Share of each velocity limit a swing predicted on the prior may
-        reach; on the arms within the prior's uncertainty, the whole limit [-].
+        reach; on the arms within the prior's uncertainty, :data:`GUARDED_SHARE` [-].
     :ivar workers: Processes the candidates are judged in; 0: as many as pay for the arm
         (:func:`.workers.default_workers`); 1: none (in this process). The plan is the same
         whatever the count.
@@ -253,6 +254,10 @@ def offset_gain(loop: ClosedLoop, q: np.ndarray, error: np.ndarray, offset: floa
     return float(shift.max() / offset)
 
 
+#: Rounds of :func:`outlast_friction` raising the gain against the velocity caps.
+RAISES = 8
+
+
 def outlast_friction(loop: ClosedLoop, q0: np.ndarray, gain: float,
                      displacement: np.ndarray, coulomb: float, largest: float,
                      pulled_at: Optional[float] = None,
@@ -285,29 +290,67 @@ def outlast_friction(loop: ClosedLoop, q0: np.ndarray, gain: float,
         0.25 rad at kp 800, and swung at 7.5 rad/s against its 2.61 rad/s limit).
     :return: (the gain [1/s^2], the displacement [rad]).
     """
-    if coulomb <= 0.0:
-        return gain, _within_velocity(displacement, gain, fastest)
-    largest = max(largest, float(np.abs(displacement).max()))
     mass = loop.controller.mass_matrix(q0)
+    if coulomb <= 0.0:
+        if fastest is None:
+            return gain, displacement
+        return gain, _within_velocity(mass, gain * mass @ displacement, gain, fastest)
+    largest = max(largest, float(np.abs(displacement).max()))
     pull = (gain if pulled_at is None else pulled_at) * mass @ displacement
     signs = np.where(pull < 0.0, -1.0, 1.0)
     pull = signs * np.maximum(np.abs(pull), ratio * coulomb)
-    release = np.linalg.solve(mass, pull) / gain
-    widest = float(np.abs(release).max())
-    if widest > largest:
+    # A stiffer law narrows the swing for the same pull, and lowers the velocity cap
+    # sqrt(kp) |e_j| <= fastest_j with it: a few rounds settle both.
+    for _ in range(RAISES):
+        release = _within_velocity(mass, pull, gain, fastest)
+        widest = float(np.abs(release).max())
+        if widest <= largest * (1.0 + 1e-9):
+            break
         # The same pull from a stiffer law: a narrower swing.
         gain *= widest / largest
-        release *= largest / widest
-    return gain, _within_velocity(release, gain, fastest)
+    return gain, _within_velocity(mass, pull, gain, fastest)
 
 
-def _within_velocity(release: np.ndarray, gain: float,
+def _within_velocity(mass: np.ndarray, pull: np.ndarray, gain: float,
                      fastest: Optional[np.ndarray]) -> np.ndarray:
-    """Narrow each joint's release to a swing of about ``sqrt(kp) |e_j|`` within fastest."""
+    """
+    Solve the release for the pulls, no joint released to a swing faster than ``fastest``.
+
+    On the prior a law's swing is decoupled (``kp A~`` about the pose), each joint at most
+    ``sqrt(kp) |e_j|`` fast; the coupling a wrong model, friction or the delay adds is what
+    the check of the predicted swings is for. A joint beyond its cap is released at the cap,
+    and the other joints' releases solved again for their own pulls, so that they keep them.
+
+    :param mass: The controller model's inertia at the pose [kg.m^2].
+    :param pull: The torque each joint is to be pulled back with at the release [N.m].
+    :param gain: The law's gain [1/s^2].
+    :param fastest: Each joint's fastest swing allowed [rad/s], or None.
+    :return: The release [rad].
+    """
+    release = np.linalg.solve(mass, pull) / gain
     if fastest is None:
         return release
-    widest = np.asarray(fastest, dtype=float) / math.sqrt(gain)
-    return np.clip(release, -widest, widest)
+    cap = np.asarray(fastest, dtype=float) / math.sqrt(gain)
+    fixed = np.zeros(len(release), dtype=bool)
+    for _ in range(len(release)):
+        over = ~fixed & (np.abs(release) > cap)
+        if not over.any():
+            break
+        fixed |= over
+        at_cap = np.where(fixed, np.sign(release) * cap, 0.0)
+        free = ~fixed
+        release = at_cap.copy()
+        if free.any():
+            release[free] = np.linalg.solve(mass[np.ix_(free, free)],
+                                            pull[free] / gain
+                                            - mass[np.ix_(free, fixed)] @ at_cap[fixed])
+    return release
+
+
+#: Share of each velocity limit a swing on an arm within the prior's uncertainty may reach:
+#: below the controller's velocity guard (0.95 of the limit by default), so that a plausible
+#: truth is not stopped by it.
+GUARDED_SHARE = 0.9
 
 
 #: Candidates drawn at most, in multiples of ``candidates``, while too few are admissible.
@@ -440,7 +483,7 @@ def _swing_check(loop: ClosedLoop, experiment: PoseExperiment, settings: PlanSet
     if settings.velocity_limits is not None:
         limits = np.asarray(settings.velocity_limits, dtype=float)
         for swing, share, which in [(trajectory, settings.velocity_share, 'predicted swing')] \
-                + [(other, 1.0, 'swing on an arm within the prior uncertainty')
+                + [(other, GUARDED_SHARE, 'swing on an arm within the prior uncertainty')
                    for other in others]:
             ratio = np.abs(swing.dq).max(axis=0) / (share * limits)
             worst = int(np.argmax(ratio))
@@ -628,10 +671,12 @@ def evaluate_candidates(loop: ClosedLoop, context: _Candidates, draws: Sequence[
     settings, dt, names = context.settings, context.dt, context.names
     nb = len(loop.base.names)
     perturbed = [loop.plant_of(x[:nb]) for x in context.perturbed]
-    # Sized for the prior's swing at half the share the check allows: the coupled swing of a
-    # joint can be faster than its own release alone would make it.
+    # Sized at 3/4 of the share the check allows: on the prior a swing is decoupled and
+    # starts at sqrt(kp) |e_j|, but the command held over each step pumps energy into it (a
+    # 3 s swing at kp 300 and 1 kHz grows by 40 %). On the Panda, sized at 1/2, the mass
+    # matrix came out 3.0e-3 off without the reset; at 3/4, 1.7e-3 to 2.3e-3.
     fastest = (None if settings.velocity_limits is None else
-               0.5 * settings.velocity_share * np.asarray(settings.velocity_limits, dtype=float))
+               0.75 * settings.velocity_share * np.asarray(settings.velocity_limits, dtype=float))
     pending = []
     for k, q0, signs in draws:
         balanced = release_displacement(loop, q0, settings.amplitude, signs)

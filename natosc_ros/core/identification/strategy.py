@@ -356,10 +356,12 @@ class PoseStrategy:
             raise NatoscError(
                 f'the arm fell {self.falls} times ({", ".join(self.fallen)}), more than '
                 f'max_falls {self.settings.max_falls}: the planned swings were predicted to '
-                f'stay within the fall limit on arms within prior_uncertainty '
-                f'{plan.prior_uncertainty} of the prior, with the command {plan.delay} '
-                'steps late; a prior further off, or an interface whose delay pumps energy '
-                'into the swings (a slow one: 10 ms and more), makes them fall')
+                f'stay within the fall limit'
+                + (' and the velocity limits' if plan.velocity_limits is not None else '')
+                + f' on arms within prior_uncertainty {plan.prior_uncertainty} of the prior, '
+                f'with the command {plan.delay} steps late; a prior further off, or an '
+                'interface whose delay pumps energy into the swings (a slow one: 10 ms and '
+                'more), makes them fall or too fast')
         late = estimate_delay(self.controller, self.loop.limits, [record],
                               self.settings.fit.most_delay)[0]
         if self.records or (late or 0) > self.plan_settings.delay:
