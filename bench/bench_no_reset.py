@@ -12,8 +12,9 @@ shortcut only a simulator has, for comparison. Each row reports the largest rela
 the first and second moments (planar arms), the records' simulated seconds and the arm's
 steps per wall second while recording, the gravity-torque and mass-matrix errors over
 200 poses within the joint limits, falls, the measured peak velocity and acceleration as a
-share of the limits (the moves are planned at ``move_speed`` of them), and the wall time
-split into plan, moves, records and fit. Writes ``results/bench_no_reset.md`` and prints it.
+share of the limits (the moves are planned at ``move_speed`` of them), the records' fastest
+swing against the velocity limits the arm states, and the wall time split into plan, moves,
+records and fit. Writes ``results/bench_no_reset.md`` and prints it.
 """
 
 import argparse
@@ -63,7 +64,7 @@ def run_row(arm: str, start: str, route: str, results: Path) -> dict:
 def row_line(arm: str, route: str, figures: dict) -> str:
     """Format one table row."""
     if 'failed' in figures:
-        return f'| {arm} | {route} | FAILED: {figures["failed"][:120]} |' + ' |' * 10
+        return f'| {arm} | {route} | FAILED: {figures["failed"][:120]} |' + ' |' * 11
     phases = figures.get('phase_seconds', {})
     split = ' / '.join(f'{phases.get(key, 0.0):.0f}' for key in
                        ('planning', 'moving', 'experiment', 'fitting'))
@@ -77,11 +78,14 @@ def row_line(arm: str, route: str, figures: dict) -> str:
     shares = ('-' if velocity is None else
               f'{velocity:.2f} / {acceleration:.2f} (of {figures["move_speed"]:g})')
     rate = figures.get('steps_per_second')
+    swing = figures.get('swing_share')
+    fastest = max(figures.get('swing_velocity') or [0.0])
+    swings = f'{fastest:.2f} rad/s' if swing is None else f'{swing:.2f} of the limit'
     return (f'| {arm} | {route} | {figures["experiments"]} | '
             f'{figures.get("simulated_seconds", 0.0):.1f} | '
             f'{"-" if rate is None else f"{rate:.0f}"} | {first} | {second} | '
             f'{figures["gravity_rms"]:.1e} | '
-            f'{figures["mass_matrix_rms"]:.1e} | {figures["falls"]} | {shares} | '
+            f'{figures["mass_matrix_rms"]:.1e} | {figures["falls"]} | {shares} | {swings} | '
             f'{figures["wall_seconds"]:.0f} | {split} |')
 
 
@@ -94,9 +98,9 @@ def main() -> int:
     results = Path(tempfile.mkdtemp(prefix='bench_no_reset_'))
     lines = ['| arm | route | experiments | simulated [s] | steps/s recording | first moments '
              '| second moments | gravity torque '
-             '| mass matrix | falls | peak velocity / acceleration | wall [s] | '
-             'plan / moves / records / fit [s] |',
-             '|' + '---|' * 13]
+             '| mass matrix | falls | moves: peak velocity / acceleration '
+             '| records: fastest swing | wall [s] | plan / moves / records / fit [s] |',
+             '|' + '---|' * 14]
     for arm, start, route in ROWS:
         if args.only and arm != args.only:
             continue
@@ -108,7 +112,9 @@ def main() -> int:
          'Relative errors: the largest over the first (kg.m) and the second (kg.m^2) '
          'moments; gravity torque and mass matrix rms over 200 poses within the limits, '
          'relative to the truth. Peaks measured on /joint_states, as a share of the '
-         'velocity and acceleration limits; moves are planned at move_speed of them.', '',
+         'velocity and acceleration limits; moves are planned at move_speed of them. '
+         "The records' fastest swing: as a share of the velocity limits the arm states, "
+         'or in rad/s where it states none (the planar arms).', '',
          *lines, ''])
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
     Path(args.out).write_text(table)

@@ -28,7 +28,7 @@ from natosc_ros.conversions import step_timing
 from natosc_ros.core import find_config, load_arm, NatoscError
 from natosc_ros.core.dynamics.base import base_parameters
 from natosc_ros.core.dynamics.model import build_model, link_parameters, load_estimates
-from natosc_ros.core.dynamics.moves import move_limits
+from natosc_ros.core.dynamics.moves import move_limits, stated_velocity_limits
 from natosc_ros.core.identification.metrics import planar_goal_errors, pose_errors, PoseErrors
 from natosc_ros.core.identification.report import errors_line
 from natosc_ros.core.results.progress import describe
@@ -205,6 +205,9 @@ def main() -> int:
     moves = moves_line(folder, prior_arm)
     if moves:
         print(moves[0])
+    swings = swings_line(folder, prior_arm)
+    if swings:
+        print(swings[0])
     plot_with_truth(identified, arm, prior_arm, folder)
     if args.summary:
         Path(args.summary).write_text(json.dumps({
@@ -214,7 +217,7 @@ def main() -> int:
             **record_figures([json.loads(line) for line in log]),
             'max_error': max_errors(identified, arm, prior_arm), 'planar': arm.is_planar,
             'gravity_rms': errors.gravity, 'mass_matrix_rms': errors.mass_matrix,
-            **(moves[1] if moves else {})}, indent=1))
+            **(moves[1] if moves else {}), **(swings[1] if swings else {})}, indent=1))
     print(f'\ntrue values from {truth_file} (sim_node); prior {prior_file}')
     kept = [name for name in ('experiments.jsonl', 'identified.yaml', 'identified.urdf',
                               'traces', 'plots') if (folder / name).exists()]
@@ -328,6 +331,35 @@ def print_report(identified: dict, arm, prior_arm, folder: Path) -> PoseErrors:
     errors = pose_errors(model, truth, estimate)
     print(errors_line('estimate', errors))
     return errors
+
+
+def swings_line(folder: Path, prior_arm) -> Optional[Tuple[str, dict]]:
+    """
+    Say how fast the records swung, against the velocity limits the arm states.
+
+    :param folder: The results folder (its ``traces/``).
+    :param prior_arm: The arm file the identifier used.
+    :return: The line and its figures (``swing_velocity`` per joint [rad/s],
+        ``swing_share`` of the stated limits or None), or None without traces.
+    """
+    peaks = None
+    for trace in sorted((folder / 'traces').glob('experiment_*.csv')):
+        data = np.genfromtxt(trace, delimiter=',', names=True)
+        speeds = np.array([np.abs(data[f'dq_{name}']).max() for name in prior_arm.joint_names])
+        peaks = speeds if peaks is None else np.maximum(peaks, speeds)
+    if peaks is None:
+        return None
+    limits = stated_velocity_limits(prior_arm)
+    if limits is None:
+        j = int(np.argmax(peaks))
+        return (f'records: fastest swing {peaks[j]:.2f} rad/s ({prior_arm.joint_names[j]}); '
+                'the arm states no velocity limits', {'swing_velocity': peaks.tolist(),
+                                                      'swing_share': None})
+    share = peaks / limits
+    j = int(np.argmax(share))
+    return (f'records: fastest swing {share[j]:.2f} of the stated velocity limit '
+            f'({prior_arm.joint_names[j]}, {peaks[j]:.2f} rad/s)',
+            {'swing_velocity': peaks.tolist(), 'swing_share': float(share[j])})
 
 
 def record_figures(log: list) -> dict:
