@@ -401,7 +401,8 @@ class IdentifierNode(Node):
             entry = {'experiment': self.experiments_done, 'planned': progress.planned,
                      'stage': run.stage, 'label': run.label, **entry,
                      'updates': int(round(span / period)),
-                     'samples': len(t), 'fell': record.fell,
+                     'samples': len(t),
+                     'fell': record.fell and 'kept_after_guard' not in entry,
                      'simulated_seconds': span,
                      'record_wall_seconds': self._record_wall,
                      'wall_seconds': time.monotonic() - wall}

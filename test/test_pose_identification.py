@@ -398,6 +398,21 @@ def test_a_record_the_velocity_guard_ended_says_the_guards_words():
     assert record.fall(prior.joint_names) == cause
 
 
+def test_a_record_the_velocity_guard_ended_late_is_kept_and_fitted():
+    """Tripped 60 % into its record: kept as a record, not a fall to replace."""
+    prior = load_arm(find_config('arm_2dof_offaxis_prior.yaml'))
+    stage = PoseStage(prior, PoseSettings(plan=PlanSettings(experiments=2)))
+    run = stage.propose()
+    experiment = run.experiment
+    n = int(0.6 * experiment.duration / prior.time_step)
+    record = Record(experiment, np.arange(n) * prior.time_step,
+                    np.tile(experiment.start, (n, 1)), np.zeros((n, 2)), fell=True,
+                    cause='joint_2 at 2.100 rad/s is faster than the velocity guard 1.9 rad/s')
+    entry, line = stage.tell(run, record)
+    assert len(stage.strategy.records) == 1 and stage.strategy.falls == 0
+    assert line.endswith('and kept') and 'velocity guard' in entry['kept_after_guard']
+
+
 def fallen_record(strategy):
     """Propose an experiment and give a record of it that ends with joint 2 1.2 rad off q0."""
     first = strategy.propose()

@@ -1,5 +1,6 @@
 """The pose strategy as a stage of the one protocol (:mod:`natosc_ros.core.stages`)."""
 
+from dataclasses import replace
 from typing import Optional, Tuple
 
 import numpy as np
@@ -11,6 +12,9 @@ from .strategy import (Identification, identify_records, Plan, plan_for, PoseSet
 from ..dynamics.arm import ArmDescription
 from ..exceptions import NatoscError
 from ..stages import FittedRecord, Job, ParameterValues, Run, Stage, StageFailed
+
+#: A record the velocity guard ended after this share of its duration is kept and fitted [-].
+KEPT_AFTER_GUARD = 0.5
 
 
 class PoseStage(Stage):
@@ -98,6 +102,13 @@ class PoseStage(Stage):
         :raises StageFailed: If the arm fell too often.
         """
         experiment = run.experiment
+        span = record.t[-1] - record.t[0]
+        guarded = ''
+        if record.fell and record.cause and span >= KEPT_AFTER_GUARD * experiment.duration:
+            # Up to the velocity guard's trip the law ran as planned: a record of a swing
+            # that grew too fast late is still a record (the Panda's wrist passed 95 % of its
+            # limit 2.9 s into a 3 s record), not a pose to replace.
+            guarded, record = record.cause, replace(record, fell=False)
         try:
             self.strategy.tell(record)
         except NatoscError as err:
@@ -107,7 +118,10 @@ class PoseStage(Stage):
         fall = record.fall(self.arm.joint_names)
         line = (f'kp {experiment.kp:.3g} 1/s^2: '
                 + (f'fell: {fall}; the fall guard held the arm'
-                   if record.fell else f'{record.t[-1] - record.t[0]:.2f} s recorded'))
+                   if record.fell else f'{span:.2f} s recorded'))
+        if guarded:
+            line += f', ended by the velocity guard ({guarded}) and kept'
+            entry['kept_after_guard'] = guarded
         if record.fell:
             entry['fall'] = fall
         return entry, line
