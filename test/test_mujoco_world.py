@@ -173,9 +173,11 @@ def test_file_frictionloss_and_coulomb_friction_add(engine, substeps):
     assert q[-1, 0] == pytest.approx(acceleration * h * h * n * (n + 1) / 2.0, rel=1e-3)
 
 
-def test_brake_stops_a_damped_arm_with_armature_in_one_step():
-    """Within its torque, the brake stops a moving arm (damping, armature) in one step."""
-    arm = config_with('arm_2dof.yaml', damping=0.05, armature=[0.02, 0.01])
+@pytest.mark.parametrize('drive, atol', [
+    ({'damping': 0.05, 'armature': [0.02, 0.01]}, 1e-12), ({'frictionloss': 0.1}, 1e-9)])
+def test_brake_stops_a_moving_arm_with_its_drive_in_one_step(drive, atol):
+    """Within its torque, the brake stops a moving arm (damping, armature, friction loss)."""
+    arm = config_with('arm_2dof.yaml', **drive)
     with MujocoWorld(arm) as world:
         run(world, 3, lambda s: [0.0, 0.0])
         moving = world.true_velocities()
@@ -184,20 +186,7 @@ def test_brake_stops_a_damped_arm_with_armature_in_one_step():
         stopped = world.true_velocities()
     # Slow enough that (A + diag(Ia)) dq / dt + g stays within the 10 N.m limits.
     assert np.min(np.abs(moving)) > 0.05
-    np.testing.assert_allclose(stopped, [0.0, 0.0], rtol=0.0, atol=1e-12)
-
-
-def test_brake_stops_an_arm_with_friction_loss_in_one_step():
-    """With frictionloss 0.1 N.m the brake still stops the moving arm in one step."""
-    arm = config_with('arm_2dof.yaml', frictionloss=0.1)
-    with MujocoWorld(arm) as world:
-        run(world, 3, lambda s: [0.0, 0.0])
-        moving = world.true_velocities()
-        world.set_brake(True)
-        world.step([5.0, -5.0])
-        stopped = world.true_velocities()
-    assert np.min(np.abs(moving)) > 0.05
-    np.testing.assert_allclose(stopped, [0.0, 0.0], rtol=0.0, atol=1e-9)
+    np.testing.assert_allclose(stopped, [0.0, 0.0], rtol=0.0, atol=atol)
 
 
 def test_brake_holds_a_falling_arm_against_gravity():

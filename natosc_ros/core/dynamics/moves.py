@@ -90,12 +90,9 @@ def move_limits(arm: ArmDescription, lower: np.ndarray, upper: np.ndarray) -> Mo
     :return: The limits.
     """
     n = arm.dof
-    velocity = arm.velocity_limits
-    if velocity is None:
-        urdf = np.asarray(arm.urdf_velocity_limits if arm.urdf_velocity_limits is not None
-                          else np.full(n, math.inf), dtype=float)
-        velocity = np.where((urdf > 0.0) & (urdf <= UNBOUNDED_VELOCITY), urdf,
-                            DEFAULT_VELOCITY_LIMIT)
+    stated = stated_velocity_limits(arm)
+    velocity = (np.full(n, DEFAULT_VELOCITY_LIMIT) if stated is None
+                else np.where(np.isinf(stated), DEFAULT_VELOCITY_LIMIT, stated))
     acceleration = (arm.acceleration_limits if arm.acceleration_limits is not None
                     else np.full(n, DEFAULT_ACCELERATION_LIMIT))
     return MoveLimits(tuple(arm.joint_names), np.asarray(lower, dtype=float),
