@@ -5,7 +5,9 @@ Reads ``/joint_states``, computes ``tau = A~(q) u + c~(q, dq) + g~(q)`` with Pin
 estimated parameters, and publishes it on ``/effort_controller/commands``. Mode ``move``
 takes the arm to ``q0`` on a planned quintic within the arm's velocity, acceleration and
 effort limits (refused, with the reason, if it would leave one), in the arm's time (the
-states' stamps), and says ``moved`` on ``~/events`` when its reference has arrived. Safety as on a
+states' stamps), and says ``moved`` on ``~/events`` when its reference has arrived; asked for
+while an experiment's law swings the arm, it takes over where the swing turns, with the
+torque the model missed there fed forward (:mod:`.core.dynamics.takeover`). Safety as on a
 real arm: effort limits on every command; a watchdog on the joint states: commands only answer
 states, so none goes out while they are stale, and when they resume after the arm ran on
 unanswered the controller holds it where it is instead of resuming the law; and a fall guard
@@ -13,6 +15,7 @@ that switches to ``hold``. Both report on ``~/events``. Stopping the arm while n
 comes is its driver's part (sim_node's ``command_timeout``).
 """
 
+import collections
 import contextlib
 from dataclasses import replace
 import json
@@ -29,13 +32,21 @@ from std_msgs.msg import Float64MultiArray, String
 
 from .conversions import EffortCommandWriter, JointStateReader
 from .core import find_config, load_arm, NatoscError
-from .core.dynamics.control import (control_torque, ControlConfig, fallen_joint, MODES,
-                                    overspeed_joint)
+from .core.dynamics.control import (control_torque, ControlConfig, coulomb_compensation,
+                                    fallen_joint, MODES, overspeed_joint)
 from .core.dynamics.model import ArmModel, Factors, load_estimates
 from .core.dynamics.moves import (Move, move_limits, MoveRefused, plan_move,
                                   stated_velocity_limits)
+from .core.dynamics.takeover import fade, LONGEST_WAIT, missing_torque, SwingTurn
 from .node_tools import (describe, quiet_publisher, quiet_subscription, run_node,
                          warn_unknown_parameters)
+
+#: The experiments' laws: a move that takes the arm over from one of these feeds forward the
+#: torque the model misses (:mod:`.core.dynamics.takeover`).
+LAWS = ('gravity', 'proportional', 'tracking')
+
+#: States kept for that estimate: its longest span at 1 kHz [-].
+HISTORY = 650
 
 #: Parameters the node re-reads when they change; the others are read-only.
 DYNAMIC = ('mode', 'kp', 'kv', 'hold_kp', 'hold_kv', 'q0', 'gravity_factors',
@@ -81,7 +92,16 @@ class ControllerNode(Node):
         self.move: Optional[Move] = None
         self._move_started: Optional[float] = None
         self._move_offset: Optional[np.ndarray] = None
+        #: The torque the model missed when the move took over, fed forward and faded [N.m].
+        self._move_missing: Optional[np.ndarray] = None
+        self._move_feed: Optional[np.ndarray] = None
+        #: A move asked for while a law swings the arm: it takes over where the swing turns;
+        #: the law runs until then.
+        self._takeover: Optional[SwingTurn] = None
+        self._law: Optional[ControlConfig] = None
         self._moved = False
+        #: The latest states and the torques that answered them: (stamp, q, dq, tau).
+        self._history = collections.deque(maxlen=HISTORY)
         self._last_q: Optional[np.ndarray] = None
         self._last_dq: Optional[np.ndarray] = None
         #: No q0 given and holding: the hold keeps the arm where the first joint state finds
@@ -244,7 +264,19 @@ class ControllerNode(Node):
             # reference lagged the arm by a step, and the stiff hold pulled it back by
             # hold_kp v dt at the takeover.
             self.move, self._move_started, self._moved = move, self._last_stamp, False
-            self._move_offset = None
+            self._move_offset = self._move_missing = self._move_feed = None
+            law = self._law if self._takeover is not None else self.config
+            if law.mode in LAWS:
+                # Planned here for its limits; planned again, where the swing turns, when
+                # it takes over there.
+                self._law = law
+                self._takeover = SwingTurn(np.diag(self.model.mass_matrix(self._last_q)),
+                                           self._last_stamp + LONGEST_WAIT)
+                # The swing's peak over the states already answered, not only the wait's.
+                self._takeover.peak = max((self._takeover.energy(dq) for *_, dq, _
+                                           in self._history), default=0.0)
+        if config.mode != 'move':
+            self._takeover = None
         if config.mode == 'hold' and (self.config.mode != 'hold' or 'q0' in changed):
             # A hold asked for (or moved) by a user goes to q0: the place to put the arm.
             # Only the fall guard holds elsewhere, where it caught the arm.
@@ -259,7 +291,7 @@ class ControllerNode(Node):
         """Plan a move to goal from the reference now, or from the arm's state."""
         if self._last_q is None:
             raise MoveRefused('no joint state yet: the arm is not there to move')
-        if self.config.mode == 'move' and self.move is not None:
+        if self.config.mode == 'move' and self.move is not None and self._takeover is None:
             elapsed = self._last_stamp - self._move_started
             reference, velocity, _ = self.move.at(elapsed)
         elif self.config.mode == 'hold':
@@ -280,6 +312,32 @@ class ControllerNode(Node):
         return plan_move(start, goal, self.move_limits, velocity,
                          torque=lambda q, dq, ddq: self.model.inverse_dynamics(q, dq, ddq))
 
+    def _take_over(self, stamp: float, q: np.ndarray, dq: np.ndarray) -> None:
+        """Start the asked-for move from this state, where the swing turned, with the feed."""
+        law, self._takeover = self._law, None
+        try:
+            move = plan_move(q, self.config.q0, self.move_limits, dq,
+                             torque=lambda q, dq, ddq: self.model.inverse_dynamics(q, dq, ddq))
+        except MoveRefused as err:
+            # Planned from a state a swing earlier, it passed; from here it does not.
+            self._hold_here(q)
+            self._event('fall', stamp, mode='move', positions=q.tolist(),
+                        cause=f'the move could not take over the swing: {err}')
+            return
+        self.move, self._move_started = move, stamp
+        self._move_missing = self._missing_torque(law)
+
+    def _missing_torque(self, law) -> Optional[np.ndarray]:
+        """Estimate the torque the model misses on the arm now, from the latest states."""
+        if len(self._history) < 2:
+            return None
+        stamps, q, dq, tau = (np.array(column) for column in zip(*self._history))
+        # The law's own compensation of the friction it expects is in the torques; the move
+        # compensates that friction itself, on its reference.
+        friction = (None if law.coulomb is None else
+                    np.array([coulomb_compensation(law, v) for v in dq]))
+        return missing_torque(self.model, stamps, q, dq, tau, friction)
+
     def _reference(self, stamp: float, q: np.ndarray):
         """Give the move's reference at a state's stamp; say ``moved`` when it arrives."""
         if self._move_offset is None and stamp < self._move_started:
@@ -287,6 +345,8 @@ class ControllerNode(Node):
             self._move_started = stamp
         elapsed = stamp - self._move_started
         reference = self.move.at(elapsed)
+        self._move_feed = (None if self._move_missing is None
+                           else fade(elapsed / self.move.duration) * self._move_missing)
         if self._move_offset is None:
             # Where the hold stood off its target (its steady error) is no tracking error:
             # the fall guard watches what the move adds to it.
@@ -325,6 +385,9 @@ class ControllerNode(Node):
         if self._stale:
             self._stale = False
             self._resume(stamp, q)
+        if self._last_stamp is not None and stamp < self._last_stamp:
+            # The arm's clock went back (a restart): its earlier states are another run's.
+            self._history.clear()
         if self._last_stamp is not None and stamp > self._last_stamp:
             self._interval = stamp - self._last_stamp
         self._last_stamp = stamp
@@ -333,22 +396,32 @@ class ControllerNode(Node):
             self._hold_first = False
             if self.config.mode == 'hold' and not self._values()['q0']:
                 self._hold_at_start(q)
+        if self._takeover is not None and self._takeover.due(stamp, q, dq):
+            self._take_over(stamp, q, dq)
+        # Until the move takes over, the law it replaces runs, with its guards.
+        config = self.config if self._takeover is None else self._law
         reference = None
-        if self.config.mode == 'move' and self.move is not None:
+        if config.mode == 'move' and self.move is not None:
             reference = self._reference(stamp, q)
         watched = None if reference is None else reference[0] + self._move_offset
-        joint = fallen_joint(self.config, q, watched)
+        joint = fallen_joint(config, q, watched)
         if joint is not None:
-            self._trip(joint, stamp, q, watched)
-            reference = None
+            self._trip(joint, stamp, q, watched, config=config)
+            config, reference = self.config, None
         else:
-            joint = overspeed_joint(self.config.mode, dq, self.velocity_guard)
+            joint = overspeed_joint(config.mode, dq, self.velocity_guard)
             if joint is not None:
-                self._trip(joint, stamp, q, speed=dq)
-                reference = None
-        tau = control_torque(self.model, self.config, q, dq, self.hold_target, self.limits,
-                             reference=reference)
+                self._trip(joint, stamp, q, speed=dq, config=config)
+                config, reference = self.config, None
+        compensation = coulomb_compensation(config, dq, reference)
+        if reference is not None and self._move_feed is not None:
+            # The torque the model missed at the takeover: the move's PD takes it up as the
+            # feed fades, instead of in one step.
+            compensation = self._move_feed + (0.0 if compensation is None else compensation)
+        tau = control_torque(self.model, config, q, dq, self.hold_target, self.limits,
+                             compensation=compensation, reference=reference)
         self._answered = stamp
+        self._history.append((stamp, q, dq, tau))
         return tau
 
     def answer_in_process(self, lock) -> Callable[[float, np.ndarray, np.ndarray],
@@ -381,6 +454,7 @@ class ControllerNode(Node):
 
     def _hold_here(self, q: np.ndarray) -> None:
         """Switch to ``hold`` at q from this state on; the mode parameter follows."""
+        self._takeover = None
         if self.config.mode != 'hold':
             self._event('configured', self._answered, mode='hold', changed=['mode'])
         self.hold_target = q.copy()
@@ -394,15 +468,19 @@ class ControllerNode(Node):
 
     def _trip(self, joint: int, stamp: float, q: np.ndarray,
               reference: Optional[np.ndarray] = None,
-              speed: Optional[np.ndarray] = None) -> None:
+              speed: Optional[np.ndarray] = None,
+              config: Optional[ControlConfig] = None) -> None:
         name = self.arm.joint_names[joint]
+        # The configuration that ran: a law awaiting its move's takeover is still the law.
+        config = self.config if config is None else config
+        # The mode asked for: a move's, while its law ran until the takeover.
         mode = self.config.mode
         # Hold where it was caught: driving it back to q0 from a fall would be violent.
         self._hold_here(q)
         fields = {}
         if speed is not None:
             limit = self.velocity_guard[joint]
-            excursion = float(q[joint] - self.config.q0[joint])
+            excursion = float(q[joint] - config.q0[joint])
             what = (f'{name} at {speed[joint]:.3f} rad/s is faster than the velocity guard '
                     f'{limit:.3g} rad/s')
             fields = {'velocity': float(speed[joint]), 'velocity_guard': float(limit)}
@@ -410,11 +488,11 @@ class ControllerNode(Node):
             excursion = float(q[joint] - reference[joint])
             what = (f'{name} at {q[joint]:.3f} rad is {abs(excursion):.3f} rad from the '
                     f"move's reference {reference[joint]:.3f} (with the offset it started "
-                    f'at; move_tolerance {self.config.move_tolerance})')
+                    f'at; move_tolerance {config.move_tolerance})')
         else:
-            excursion = float(q[joint] - self.config.q0[joint])
-            what = (f'{name} at {q[joint]:.3f} rad is more than {self.config.fall_limit} '
-                    f'rad from q0 = {self.config.q0[joint]:.3f}')
+            excursion = float(q[joint] - config.q0[joint])
+            what = (f'{name} at {q[joint]:.3f} rad is more than {config.fall_limit} '
+                    f'rad from q0 = {config.q0[joint]:.3f}')
         self.get_logger().warning(f'fall guard: {what} in {mode}; holding the arm')
         self._event('fall', stamp, joint=name, mode=mode, positions=q.tolist(),
                     excursion=excursion, cause=what, **fields)

@@ -384,7 +384,7 @@ class IdentifierNode(Node):
             progress.plan(stage.planned)
             if self._moves and isinstance(stage, PoseStage):
                 stage.position = self.placer.position()
-                stage.move_velocity = self.move_limits.speed * self.move_limits.velocity
+                stage.move_velocity = self.move_limits.planned_velocity
             run = stage.propose()
             if run is None:
                 break
@@ -655,7 +655,7 @@ class IdentifierNode(Node):
             raise StageError(f'no experiment plan: {err}') from None
         self._log_plan(stage)
         left = list(stage.plan.experiments)
-        velocity = self.move_limits.speed * self.move_limits.velocity
+        velocity = self.move_limits.planned_velocity
         # The move to the park pose before the plan, if the arm file has one, counts too.
         peaks = [] if self._last_move is None else [self._last_move]
         while left:

@@ -352,33 +352,15 @@ def test_a_move_arrives_at_its_goal_in_the_planned_time_within_the_scaled_limits
         Parameter('q0', value=goal), Parameter('mode', value='move')]).successful
     duration = loop.controller.move.duration
     moves = loop.controller.move_limits
-    # Velocity bound at 0.2 of the default 2 rad/s: T = 15/8 * 0.6 / 0.4.
-    assert duration == pytest.approx(15.0 / 8.0 * 0.6 / (moves.speed * moves.velocity[0]))
+    # Velocity bound at 0.2 of the default 2 rad/s, less the tracking's margin:
+    # T = 15/8 * 0.6 / (0.95 * 0.4).
+    assert duration == pytest.approx(15.0 / 8.0 * 0.6 / moves.planned_velocity[0])
     t, q = loop.run(int(duration / DT) + 100)
     moved = [e for e in loop.events if e['event'] == 'moved']
     assert len(moved) == 1 and moved[0]['duration'] == pytest.approx(duration)
     np.testing.assert_allclose(q[-1], goal, atol=2e-3)
     dq = np.array([list(s.velocity) for s in loop.states])
     assert np.all(np.abs(dq).max(axis=0) <= 1.05 * moves.speed * moves.velocity)
-
-
-def test_a_move_taking_over_a_swing_starts_one_step_along_its_reference(ros):
-    """1-DOF bar swinging at 1.5 rad/s: the move's first command is gravity, no pull back."""
-    hold_kp = 400.0
-    controller = ros.add(ControllerNode(context=ros.context, parameter_overrides=[
-        Parameter('arm', value='arm_1dof.yaml'), Parameter('mode', value='proportional'),
-        Parameter('kp', value=(2.0 * math.pi) ** 2), Parameter('q0', value=[0.0]),
-        Parameter('hold_kp', value=hold_kp), Parameter('hold_kv', value=40.0)]))
-    q, dq, stamp = -0.07, 1.5, 1.0
-    controller.answer(stamp, np.array([q]), np.array([dq]))
-    assert controller.set_parameters_atomically([
-        Parameter('q0', value=[0.3]), Parameter('mode', value='move')]).successful
-    # The next state, one step on at that velocity: the reference is there too, so the
-    # command holds the bar against gravity. Clocked from that state instead, the stiff hold
-    # pulled the arm a step back: I hold_kp dq dt, 0.13 N.m here.
-    tau = controller.answer(stamp + DT, np.array([q + dq * DT]), np.array([dq]))
-    assert tau[0] == pytest.approx(bar_gravity(q + dq * DT),
-                                   abs=0.1 * INERTIA * hold_kp * dq * DT)
 
 
 def test_a_move_beyond_the_range_is_refused_with_the_reason(ros):

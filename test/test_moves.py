@@ -6,7 +6,10 @@ from natosc_ros.core import default_initial_positions, find_config, load_arm
 from natosc_ros.core.dynamics.model import ArmModel, build_model
 from natosc_ros.core.dynamics.motion_peaks import motion_peaks
 from natosc_ros.core.dynamics.moves import (Move, move_limits, MoveLimits, MoveRefused,
-                                            plan_move, POSITION_MARGIN, stated_velocity_limits)
+                                            plan_move, POSITION_MARGIN,
+                                            REFERENCE_ACCELERATION_SHARE as A_SHARE,
+                                            REFERENCE_VELOCITY_SHARE as V_SHARE,
+                                            stated_velocity_limits)
 from natosc_ros.core.identification.settling import (position_noise, settle_tolerance,
                                                      settled, unsettled)
 import numpy as np
@@ -20,21 +23,22 @@ def limits(n=2, velocity=1.0, acceleration=4.0, effort=100.0, speed=1.0, span=ma
                       speed)
 
 
-def test_a_velocity_bound_move_peaks_at_the_velocity_limit():
-    """A long travel: T = 15/8 h / v, and the sampled peak velocity is the limit."""
+def test_a_velocity_bound_move_peaks_at_the_velocity_limit_less_the_tracking_margin():
+    """A long travel: T = 15/8 h / v', the sampled peak velocity v' (the limit's share)."""
     move = plan_move(np.zeros(2), np.array([2.0, -1.0]), limits(acceleration=100.0))
-    assert move.duration == pytest.approx(15.0 / 8.0 * 2.0 / 1.0)
+    assert move.duration == pytest.approx(15.0 / 8.0 * 2.0 / V_SHARE)
     peak_v, _ = move.peaks()
-    assert peak_v[0] == pytest.approx(1.0, rel=1e-3)
-    assert peak_v[1] == pytest.approx(0.5, rel=1e-3)
+    assert peak_v[0] == pytest.approx(V_SHARE, rel=1e-3)
+    assert peak_v[1] == pytest.approx(0.5 * V_SHARE, rel=1e-3)
 
 
-def test_an_acceleration_bound_move_peaks_at_the_acceleration_limit():
-    """A short travel: T = sqrt(10/sqrt(3) h / a), the peak acceleration is the limit."""
+def test_an_acceleration_bound_move_peaks_at_the_acceleration_limit_less_the_margin():
+    """A short travel: T = sqrt(10/sqrt(3) h / a'), the peak acceleration a' (its share)."""
     move = plan_move(np.zeros(2), np.array([0.1, 0.0]), limits(velocity=10.0))
-    assert move.duration == pytest.approx(math.sqrt(10.0 / math.sqrt(3.0) * 0.1 / 4.0))
+    assert move.duration == pytest.approx(
+        math.sqrt(10.0 / math.sqrt(3.0) * 0.1 / (A_SHARE * 4.0)))
     _, peak_a = move.peaks()
-    assert peak_a[0] == pytest.approx(4.0, rel=2e-3)
+    assert peak_a[0] == pytest.approx(A_SHARE * 4.0, rel=2e-3)
 
 
 def test_the_move_speed_scales_the_limits():
@@ -58,9 +62,9 @@ def test_a_move_starts_at_the_state_and_ends_at_rest_at_the_goal():
 
 
 def test_a_moving_arm_brakes_to_rest_at_the_acceleration_limit_first():
-    """From -0.9 rad/s: T_b = 1.5 |v0| / a, at rest v0 T_b / 2 on, peaks within the limits."""
+    """From -0.9 rad/s: T_b = 1.5 |v0| / a', at rest v0 T_b / 2 on, peaks within the limits."""
     move = plan_move(np.zeros(1), np.array([0.2]), limits(1), start_velocity=np.array([-0.9]))
-    assert move.brake == pytest.approx(1.5 * 0.9 / 4.0)
+    assert move.brake == pytest.approx(1.5 * 0.9 / (A_SHARE * 4.0))
     q, dq, _ = move.path(np.array([move.brake]))
     assert q[0, 0] == pytest.approx(-0.9 * move.brake / 2.0)
     assert dq[0, 0] == pytest.approx(0.0, abs=1e-12)

@@ -149,18 +149,28 @@ def commanded_acceleration(config: ControlConfig, q: np.ndarray, dq: np.ndarray,
     return u
 
 
-def coulomb_compensation(config: ControlConfig, dq: np.ndarray) -> Optional[np.ndarray]:
+def coulomb_compensation(config: ControlConfig, dq: np.ndarray,
+                         reference: Optional[Reference] = None) -> Optional[np.ndarray]:
     """
     Compute the torque that compensates the expected Coulomb friction of the free joints.
 
+    A ``move`` compensates it on its reference's velocity, fed forward as its acceleration
+    is: the arm's own velocity, noisy and crossing zero where the reference stands still,
+    would chatter; a hold compensates nothing (a joint at rest needs no friction).
+
     :param config: The control configuration (``coulomb``, ``coulomb_velocity``).
     :param dq: Measured joint velocities [rad/s].
-    :return: ``c~ tanh(dq / v_c)`` on the free joints, 0 on the others [N.m]; None if the
-        mode compensates nothing.
+    :param reference: The move's reference now (``move``).
+    :return: ``c~ tanh(v / v_c)`` on the free joints, 0 on the others [N.m], with ``v`` the
+        measured velocity, or the reference's in ``move``; None if the mode compensates
+        nothing.
     """
-    if config.coulomb is None or config.mode in ('off', 'hold', 'move'):
+    if config.coulomb is None or config.mode in ('off', 'hold') or (
+            config.mode == 'move' and reference is None):
         return None
-    return np.where(config.free, config.coulomb * np.tanh(dq / config.coulomb_velocity), 0.0)
+    velocity = reference[1] if config.mode == 'move' else dq
+    return np.where(config.free, config.coulomb * np.tanh(velocity / config.coulomb_velocity),
+                    0.0)
 
 
 def control_torque(model: ArmModel, config: ControlConfig, q: np.ndarray, dq: np.ndarray,
@@ -180,15 +190,15 @@ def control_torque(model: ArmModel, config: ControlConfig, q: np.ndarray, dq: np
     :param dq: Joint velocities [rad/s].
     :param hold_target: Where ``hold`` mode holds the joints [rad].
     :param limits: Effort limits [N.m].
-    :param compensation: The Coulomb compensation to add [N.m]; default: the
-        configuration's, from ``dq``.
+    :param compensation: The torque to add for the friction [N.m]; default: the
+        configuration's Coulomb compensation (:func:`coulomb_compensation`).
     :param reference: The move's reference now (``move``).
     :return: Joint torques within +-limits [N.m]; zeros in ``off``.
     """
     if config.mode == 'off':
         return np.zeros_like(q)
     if compensation is None:
-        compensation = coulomb_compensation(config, dq)
+        compensation = coulomb_compensation(config, dq, reference)
     u = commanded_acceleration(config, q, dq, hold_target, reference)
     if config.mode in ('hold', 'move') or not config.any_held:
         tau = model.inverse_dynamics(q, dq, u)

@@ -10,9 +10,10 @@ quintic whose velocity falls as ``v0 (1 - 3x^2 + 2x^3)``: its peak deceleration 
 further on. From rest each joint follows the quintic with zero end velocity and acceleration,
 all joints on one duration, whose peaks are analytic: velocity ``15/8 h/T`` and acceleration
 ``10/sqrt(3) h/T^2`` for a travel ``h`` in ``T``; the shortest ``T`` within the velocity and
-acceleration limits times the move speed is taken. Before the move runs its effort is checked
-along the path with the controller's model, and its path against the position limits: a move
-that would exceed one is refused, with the joint and the figures.
+acceleration limits times the move speed is taken, less a margin for the tracking
+(:data:`REFERENCE_VELOCITY_SHARE`, :data:`REFERENCE_ACCELERATION_SHARE`). Before the move
+runs its effort is checked along the path with the controller's model, and its path against
+the position limits: a move that would exceed one is refused, with the joint and the figures.
 """
 
 from dataclasses import dataclass
@@ -35,6 +36,13 @@ DEFAULT_ACCELERATION_LIMIT = 10.0
 #: Share of the velocity and acceleration limits a move uses by default [-]: planned moves
 #: stay far from the limits at which a robot stops with a reflex.
 DEFAULT_MOVE_SPEED = 0.2
+
+#: Shares of ``move_speed`` times the velocity and the acceleration limits a move's reference
+#: peaks at [-]: the rest is the tracking's. The arm follows the reference with the error of
+#: the model over the PD, which changes along the path: measured, a reference planned at the
+#: whole of them went 5 % faster and up to 19 % harder (a brake, a correction of a few mrad).
+REFERENCE_VELOCITY_SHARE = 0.95
+REFERENCE_ACCELERATION_SHARE = 0.75
 
 #: A joint's URDF velocity limit above this is no limit (the generated planar URDF's 100)
 #: [rad/s].
@@ -78,6 +86,25 @@ class MoveLimits:
     acceleration: np.ndarray
     effort: np.ndarray
     speed: float = DEFAULT_MOVE_SPEED
+
+    @property
+    def planned_velocity(self) -> np.ndarray:
+        """
+        Give the peak velocity of a move's reference per joint.
+
+        :return: :data:`REFERENCE_VELOCITY_SHARE` x ``speed`` x the velocity limits [rad/s].
+        """
+        return REFERENCE_VELOCITY_SHARE * self.speed * self.velocity
+
+    @property
+    def planned_acceleration(self) -> np.ndarray:
+        """
+        Give the peak acceleration of a move's reference per joint.
+
+        :return: :data:`REFERENCE_ACCELERATION_SHARE` x ``speed`` x the acceleration limits
+            [rad/s^2].
+        """
+        return REFERENCE_ACCELERATION_SHARE * self.speed * self.acceleration
 
 
 def move_limits(arm: ArmDescription, lower: np.ndarray, upper: np.ndarray) -> MoveLimits:
@@ -271,8 +298,7 @@ def plan_move(start: np.ndarray, goal: np.ndarray, limits: MoveLimits,
         if not low <= goal[j] <= high:
             raise MoveRefused(f'a move to {names[j]} = {goal[j]:.3f} rad leaves its range '
                               f'[{low:.3f}, {high:.3f}] rad')
-    velocity = limits.speed * limits.velocity
-    acceleration = limits.speed * limits.acceleration
+    velocity, acceleration = limits.planned_velocity, limits.planned_acceleration
     brake = brake_duration(v0, acceleration)
     stop = start + 0.5 * v0 * brake
     if np.any((stop < limits.lower) | (stop > limits.upper)):
@@ -328,8 +354,7 @@ def tour_seconds(here: np.ndarray, poses: Sequence[np.ndarray], limits: MoveLimi
     :param end: Where the arm goes after the last pose [rad]; None: it stays.
     :return: The moves' total duration [s] (settling not included).
     """
-    velocity = limits.speed * limits.velocity
-    acceleration = limits.speed * limits.acceleration
+    velocity, acceleration = limits.planned_velocity, limits.planned_acceleration
     left = [np.asarray(p, dtype=float) for p in poses]
     here = np.asarray(here, dtype=float)
     total = 0.0
