@@ -77,6 +77,10 @@ def row_line(arm: str, route: str, figures: dict) -> str:
     acceleration = figures.get('peak_acceleration_share')
     shares = ('-' if velocity is None else
               f'{velocity:.2f} / {acceleration:.2f} (of {figures["move_speed"]:g})')
+    brake = figures.get('brake_acceleration_share')
+    if brake is not None:
+        shares += f'; {figures["brakes"]} brakes {brake:.2f} (of 1)'
+
     rate = figures.get('steps_per_second')
     swing = figures.get('swing_share')
     fastest = max(figures.get('swing_velocity') or [0.0])
@@ -98,7 +102,7 @@ def main() -> int:
     results = Path(tempfile.mkdtemp(prefix='bench_no_reset_'))
     lines = ['| arm | route | experiments | simulated [s] | steps/s recording | first moments '
              '| second moments | gravity torque '
-             '| mass matrix | falls | moves: peak velocity / acceleration '
+             '| mass matrix | falls | moves: peak velocity / acceleration; brakes '
              '| records: fastest swing | wall [s] | plan / moves / records / fit [s] |',
              '|' + '---|' * 14]
     for arm, start, route in ROWS:

@@ -392,15 +392,21 @@ def moves_line(folder: Path, prior_arm) -> Optional[Tuple[str, dict]]:
     velocity = np.max([m['peak_velocity'] for m in moves], axis=0) / limits.velocity
     acceleration = (np.max([m['peak_acceleration'] for m in moves], axis=0)
                     / limits.acceleration)
+    brakes = [m['peak_brake_acceleration'] for m in moves if m.get('peak_brake_acceleration')]
+    brake = (float(np.max(np.max(brakes, axis=0) / limits.acceleration)) if brakes
+             else None)
     figures = {'moves': len(moves), 'move_seconds': sum(m['seconds'] for m in moves),
                'peak_velocity_share': float(velocity.max()),
                'peak_acceleration_share': float(acceleration.max()),
+               'brake_acceleration_share': brake, 'brakes': len(brakes),
                'move_speed': limits.speed}
+    braking = ('' if brake is None else
+               f'; {len(brakes)} braked a swing first, at {brake:.2f} of the acceleration limit')
     return (f'placements: {len(moves)}, {figures["move_seconds"]:.0f} s of moves in the arm\'s '
             'time; '
             f'measured peaks {velocity.max():.2f} of the velocity limit, '
             f'{acceleration.max():.2f} of the acceleration limit (move_speed '
-            f'{limits.speed:g})'), figures
+            f'{limits.speed:g}){braking}'), figures
 
 
 if __name__ == '__main__':

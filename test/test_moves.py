@@ -88,14 +88,22 @@ def test_a_move_from_faster_than_its_velocity_brakes_without_running_away():
                      start_velocity=np.array([1.0]))
     peak_v, peak_a = move.peaks()
     q, _, _ = move.path(np.linspace(0.0, move.duration, 101))
-    assert peak_v[0] <= 1.0 + 1e-6 and peak_a[0] <= 2.0 + 1e-6
+    # Braking at the arm's own acceleration less the margin; the rest at the move speed's.
+    assert peak_v[0] <= 1.0 + 1e-6 and peak_a[0] <= A_SHARE * 4.0 + 1e-6
     assert move.duration < 5.0 and np.abs(q).max() < 1.0
 
 
+def test_a_swing_is_braked_at_the_arms_own_acceleration_not_the_move_speeds():
+    """At 1 rad/s, move speed 0.2: T_b = 1.5 |v0| / (0.75 a), at the limit less the margin."""
+    slow = limits(1, acceleration=20.0, speed=0.2, span=3.0)
+    move = plan_move(np.array([0.0]), np.array([-1.0]), slow, start_velocity=np.array([1.0]))
+    assert move.brake == pytest.approx(1.5 / (A_SHARE * 20.0))
+
+
 def test_a_swing_towards_a_limit_brakes_at_the_full_acceleration_to_stay_in_range():
-    """0.05 rad from the limit at 1 rad/s: the move speed's brake would pass it, the full not."""
+    """0.04 rad from the limit at 1 rad/s: the brake less the margin passes it, the full not."""
     slow = limits(1, acceleration=20.0, speed=0.2, span=1.0)
-    move = plan_move(np.array([0.95]), np.array([0.0]), slow, start_velocity=np.array([1.0]))
+    move = plan_move(np.array([0.96]), np.array([0.0]), slow, start_velocity=np.array([1.0]))
     assert move.brake == pytest.approx(1.5 / 20.0)
     q, _, _ = move.path(move.samples())
     assert q.max() <= 1.0

@@ -9,7 +9,9 @@ whose first and second derivatives at each sample are the rates). A move's refer
 quintic, which a cubic over 50 ms follows to well under a percent. The first window of a move
 is left out: there the arm still has the acceleration of the swing it was in (24 rad/s^2 on a
 light link at the end of a record, against the move's 2), which the move inherits and does
-not make. So is the velocity while the move brakes that swing to rest (it only slows).
+not make. While the move brakes a swing to rest it is as fast as the swing left it, and it
+decelerates at the arm's own limit (as a robot stops): the brake's acceleration is its own
+figure, against the limits, and the move's peaks are the rest of it.
 """
 
 from dataclasses import dataclass
@@ -36,24 +38,30 @@ class MotionPeaks:
     :ivar velocity: Peak |velocity| per joint [rad/s].
     :ivar acceleration: Peak |acceleration| per joint [rad/s^2].
     :ivar effort: Peak |effort| per joint [N.m]; None if the arm reports none.
+    :ivar brake_acceleration: Peak |acceleration| per joint while the move braked a swing
+        [rad/s^2]; None if it braked none.
     """
 
     seconds: float
     velocity: np.ndarray
     acceleration: np.ndarray
     effort: Optional[np.ndarray] = None
+    brake_acceleration: Optional[np.ndarray] = None
 
     def to_dict(self) -> dict:
         """
         Give the peaks as plain lists, for a log.
 
-        :return: ``seconds``, ``peak_velocity``, ``peak_acceleration``, ``peak_effort``.
+        :return: ``seconds``, ``peak_velocity``, ``peak_acceleration``, ``peak_effort``,
+            ``peak_brake_acceleration``.
         """
         return {'seconds': round(self.seconds, 6),
                 'peak_velocity': np.round(self.velocity, 4).tolist(),
                 'peak_acceleration': np.round(self.acceleration, 4).tolist(),
                 'peak_effort': (None if self.effort is None
-                                else np.round(self.effort, 4).tolist())}
+                                else np.round(self.effort, 4).tolist()),
+                'peak_brake_acceleration': (None if self.brake_acceleration is None else
+                                            np.round(self.brake_acceleration, 4).tolist())}
 
 
 def motion_peaks(t: np.ndarray, q: np.ndarray, effort: Optional[np.ndarray] = None,
@@ -64,13 +72,15 @@ def motion_peaks(t: np.ndarray, q: np.ndarray, effort: Optional[np.ndarray] = No
     :param t: Stamps, increasing [s].
     :param q: Positions, one row per stamp [rad].
     :param effort: Efforts the arm reported, one row per stamp [N.m], or None.
-    :param brake: How long the move braked a swing first [s]: the velocity is the move's
-        own only after it (braking, no faster than the swing it stops).
+    :param brake: How long the move braked a swing first [s]: the velocity and the
+        acceleration are the move's own only after it (braking, it is no faster than the
+        swing it stops, and decelerates at the arm's own limit).
     :param start: The stamp the move started at [s] (earlier states are the law before it);
         default: the first state's.
     :return: The peaks from :data:`WINDOW` after the start (what the arm brought into the
-        move is not the move's), the velocity's after the brake too, and the seconds from
-        the start; or None with fewer than :data:`LEAST_SAMPLES` states after the window.
+        move is not the move's) and after the brake, the brake's acceleration apart, and the
+        seconds from the start; or None with fewer than :data:`LEAST_SAMPLES` states after
+        the window.
     """
     t = np.asarray(t, dtype=float)
     q = np.asarray(q, dtype=float)
@@ -91,10 +101,13 @@ def motion_peaks(t: np.ndarray, q: np.ndarray, effort: Optional[np.ndarray] = No
     peak_effort = (None if effort is None
                    else np.abs(np.asarray(effort, dtype=float)[after]).max(axis=0))
     own = t >= begin + max(WINDOW, brake) - 1e-9
-    peak_velocity = (np.abs(velocity[own]).max(axis=0) if own.any()
-                     else np.zeros(q.shape[1]))
-    return MotionPeaks(float(t[-1] - begin), peak_velocity,
-                       np.abs(acceleration[after]).max(axis=0), peak_effort)
+    zeros = np.zeros(q.shape[1])
+    peak_velocity = np.abs(velocity[own]).max(axis=0) if own.any() else zeros
+    peak_acceleration = np.abs(acceleration[own]).max(axis=0) if own.any() else zeros
+    braking = after & ~own
+    peak_brake = np.abs(acceleration[braking]).max(axis=0) if braking.any() else None
+    return MotionPeaks(float(t[-1] - begin), peak_velocity, peak_acceleration, peak_effort,
+                       peak_brake)
 
 
 def largest(peaks: Sequence[Optional[MotionPeaks]]) -> Optional[MotionPeaks]:
@@ -108,10 +121,12 @@ def largest(peaks: Sequence[Optional[MotionPeaks]]) -> Optional[MotionPeaks]:
     if not measured:
         return None
     efforts = [p.effort for p in measured]
+    brakes = [p.brake_acceleration for p in measured if p.brake_acceleration is not None]
     return MotionPeaks(sum(p.seconds for p in measured),
                        np.max([p.velocity for p in measured], axis=0),
                        np.max([p.acceleration for p in measured], axis=0),
-                       None if any(e is None for e in efforts) else np.max(efforts, axis=0))
+                       None if any(e is None for e in efforts) else np.max(efforts, axis=0),
+                       np.max(brakes, axis=0) if brakes else None)
 
 
 def preview_summary(moves: int, peaks: Optional[MotionPeaks], limits: MoveLimits) -> str:

@@ -6,14 +6,16 @@ hold target is a violent move (the whole effort limit, a velocity nothing bounds
 here starts from the arm's state (positions and velocities; the acceleration taken as zero)
 and ends at rest at the goal. A moving arm (a swing just ended) first brakes to rest on the
 quintic whose velocity falls as ``v0 (1 - 3x^2 + 2x^3)``: its peak deceleration is
-``1.5 |v0| / T_b``, so ``T_b`` puts it at the acceleration limit, and it stops ``v0 T_b / 2``
-further on. From rest each joint follows the quintic with zero end velocity and acceleration,
-all joints on one duration, whose peaks are analytic: velocity ``15/8 h/T`` and acceleration
-``10/sqrt(3) h/T^2`` for a travel ``h`` in ``T``; the shortest ``T`` within the velocity and
-acceleration limits times the move speed is taken, less a margin for the tracking
-(:data:`REFERENCE_VELOCITY_SHARE`, :data:`REFERENCE_ACCELERATION_SHARE`). Before the move
-runs its effort is checked along the path with the controller's model, and its path against
-the position limits: a move that would exceed one is refused, with the joint and the figures.
+``1.5 |v0| / T_b``, so ``T_b`` puts it at the acceleration limit (the arm's own, as a robot
+stops: at the move speed's a swing of 3.9 rad/s braked over 7.6 rad), and it stops
+``v0 T_b / 2`` further on. From rest each joint follows the quintic with zero end velocity
+and acceleration, all joints on one duration, whose peaks are analytic: velocity
+``15/8 h/T`` and acceleration ``10/sqrt(3) h/T^2`` for a travel ``h`` in ``T``; the shortest
+``T`` within the velocity and acceleration limits times the move speed is taken, less a
+margin for the tracking (:data:`REFERENCE_VELOCITY_SHARE`,
+:data:`REFERENCE_ACCELERATION_SHARE`). Before the move runs its effort is checked along the
+path with the controller's model, and its path against the position limits: a move that
+would exceed one is refused, with the joint and the figures.
 """
 
 from dataclasses import dataclass
@@ -299,11 +301,12 @@ def plan_move(start: np.ndarray, goal: np.ndarray, limits: MoveLimits,
             raise MoveRefused(f'a move to {names[j]} = {goal[j]:.3f} rad leaves its range '
                               f'[{low:.3f}, {high:.3f}] rad')
     velocity, acceleration = limits.planned_velocity, limits.planned_acceleration
-    brake = brake_duration(v0, acceleration)
+    # A swing is stopped as a robot stops, at its own acceleration limit less the tracking's
+    # margin; only then does the move go at its speed.
+    brake = brake_duration(v0, REFERENCE_ACCELERATION_SHARE * limits.acceleration)
     stop = start + 0.5 * v0 * brake
     if np.any((stop < limits.lower) | (stop > limits.upper)):
-        # Braking at the move's own rate would carry the arm out of its range: brake as hard
-        # as the arm allows (its full acceleration limit), as a robot stops before a limit.
+        # That would carry the arm out of its range: brake at the whole limit.
         brake = brake_duration(v0, limits.acceleration)
     stop = start + 0.5 * v0 * brake
     move = Move(start, v0, goal, brake + rest_duration(goal - stop, velocity, acceleration),
