@@ -175,6 +175,9 @@ class Placer:
         if 'velocity' in fall:
             raise StageError(f'{fall.get("cause")} {when} (mode {fall.get("mode")}); the '
                              'velocity guard held the arm')
+        if 'joint' not in fall:
+            # No joint left anything: the move could not start where the swing turned.
+            raise StageError(f'{fall.get("cause")} {when}; the controller held the arm')
         excursion = fall.get('excursion')
         size = f' by {abs(excursion):.3f} rad' if isinstance(excursion, (int, float)) else ''
         raise StageError(f'{fall.get("joint")} left the planned reference{size} {when} '
