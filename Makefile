@@ -6,7 +6,8 @@ SOURCES := $(shell find natosc_ros sim_node config scripts -type f -not -name '*
            setup.py setup.cfg package.xml
 STAMP := $(VENV)/.natosc_installed
 
-.PHONY: install test test-slow test-all test-fast test-spatial lint faults identify identify-ideal identify-panda identify-realtime reproduce demo \
+.PHONY: install test test-slow test-all test-fast test-spatial lint faults identify identify-real-arm \
+        identify-ideal identify-panda identify-realtime reproduce demo \
         bench bench-identify bench-no-reset bench-figaroh clean
 
 install: $(STAMP)
@@ -53,6 +54,9 @@ lint: install
 
 identify: install
 	$(PY) scripts/identify.py
+
+# The main job is the real-arm route: the real-arm preset, no reset, moves between poses.
+identify-real-arm: identify
 
 identify-panda: install
 	$(PY) scripts/identify.py --arm panda
