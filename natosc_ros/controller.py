@@ -94,7 +94,6 @@ class ControllerNode(Node):
         self._move_offset: Optional[np.ndarray] = None
         #: The torque the model missed when the move took over, fed forward and faded [N.m].
         self._move_missing: Optional[np.ndarray] = None
-        self._move_feed: Optional[np.ndarray] = None
         #: A move asked for while a law swings the arm: it takes over where the swing turns;
         #: the law runs until then.
         self._takeover: Optional[SwingTurn] = None
@@ -264,7 +263,7 @@ class ControllerNode(Node):
             # reference lagged the arm by a step, and the stiff hold pulled it back by
             # hold_kp v dt at the takeover.
             self.move, self._move_started, self._moved = move, self._last_stamp, False
-            self._move_offset = self._move_missing = self._move_feed = None
+            self._move_offset = self._move_missing = None
             law = self._law if self._takeover is not None else self.config
             if law.mode in LAWS:
                 # Planned here for its limits; planned again, where the swing turns, when
@@ -310,14 +309,14 @@ class ControllerNode(Node):
             ratio = min(1.0, self.config.hold_kp / hold_kp) if hold_kp > 0.0 else 1.0
             start = q - ratio * (q - reference)
         return plan_move(start, goal, self.move_limits, velocity,
-                         torque=lambda q, dq, ddq: self.model.inverse_dynamics(q, dq, ddq))
+                         torque=self.model.inverse_dynamics)
 
     def _take_over(self, stamp: float, q: np.ndarray, dq: np.ndarray) -> None:
         """Start the asked-for move from this state, where the swing turned, with the feed."""
         law, self._takeover = self._law, None
         try:
             move = plan_move(q, self.config.q0, self.move_limits, dq,
-                             torque=lambda q, dq, ddq: self.model.inverse_dynamics(q, dq, ddq))
+                             torque=self.model.inverse_dynamics)
         except MoveRefused as err:
             # Planned from a state a swing earlier, it passed; from here it does not.
             self._hold_here(q)
@@ -345,8 +344,6 @@ class ControllerNode(Node):
             self._move_started = stamp
         elapsed = stamp - self._move_started
         reference = self.move.at(elapsed)
-        self._move_feed = (None if self._move_missing is None
-                           else fade(elapsed / self.move.duration) * self._move_missing)
         if self._move_offset is None:
             # Where the hold stood off its target (its steady error) is no tracking error:
             # the fall guard watches what the move adds to it.
@@ -413,11 +410,13 @@ class ControllerNode(Node):
             if joint is not None:
                 self._trip(joint, stamp, q, speed=dq, config=config)
                 config, reference = self.config, None
-        compensation = coulomb_compensation(config, dq, reference)
-        if reference is not None and self._move_feed is not None:
+        compensation = None
+        if reference is not None and self._move_missing is not None:
             # The torque the model missed at the takeover: the move's PD takes it up as the
             # feed fades, instead of in one step.
-            compensation = self._move_feed + (0.0 if compensation is None else compensation)
+            friction = coulomb_compensation(config, dq, reference)
+            compensation = fade((stamp - self._move_started) / self.move.duration) \
+                * self._move_missing + (0.0 if friction is None else friction)
         tau = control_torque(self.model, config, q, dq, self.hold_target, self.limits,
                              compensation=compensation, reference=reference)
         self._answered = stamp

@@ -84,9 +84,8 @@ def missing_torque(model: ArmModel, t: np.ndarray, q: np.ndarray, dq: np.ndarray
     if len(t) < LEAST_STATES or not np.all(model.factors.inertia == 1.0):
         return None
     q, dq, tau = (np.asarray(a, dtype=float) for a in (q, dq, tau))
-    pin_model, data = model.model, model.data
     last = len(t) - 1
-    inertia = _mass_matrix(model, q[last])
+    inertia = model.mass_matrix(q[last])
     since = t[last] - t
     candidates = np.flatnonzero((since >= SHORTEST_WINDOW - 1e-9)
                                 & (since <= LONGEST_WINDOW + 1e-9))
@@ -94,13 +93,12 @@ def missing_torque(model: ArmModel, t: np.ndarray, q: np.ndarray, dq: np.ndarray
         return None
     unlike = np.linalg.norm((dq[candidates] - dq[last]) @ inertia, axis=1)
     first = int(candidates[int(np.argmin(unlike))])
-    gained = inertia @ dq[last] - _mass_matrix(model, q[first]) @ dq[first]
+    gained = inertia @ dq[last] - model.mass_matrix(q[first]) @ dq[first]
     # The torque holds over each step (a zero-order hold); the model's terms change along
     # it, so they take the trapezoid rule: the left rule's bias, half a step of the gravity's
     # change, was 1 % of a 0.3 N.m push.
-    terms = np.array([pin.computeCoriolisMatrix(pin_model, data, q[k], dq[k]).T @ dq[k]
-                      - pin.computeGeneralizedGravity(pin_model, data, q[k])
-                      for k in range(first, last + 1)])
+    terms = np.array([pin.computeCoriolisMatrix(model.model, model.data, q[k], dq[k]).T @ dq[k]
+                      - model.gravity(q[k]) for k in range(first, last + 1)])
     if friction is not None:
         terms -= np.asarray(friction, dtype=float)[first:last + 1]
     given = tau[first:last].sum(axis=0) + terms.sum(axis=0) - 0.5 * (terms[0] + terms[-1])
@@ -169,11 +167,6 @@ class SwingTurn:
         share = TURN_SHARE + (1.0 - TURN_SHARE) * waited
         before, now = self._energies
         return now > before and before <= share * self.peak
-
-
-def _mass_matrix(model: ArmModel, q: np.ndarray) -> np.ndarray:
-    upper = pin.crba(model.model, model.data, q)
-    return np.triu(upper) + np.triu(upper, 1).T
 
 
 def fade(share: float) -> float:
