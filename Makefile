@@ -8,7 +8,7 @@ STAMP := $(VENV)/.natosc_installed
 
 .PHONY: install test test-slow test-all test-fast test-spatial lint faults identify identify-real-arm \
         identify-ideal identify-panda identify-realtime reproduce demo \
-        bench bench-identify bench-no-reset bench-figaroh clean
+        bench bench-identify bench-no-reset bench-drive bench-figaroh clean
 
 install: $(STAMP)
 
@@ -81,6 +81,9 @@ bench-identify: install
 
 bench-no-reset: install
 	$(PY) bench/bench_no_reset.py
+
+bench-drive: install
+	$(PY) bench/bench_drive.py
 
 # FIGAROH on the records bench-identify writes, in its own lean environment (no natosc_ros).
 FIGAROH_VENV ?= .venv-figaroh

@@ -69,6 +69,11 @@ def declare(node: Node) -> None:
         'poses: the law damps with kv = kp (poses_delay + 1/2) dt from the measured '
         'velocities, which cancels the energy a late command pumps into a swing (slow '
         'interfaces: 100 Hz)', False))
+    d('poses_armature', False, describe(
+        "poses: identify each joint's armature, the rotor's inertia through the gearbox on "
+        "the mass matrix's diagonal, as a base parameter (one that acts only with a link's "
+        "inertia is merged into it); false: the arm file's armature is known [kg.m^2]",
+        False))
     d('poses_placement', 'move', describe(
         "poses: move: the controller's planned move to each release, and the release once "
         "the arm has settled there, as on a real arm; reset: the simulator's ~/reset puts "
@@ -157,7 +162,7 @@ def pose_settings(node: Node, overrides: Optional[Mapping[str, Any]] = None) -> 
         compensate=p('poses_coulomb_compensation'), delay=p('poses_delay'),
         lag_damping=p('poses_lag_damping'))
     return PoseSettings(plan=plan, fit=FitSettings(
-        prior_uncertainty=p('poses_prior_uncertainty')))
+        prior_uncertainty=p('poses_prior_uncertainty')), armature=p('poses_armature'))
 
 
 def validate(node: Node, overrides: Optional[Mapping[str, Any]] = None) -> None:

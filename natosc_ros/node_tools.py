@@ -144,7 +144,14 @@ def run_nodes(makers: Sequence[Callable[[], Node]], name: str, args=None,
 def _destroy(nodes: Sequence[Node]) -> None:
     for node in reversed(nodes):
         node.destroy_node()
-    rclpy.try_shutdown()
+    try:
+        rclpy.try_shutdown()
+    except RCLError:
+        # rclpy's signal handler shuts the context down from its own thread, between
+        # try_shutdown's check and its shutdown (seen in CI on a Ctrl-C at start-up): the
+        # context is down either way.
+        if rclpy.ok():
+            raise
 
 
 def _shut_down_soon(context, wait: float = 1.0) -> bool:

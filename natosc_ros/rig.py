@@ -110,7 +110,9 @@ class Rig:
         self._domain = claim_domain(int(wanted) if wanted else None)
         self._claimed = not wanted
         os.environ['ROS_DOMAIN_ID'] = str(self._domain)
-        rclpy.init()
+        # The script's own arguments are not ROS arguments (a --sim-param engine:=mujoco would
+        # read as an old-style remap rule).
+        rclpy.init(args=[])
         self.node = Node('natosc_script')
         self.executor = SingleThreadedExecutor()
         self.executor.add_node(self.node)

@@ -27,7 +27,8 @@ from diagnostic_msgs.msg import DiagnosticArray
 from natosc_ros.conversions import step_timing
 from natosc_ros.core import find_config, load_arm, NatoscError
 from natosc_ros.core.dynamics.base import base_parameters
-from natosc_ros.core.dynamics.model import build_model, link_parameters, load_estimates
+from natosc_ros.core.dynamics.model import (armature_of, build_model, link_parameters,
+                                            load_estimates)
 from natosc_ros.core.dynamics.moves import move_limits, stated_velocity_limits
 from natosc_ros.core.identification.metrics import planar_goal_errors, pose_errors, PoseErrors
 from natosc_ros.core.identification.report import errors_line
@@ -217,6 +218,7 @@ def main() -> int:
             **record_figures([json.loads(line) for line in log]),
             'max_error': max_errors(identified, arm, prior_arm), 'planar': arm.is_planar,
             'gravity_rms': errors.gravity, 'mass_matrix_rms': errors.mass_matrix,
+            'fit_rms': identified['fit']['rms_rad'],
             **(moves[1] if moves else {}), **(swings[1] if swings else {})}, indent=1))
     print(f'\ntrue values from {truth_file} (sim_node); prior {prior_file}')
     kept = [name for name in ('experiments.jsonl', 'identified.yaml', 'identified.urdf',
@@ -291,11 +293,19 @@ def relative(value: float, true: float) -> str:
     return f'{(value - true) / abs(true):+.1e}'
 
 
+def identified_base(identified: dict, prior_arm):
+    """Give the base parameter set the identifier used (with the armatures if it had them)."""
+    armature = any(entry.get('armature_source') != 'arm file'
+                   for entry in (identified.get('joints') or {}).values())
+    return base_parameters(build_model(prior_arm), planar=prior_arm.is_planar,
+                           armature=armature)
+
+
 def plot_with_truth(identified: dict, arm, prior_arm, folder: Path) -> None:
     """Redraw plots/parameters.png with the true values, which only a simulation knows."""
     names = list(identified['base_parameters'])
     rows = identified['report']
-    base = base_parameters(build_model(prior_arm), planar=prior_arm.is_planar)
+    base = identified_base(identified, prior_arm)
     truth = base.as_dict(base.of(link_parameters(build_model(arm))))
     units = [rows[n]['unit'] for n in names]
     prior = [rows[n]['prior'] for n in names]
@@ -311,7 +321,7 @@ def print_report(identified: dict, arm, prior_arm, folder: Path) -> PoseErrors:
     """Print the report with the truth beside it, and the pose errors; give the estimate's."""
     model = build_model(arm)
     truth = link_parameters(model)
-    base = base_parameters(build_model(prior_arm), planar=prior_arm.is_planar)
+    base = identified_base(identified, prior_arm)
     true_base = base.as_dict(base.of(truth))
     print(f'{"parameter":<10} {"unit":<7} {"prior":>11} {"identified":>11} {"std":>8} '
           f'{"true":>11} {"rel. error":>12}  source')
@@ -324,6 +334,15 @@ def print_report(identified: dict, arm, prior_arm, folder: Path) -> PoseErrors:
     print(f'\n{count} of {len(identified["report"])} base parameters determined; fit '
           f'{identified["fit"]["rms_rad"]:.2g} rad rms over {identified["fit"]["experiments"]} '
           f'experiments ({identified["fit"]["simulated_seconds"]:.1f} s simulated)')
+    true_armature = armature_of(truth)
+    for j, (joint, entry) in enumerate((identified.get('joints') or {}).items()):
+        source = entry['armature_source']
+        if source.startswith('merged'):
+            print(f'armature of {joint}: {source}, which holds it (true {true_armature[j]:.5g} '
+                  'kg.m^2)')
+        elif source != 'identified':
+            print(f'armature of {joint}: {entry["armature"]:.5g} kg.m^2 from the {source}, '
+                  f'not identified (true {true_armature[j]:.5g})')
     estimate = load_estimates(folder / 'identified.yaml', prior_arm)
     prior = link_parameters(build_model(prior_arm))
     print('\nwhat a controller sees, against the truth:')
@@ -370,13 +389,16 @@ def record_figures(log: list) -> dict:
 
 
 def max_errors(identified: dict, arm, prior_arm) -> dict:
-    """Give a planar arm's worst first- and second-moment errors as the goals define them."""
-    if not arm.is_planar:
-        return {'first': None, 'second': None}
-    base = base_parameters(build_model(prior_arm), planar=True)
+    """Give a planar arm's worst first- and second-moment errors, and the armatures' worst."""
+    base = identified_base(identified, prior_arm)
     truth = base.as_dict(base.of(link_parameters(build_model(arm))))
-    first, second = planar_goal_errors(identified['base_parameters'], truth)
-    return {'first': first, 'second': second}
+    values = identified['base_parameters']
+    armatures = [abs(values[k] / v - 1.0) for k, v in truth.items() if k.startswith('IA_')]
+    armature = max(armatures) if armatures else None
+    if not arm.is_planar:
+        return {'first': None, 'second': None, 'armature': armature}
+    first, second = planar_goal_errors(values, truth)
+    return {'first': first, 'second': second, 'armature': armature}
 
 
 def moves_line(folder: Path, prior_arm) -> Optional[Tuple[str, dict]]:

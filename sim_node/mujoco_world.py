@@ -7,8 +7,9 @@ the file and none from the geometry. Contacts are off (the links never touch in 
 either, which has no self-collision without a flag); the URDF's joint limits are kept, as
 pybullet keeps them. Unlike pybullet, MuJoCo simulates the joint drive of the arm file
 whole: ``armature`` (rotor inertia on the mass matrix's diagonal), ``damping`` (implicit,
-in the integrator) and ``frictionloss`` (Coulomb friction as a constraint), each with the
-simulator's ``viscous_friction`` and ``coulomb_friction`` added.
+in the integrator) and ``frictionloss`` (Coulomb friction as a constraint, made as stiff as
+MuJoCo's step allows: :data:`FRICTION_TIME_CONSTANT_STEPS`), each with the simulator's
+``viscous_friction`` and ``coulomb_friction`` added.
 
 Integration is ``implicitfast``: semi-implicit Euler (velocity, then position with the new
 velocity, as pybullet's) with the damping taken implicitly, so a stiff damping cannot make
@@ -23,6 +24,14 @@ from natosc_ros.core import ArmDescription, CommandError, NatoscError
 import numpy as np
 
 from .driver import DriverWorld
+
+#: Time constant of the friction-loss constraint, in MuJoCo steps: its shortest stable one.
+#: MuJoCo's default of 20 ms makes dry friction soft: for 20 ms about each velocity reversal
+#: the constraint cancels a share of the joint's acceleration, which a fit sees as extra
+#: inertia (measured on the unequal 2-DOF arm under the real-arm preset: ZZR_1 1.1 % and a
+#: rotor's armature 4 % high; with 2 steps, 5e-4 and 0.3 %). A real joint's stiction holds
+#: through the stiffness of its gearbox, far faster than 20 ms.
+FRICTION_TIME_CONSTANT_STEPS = 2.0
 
 #: Iterations of MuJoCo's no-slip solver, run when a joint has Coulomb friction: without it
 #: frictionloss is a soft constraint, and a joint held below its friction creeps (about
@@ -88,6 +97,7 @@ def compile_arm(arm: ArmDescription,
     model.dof_armature[dofs] = arm.armature
     model.dof_damping[dofs] = arm.damping
     model.dof_frictionloss[dofs] = arm.frictionloss
+    model.dof_solref[dofs, 0] = FRICTION_TIME_CONSTANT_STEPS * timestep
     return model, qpos, dofs
 
 

@@ -36,15 +36,16 @@ def run_on(world: ArmWorld, model: ArmModel, experiment: PoseExperiment) -> Reco
 
 
 def identify(truth_name: str, prior_name: str, options: WorldOptions = WorldOptions(),
-             settings: PoseSettings = PoseSettings()):
-    """Run the pose strategy's protocol on pybullet; return the strategy and its result."""
+             settings: PoseSettings = PoseSettings(), engine=ArmWorld, **truth_keys):
+    """Run the pose strategy's protocol on an engine (pybullet); give the strategy, result."""
     # A 1 kHz interface, as a torque-controlled arm's, and physics ten times finer than it.
-    truth = dataclasses.replace(load_arm(find_config(truth_name)), time_step=0.001)
+    truth = dataclasses.replace(load_arm(find_config(truth_name)), time_step=0.001,
+                                **truth_keys)
     prior = dataclasses.replace(load_arm(find_config(prior_name)), time_step=0.001)
     options = dataclasses.replace(options, physics_substeps=10)
     strategy = PoseStrategy(prior, settings)
     model = ArmModel(prior)
-    with ArmWorld(truth, options=options) as world:
+    with engine(truth, options=options) as world:
         while (experiment := strategy.propose()) is not None:
             strategy.tell(run_on(world, model, experiment))
     return strategy, strategy.result()

@@ -3,7 +3,7 @@
 from natosc_ros.core import find_config, load_arm, NatoscError
 from natosc_ros.core.dynamics.base import base_parameters, link_scales, nearest_parameters
 from natosc_ros.core.dynamics.model import build_model, link_parameters
-from natosc_ros.core.identification.consistency import (ConsistencyReport,
+from natosc_ros.core.identification.consistency import (ConsistencyReport, is_physical_model,
                                                         is_physically_consistent,
                                                         physically_consistent, pseudo_inertia)
 import numpy as np
@@ -130,10 +130,10 @@ def test_nonphysical_realisation_is_projected(planar):
     theta_b = base.of(theta)
     # Moving the forearm's centre of mass across it needs a thickness the bar does not have.
     theta_b[base.names.index('MXR_2')] += 0.01
-    assert not is_physically_consistent(nearest_parameters(base, theta_b, theta, scales))
+    assert not is_physical_model(nearest_parameters(base, theta_b, theta, scales))
     report = physically_consistent(base, theta_b, theta, scales=scales)
     assert report.status == 'projected'
-    assert is_physically_consistent(report.theta)
+    assert is_physical_model(report.theta)
     assert report.base_residual < 1e-6
     assert relative_miss(base, report.theta, theta_b, scales).max() < 1e-6
 
@@ -143,11 +143,11 @@ def test_nonphysical_prior_is_projected(spatial):
     _, base, theta, scales = spatial
     prior = theta.copy()
     prior[14] -= 2.0 * abs(prior[14]) + 0.05
-    assert not is_physically_consistent(prior)
+    assert not is_physical_model(prior)
     theta_b = base.of(theta)
     report = physically_consistent(base, theta_b, prior, scales=scales)
     assert report.status == 'projected'
-    assert is_physically_consistent(report.theta)
+    assert is_physical_model(report.theta)
     assert np.all(report.min_eigenvalue > 0.0)
     assert relative_miss(base, report.theta, theta_b, scales).max() < 1e-6
 
@@ -161,7 +161,7 @@ def test_undetermined_base_parameters_stay_at_prior(spatial):
     theta_b[~determined] = np.nan
     report = physically_consistent(base, theta_b, theta, determined=determined, scales=scales)
     assert report.status == 'projected'
-    assert is_physically_consistent(report.theta)
+    assert is_physical_model(report.theta)
     target = np.where(determined, theta_b, base.of(theta))
     assert relative_miss(base, report.theta, target, scales).max() < 1e-6
 
@@ -175,7 +175,7 @@ def test_infeasible_target_is_reported_not_raised(planar):
     assert report.status == 'projected'
     assert report.base_residual > 1e-2
     assert 'ZZR_2' in report.message and '\n' not in report.message
-    assert is_physically_consistent(report.theta)
+    assert is_physical_model(report.theta)
 
 
 def test_negative_mass_target_is_reported_not_raised():
@@ -189,7 +189,7 @@ def test_negative_mass_target_is_reported_not_raised():
     assert report.status == 'projected'
     assert report.base_residual > 0.1
     assert 'M_3' in report.message
-    assert is_physically_consistent(report.theta) and report.theta[20] > 0.0
+    assert is_physical_model(report.theta) and report.theta[20] > 0.0
 
 
 def test_projection_keeps_a_mass_margin(planar):
@@ -210,7 +210,7 @@ def test_seven_links_are_projected(spatial):
         len(base.names)))
     report = physically_consistent(base, theta_b, theta, scales=scales)
     assert report.status == 'projected'
-    assert is_physically_consistent(report.theta)
+    assert is_physical_model(report.theta)
     assert report.min_eigenvalue.shape == (7,)
 
 
@@ -251,3 +251,22 @@ def test_bad_input_raises(spatial):
         physically_consistent(object(), theta_b, theta)
     with pytest.raises(NatoscError):
         pseudo_inertia(['a'] * 10)
+
+
+def test_a_negative_armature_is_not_physical_and_is_projected_to_zero(planar):
+    """An armature below 0 fails the check; the projection brings it to 0, links kept."""
+    model, _, theta, scales = planar
+    base = base_parameters(model, planar=True, armature=True)
+    theta_b = base.of(theta)
+    theta_b[base.names.index('IA_2')] = -0.01
+    assert not is_physical_model(nearest_parameters(base, theta_b, theta, scales))
+    report = physically_consistent(base, theta_b, theta, scales=scales)
+    assert is_physical_model(report.theta)
+    assert report.theta[-1] >= 0.0 and report.theta[-1] < 1e-6
+    assert 'IA_2' in report.message
+
+
+def test_a_model_set_must_have_11_values_per_joint():
+    """A links-only set (10 per joint) is refused by the model check."""
+    with pytest.raises(NatoscError, match='11 values per joint'):
+        is_physical_model(np.ones(20))

@@ -1,5 +1,6 @@
 """The estimated model (Pinocchio) against pybullet and against the paper's eq. 23-25."""
 
+import dataclasses
 import math
 from pathlib import Path
 
@@ -12,6 +13,7 @@ import pybullet
 import pybullet_data
 import pytest
 from sim_node.world import ArmWorld
+import yaml
 
 L, M, G = 0.25, 1.0, 9.81
 
@@ -187,6 +189,63 @@ def test_bad_estimates_are_refused_with_the_key(tmp_path, text, problem):
     path.write_text(text)
     with pytest.raises(NatoscError, match=f'est.yaml: links.*{problem}'):
         load_estimates(path, load_arm(find_config('arm_2dof')))
+
+
+def test_estimates_file_joints_section_sets_the_armatures(tmp_path):
+    """joints.<name>.armature replaces that joint's armature; the mass matrix gains it."""
+    arm = load_arm(find_config('arm_2dof'))
+    path = tmp_path / 'identified.yaml'
+    path.write_text('links: {}\njoints:\n  joint_2: {armature: 0.03, viscous: 0.1}\n')
+    theta = load_estimates(path, arm)
+    np.testing.assert_array_equal(theta[20:], [0.0, 0.03])
+    q = np.array([0.3, -0.4])
+    difference = ArmModel(arm, theta).mass_matrix(q) - ArmModel(arm).mass_matrix(q)
+    np.testing.assert_allclose(difference, np.diag([0.0, 0.03]), rtol=0.0, atol=1e-15)
+
+
+@pytest.mark.parametrize('text, problem', [
+    ('joints: {joint_9: {armature: 0.1}}', 'joints.joint_9.*no such'),
+    ('joints: {joint_1: {armature: -0.1}}', 'joints.joint_1.armature.*>= 0'),
+    ('joints: {joint_1: {armature: .nan}}', 'joints.joint_1.armature.*finite'),
+    ('joints: [1, 2]', 'joints.*mapping'),
+])
+def test_bad_joint_armatures_are_refused_with_the_key(tmp_path, text, problem):
+    """A negative, NaN or misplaced armature in an estimates file is refused with its key."""
+    path = tmp_path / 'est.yaml'
+    path.write_text('links: {}\n' + text)
+    with pytest.raises(NatoscError, match=f'est.yaml: {problem}'):
+        load_estimates(path, load_arm(find_config('arm_2dof')))
+
+
+def test_model_with_armature_equals_mujoco(tmp_path):
+    """An arm file's armature is on the model's mass-matrix diagonal, as MuJoCo's world has."""
+    from sim_node.mujoco_world import MujocoWorld
+    spec = yaml.safe_load(find_config('arm_3dof.yaml').read_text())
+    spec['armature'] = [0.02, 0.01, 0.005]
+    (tmp_path / 'drive.yaml').write_text(yaml.safe_dump(spec))
+    arm = load_arm(tmp_path / 'drive.yaml')
+    model = ArmModel(arm)
+    rng = np.random.default_rng(8)
+    with MujocoWorld(arm) as world:
+        for q in rng.uniform(-1.5, 1.5, size=(5, arm.dof)):
+            np.testing.assert_allclose(model.mass_matrix(q), world.mass_matrix(q),
+                                       rtol=1e-9, atol=1e-12)
+            dq, ddq = rng.uniform(-1.0, 1.0, size=(2, arm.dof))
+            expected = model.mass_matrix(q) @ ddq + model.coriolis(q, dq) + model.gravity(q)
+            np.testing.assert_allclose(model.inverse_dynamics(q, dq, ddq), expected,
+                                       rtol=1e-9, atol=1e-12)
+
+
+def test_an_inertia_factor_scales_the_armature_with_its_link():
+    """fi_k scales joint k's armature as it scales link k's inertia."""
+    spec = load_arm(find_config('arm_2dof'))
+    arm = dataclasses.replace(spec, armature=np.array([0.0, 0.05]))
+    q = np.array([0.2, 0.7])
+    plain = ArmModel(arm).mass_matrix(q)
+    scaled = ArmModel(arm, factors=Factors(np.ones(2), np.array([1.0, 1.5]))).mass_matrix(q)
+    links = ArmModel(spec, factors=Factors(np.ones(2), np.array([1.0, 1.5]))).mass_matrix(q)
+    np.testing.assert_allclose(scaled - links, np.diag([0.0, 1.5 * 0.05]), atol=1e-14)
+    assert not np.allclose(plain, scaled)
 
 
 def test_bad_factors_are_refused():

@@ -5,7 +5,7 @@ import dataclasses
 from natosc_ros.core import arm_from_dict, find_config, load_arm, NatoscError
 from natosc_ros.core.dynamics.control import control_torque
 from natosc_ros.core.dynamics.model import ArmModel, build_model, link_parameters
-from natosc_ros.core.identification.consistency import is_physically_consistent
+from natosc_ros.core.identification.consistency import is_physical_model
 from natosc_ros.core.identification.experiments import PoseExperiment, Record
 from natosc_ros.core.identification.fit import (correlation_time, fit_records, FitSettings,
                                                 information, information_each)
@@ -219,7 +219,7 @@ def test_identified_links_are_physically_consistent_and_match_the_base_parameter
         clean_offaxis):
     """The link set handed to the controller is physical and has the fitted base values."""
     strategy, result = clean_offaxis
-    assert is_physically_consistent(result.theta)
+    assert is_physical_model(result.theta)
     np.testing.assert_allclose(strategy.base.of(result.theta), result.fit.theta_b,
                                rtol=1e-6, atol=1e-9)
 

@@ -47,9 +47,10 @@ def test_the_torque_a_swing_misses_is_its_disturbance_less_the_friction_modelled
 def test_a_model_whose_inertias_are_15_percent_off_still_gets_most_of_the_push():
     """Rotational inertias 1.15 times the truth's: within 20 % of the push, over 40 ends."""
     truth = ArmModel(load_arm(find_config('arm_2dof.yaml')))
-    theta = truth.prior.copy().reshape(-1, 10)
-    theta[:, 4:] *= 1.15
-    model = ArmModel(truth.arm, theta=theta.ravel())
+    theta = truth.prior.copy()
+    links = theta[:20].reshape(-1, 10)
+    links[:, 4:] *= 1.15
+    model = ArmModel(truth.arm, theta=theta)
     disturbance = np.array([0.3, -0.2])
     t, q, dq, tau = swing_2dof(model, truth, disturbance, seconds=1.2)
     # Over about a period the model's inertia error times the swing's acceleration cancels;

@@ -158,16 +158,17 @@ def arm(kind, tmp_path):
 
 
 def changed_parameters(arm, seed=0):
-    """Give physically valid link parameters unlike the URDF's: heavier, moved, turned."""
+    """Give physically valid parameters unlike the URDF's: heavier, moved, turned links."""
     rng = np.random.default_rng(seed)
     links = []
-    for pi in link_parameters(build_model(arm)).reshape(-1, 10):
+    for pi in link_parameters(build_model(arm))[:10 * arm.dof].reshape(-1, 10):
         prior = pin.Inertia.FromDynamicParameters(pi)
         turn = pin.rpy.rpyToMatrix(*rng.uniform(-0.5, 0.5, 3))
         inertia = 1.2 * turn @ prior.inertia @ turn.T
         com = prior.lever + rng.uniform(-0.02, 0.02, 3)
         links.append(pin.Inertia(1.1 * prior.mass, com, inertia).toDynamicParameters())
-    return np.concatenate(links)
+    # No armature: a URDF has none to write.
+    return np.concatenate(links + [np.zeros(arm.dof)])
 
 
 def written_model(arm, theta):
@@ -253,7 +254,8 @@ def test_changed_parameters_differ_from_the_urdf(arm):
     """The test parameters are not the URDF's, so reading back the URDF's would fail."""
     prior = link_parameters(build_model(arm))
     theta = changed_parameters(arm)
-    assert np.all(np.abs(theta[0::10] - prior[0::10]) > 1e-3)
+    masses = slice(0, 10 * arm.dof, 10)
+    assert np.all(np.abs(theta[masses] - prior[masses]) > 1e-3)
     assert np.abs(theta - prior).max() > 1e-3
 
 
@@ -375,7 +377,8 @@ def test_comment_names_natosc_ros_and_the_arm(arm):
 @pytest.mark.parametrize('change, problem', [
     (lambda theta: theta[:-1], 'shape'),
     (lambda theta: np.concatenate([theta, theta]), 'shape'),
-    (lambda theta: theta.reshape(-1, 10), 'shape'),
+    (lambda theta: theta.reshape(-1, 11), 'shape'),
+    (lambda theta: theta[:-theta.size // 11], 'shape'),
     (lambda theta: np.where(np.arange(theta.size) == 3, np.nan, theta), 'finite'),
     (lambda theta: np.where(np.arange(theta.size) == 4, np.inf, theta), 'finite'),
     (lambda theta: np.where(np.arange(theta.size) == 10, 0.0, theta), 'mass'),

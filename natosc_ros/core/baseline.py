@@ -261,7 +261,11 @@ def least_squares(base: BaseParameters, model: pin.Model, data: pin.Data, t: np.
     # the positions, no longer cancelling against the torque's (20 times worse, measured).
     y = np.vstack([_row(base, model, data, q[k], dq[k - 1], ddq[k - 1], viscous, coulomb)
                    for k in keep])
-    target = tau[keep].reshape(-1)
+    target = tau[keep]
+    if not base.armature:
+        # A known armature's torque is the model's, not the fit's.
+        target = target - np.asarray(model.armature) * ddq[keep - 1]
+    target = target.reshape(-1)
     weights = np.ones(y.shape[0])
     solution = np.linalg.lstsq(y, target, rcond=None)[0]
     if weighted:

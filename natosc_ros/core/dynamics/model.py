@@ -9,7 +9,10 @@ The inverse dynamics of a serial arm is linear in the inertial parameters of its
 
 with ``theta`` the stacked 10-vectors of Pinocchio's dynamic parameters per link
 ``[m, m c_x, m c_y, m c_z, I_xx, I_xy, I_yy, I_xz, I_yz, I_zz]`` (inertia about the joint
-frame origin, [kg], [kg.m], [kg.m^2]).
+frame origin, [kg], [kg.m], [kg.m^2]), followed by each joint's armature ``I_a`` [kg.m^2]:
+the rotor's inertia through the gearbox, which adds ``I_a,j ddq_j`` to joint j's torque (the
+mass matrix's diagonal; Pinocchio's ``model.armature``). So ``theta`` has 11 values per
+joint, the links' ``10 n`` first (:data:`LINK_SIZE`).
 
 The paper's factors (eq. 23-25) act on the lumped moments of each link ``k``: its first moment
 ``h_k = m_k c_k + t_k M_k`` and its second moment ``K_k = I_k + M_k (|t_k|^2 1 - t_k t_k^T)``,
@@ -32,6 +35,9 @@ import yaml
 
 from .arm import ArmDescription
 from ..exceptions import ArmFileError, NatoscError
+
+#: Dynamic parameters of one link in ``theta`` [-]; the joints' armatures follow all links.
+LINK_SIZE = 10
 
 
 @dataclass(frozen=True, eq=False)
@@ -62,45 +68,95 @@ def build_model(arm: ArmDescription) -> pin.Model:
     Build the Pinocchio model of an arm from its URDF (fixed base).
 
     :param arm: The arm description.
-    :return: The model, with the URDF's inertial parameters and ``arm.gravity`` along -z.
+    :return: The model, with the URDF's inertial parameters, the arm file's armatures
+        (``model.armature``) and ``arm.gravity`` along -z.
     """
     model = pin.buildModelFromXML(arm.urdf)
     if tuple(model.names[1:]) != arm.joint_names:
         raise NatoscError(f'model joints {list(model.names[1:])} differ from the arm '
                           f'description {list(arm.joint_names)}')
     model.gravity.linear = np.array([0.0, 0.0, -arm.gravity])
+    model.armature = np.array(arm.armature, dtype=float)
     return model
+
+
+def parameter_count(dof: int) -> int:
+    """
+    Count the model's parameters.
+
+    :param dof: Number of joints.
+    :return: ``11 dof``: 10 per link, then one armature per joint.
+    """
+    return (LINK_SIZE + 1) * dof
+
+
+def armature_of(theta: np.ndarray) -> np.ndarray:
+    """
+    Give the joints' armatures of a parameter set.
+
+    :param theta: Model parameters, 11 per joint (:func:`link_parameters`).
+    :return: One armature per joint [kg.m^2] (a view).
+    """
+    theta = np.asarray(theta)
+    return theta[LINK_SIZE * (theta.size // (LINK_SIZE + 1)):]
+
+
+def joint_torque_regressor(model: pin.Model, data: pin.Data, q: np.ndarray, dq: np.ndarray,
+                           ddq: np.ndarray) -> np.ndarray:
+    """
+    Compute the regressor of the whole model: ``tau = Y(q, dq, ddq) theta``.
+
+    Pinocchio's regressor covers the links; each joint's armature adds the column
+    ``ddq_j e_j``.
+
+    :param model: The Pinocchio model.
+    :param data: Its data.
+    :param q: Joint positions [rad].
+    :param dq: Joint velocities [rad/s].
+    :param ddq: Joint accelerations [rad/s^2].
+    :return: ``Y``, dof x 11 dof.
+    """
+    # A one-joint model gives a flat row.
+    links = np.atleast_2d(pin.computeJointTorqueRegressor(model, data, q, dq, ddq))
+    return np.hstack([links, np.diag(np.atleast_1d(np.asarray(ddq, dtype=float)))])
 
 
 def link_parameters(model: pin.Model) -> np.ndarray:
     """
-    Stack the dynamic parameters of the model's links.
+    Stack the dynamic parameters of the model's links, then its joints' armatures.
 
     :param model: A Pinocchio model.
-    :return: ``theta``, 10 per joint: [kg], [kg.m], [kg.m^2] about each joint frame.
+    :return: ``theta``: 10 per link ([kg], [kg.m], [kg.m^2] about each joint frame), then one
+        armature per joint [kg.m^2].
     """
     return np.concatenate([model.inertias[j].toDynamicParameters()
-                           for j in range(1, model.njoints)])
+                           for j in range(1, model.njoints)] + [model.armature])
 
 
 def set_link_parameters(model: pin.Model, theta: np.ndarray) -> None:
     """
-    Overwrite the model's link inertias with dynamic parameters.
+    Overwrite the model's link inertias and joint armatures.
 
     :param model: The model to change in place.
-    :param theta: 10 per joint, as :func:`link_parameters` returns them.
-    :raises NatoscError: If the size is wrong, a mass is not positive or a value not finite.
+    :param theta: 11 per joint, as :func:`link_parameters` returns them.
+    :raises NatoscError: If the size is wrong, a mass is not positive, an armature negative
+        or a value not finite.
     """
     theta = np.asarray(theta, dtype=float)
-    expected = 10 * (model.njoints - 1)
+    expected = parameter_count(model.nv)
     if theta.shape != (expected,) or not np.all(np.isfinite(theta)):
-        raise NatoscError(f'link parameters: expected {expected} finite values, '
-                          f'got shape {theta.shape}')
+        raise NatoscError(f'model parameters: expected {expected} finite values (10 per link, '
+                          f'then an armature per joint), got shape {theta.shape}')
+    armature = armature_of(theta)
     for j in range(1, model.njoints):
         pi = theta[10 * (j - 1):10 * j]
         if not pi[0] > 0.0:
             raise NatoscError(f'link of {model.names[j]}: mass must be > 0, got {pi[0]}')
+        if armature[j - 1] < 0.0:
+            raise NatoscError(f'joint {model.names[j]}: armature must be >= 0, got '
+                              f'{armature[j - 1]}')
         model.inertias[j] = pin.Inertia.FromDynamicParameters(pi)
+    model.armature = armature.copy()
 
 
 def _chain_geometry(model: pin.Model):
@@ -125,11 +181,11 @@ def lumped_moments(model: pin.Model, theta: np.ndarray):
     and ``K_k[1, 1] = ZZR_k``.
 
     :param model: The Pinocchio model (for the joint placements).
-    :param theta: Link parameters (10 per joint).
+    :param theta: Model parameters (11 per joint, :func:`link_parameters`).
     :return: (list of h_k, list of K_k).
     """
     offsets = _chain_geometry(model)
-    masses = np.asarray(theta)[0::10]
+    masses = np.asarray(theta)[:LINK_SIZE * model.nv:LINK_SIZE]
     beyond = np.concatenate([np.cumsum(masses[::-1])[::-1][1:], [0.0]])
     first, second = [], []
     for k in range(model.njoints - 1):
@@ -144,14 +200,16 @@ def apply_factors(model: pin.Model, theta: np.ndarray, factors: Factors) -> np.n
     Scale the lumped first and second moments of each link by the paper's factors.
 
     ``h_k -> fm_k h_k`` and ``K_k -> fi_k K_k`` (see :func:`lumped_moments`), realised by
-    changing each link's own first moment and inertia; the masses are kept.
+    changing each link's own first moment and inertia; the masses are kept. Joint k's
+    armature, which acts with link k's inertia, is scaled by ``fi_k`` too.
 
     :param model: The Pinocchio model (for the joint placements).
-    :param theta: Link parameters to start from (10 per joint).
+    :param theta: Model parameters to start from (11 per joint).
     :param factors: Per joint gravity and inertia factors [-].
-    :return: The scaled link parameters.
+    :return: The scaled parameters.
     """
     theta = np.array(theta, dtype=float)
+    armature_of(theta)[:] *= factors.inertia
     first, second = lumped_moments(model, theta)
     for k, (h, inertia) in enumerate(zip(first, second)):
         pi = theta[10 * k:10 * (k + 1)]
@@ -188,7 +246,8 @@ class ArmModel:
         Build the model.
 
         :param arm: The arm description (its URDF gives the kinematics and the prior).
-        :param theta: Estimated link parameters (10 per joint); default: the URDF's.
+        :param theta: Estimated parameters (11 per joint, :func:`link_parameters`); default:
+            the URDF's links and the arm file's armatures.
         :param factors: The paper's factors; default: all 1.
         """
         self.arm = arm
@@ -211,7 +270,7 @@ class ArmModel:
         """
         Set new estimates and factors; the next dynamics call uses them.
 
-        :param theta: Estimated link parameters (10 per joint); None keeps the current ones.
+        :param theta: Estimated parameters (11 per joint); None keeps the current ones.
         :param factors: The paper's factors; None keeps the current ones.
         """
         if theta is not None:
@@ -231,7 +290,8 @@ class ArmModel:
                                                                       ones))
         set_link_parameters(self.model, self.theta)
         self._scaled = not np.array_equal(self.factors.inertia, ones)
-        self._link_scale = np.repeat(self.factors.inertia, 10)
+        self._link_scale = np.concatenate([np.repeat(self.factors.inertia, LINK_SIZE),
+                                           self.factors.inertia])
 
     def inverse_dynamics(self, q: np.ndarray, dq: np.ndarray, u: np.ndarray) -> np.ndarray:
         """
@@ -248,8 +308,7 @@ class ArmModel:
         if not self._scaled:
             return pin.rnea(self.model, self.data, q, dq, u).copy()
         zeros = np.zeros(self.dof)
-        inertial = (pin.computeJointTorqueRegressor(self.model, self.data, q, dq, u)
-                    - pin.computeJointTorqueRegressor(self.model, self.data, q, zeros, zeros))
+        inertial = (self.regressor(q, dq, u) - self.regressor(q, zeros, zeros))
         return inertial @ (self._link_scale * self.theta) + self.gravity(q)
 
     def gravity(self, q: np.ndarray) -> np.ndarray:
@@ -292,9 +351,9 @@ class ArmModel:
         :param q: Joint positions [rad].
         :param dq: Joint velocities [rad/s].
         :param ddq: Joint accelerations [rad/s^2].
-        :return: ``Y``, dof x 10 dof.
+        :return: ``Y``, dof x 11 dof (:func:`joint_torque_regressor`).
         """
-        return pin.computeJointTorqueRegressor(self.model, self.data, q, dq, ddq).copy()
+        return joint_torque_regressor(self.model, self.data, q, dq, ddq)
 
 
 def _check_factors(factors: Factors, dof: int) -> None:
@@ -308,16 +367,19 @@ def _check_factors(factors: Factors, dof: int) -> None:
 
 def load_estimates(path: str | Path, arm: ArmDescription) -> np.ndarray:
     """
-    Read estimated link parameters from a YAML file.
+    Read estimated model parameters from a YAML file.
 
     The file has a mapping ``links:`` from joint name to ``mass`` [kg], ``com`` (3 values in
     the joint frame) [m] and ``inertia`` about the centre of mass (``[ixx, ixy, ixz, iyy,
-    iyz, izz]``) [kg.m^2]; joints it does not name keep the URDF's values. Other top-level
-    keys (``base_parameters``, a report) are for people and are ignored here.
+    iyz, izz]``) [kg.m^2]; joints it does not name keep the URDF's values. An optional
+    mapping ``joints:`` from joint name to the drive's terms gives each joint's ``armature``
+    [kg.m^2] (joints it does not give keep the arm file's); its other entries (``viscous``,
+    ``coulomb``, the standard deviations) are for people and are ignored here, as are other
+    top-level keys (``base_parameters``, a report).
 
     :param path: The file.
     :param arm: The arm it is for.
-    :return: Link parameters (10 per joint).
+    :return: Model parameters (11 per joint, :func:`link_parameters`).
     :raises ArmFileError: Naming the file, the key and what is wrong.
     """
     source = str(path)
@@ -346,7 +408,31 @@ def load_estimates(path: str | Path, arm: ArmDescription) -> np.ndarray:
         if np.linalg.eigvalsh(tensor).min() < 0.0:
             raise ArmFileError(source, key + '.inertia', 'is not positive semi-definite')
         model.inertias[arm.joint_names.index(name) + 1] = pin.Inertia(mass, com, tensor)
+    model.armature = _joint_armatures(data.get('joints'), arm, model.armature, source)
     return link_parameters(model)
+
+
+def _joint_armatures(joints, arm: ArmDescription, armature: np.ndarray,
+                     source: str) -> np.ndarray:
+    """Read the ``joints:`` section's armatures over the arm file's [kg.m^2]."""
+    armature = np.array(armature, dtype=float)
+    if joints is None:
+        return armature
+    if not isinstance(joints, Mapping):
+        raise ArmFileError(source, 'joints', 'expected a mapping of joint name to drive terms')
+    for name, values in joints.items():
+        key = f'joints.{name}'
+        if name not in arm.joint_names:
+            raise ArmFileError(source, key, f'no such joint; the arm has {list(arm.joint_names)}')
+        if not isinstance(values, Mapping):
+            raise ArmFileError(source, key, 'expected a mapping (armature, viscous, ...)')
+        if 'armature' not in values:
+            continue
+        value = _finite(values['armature'], 1, source, key + '.armature')[0]
+        if value < 0.0:
+            raise ArmFileError(source, key + '.armature', f'must be >= 0, got {value}')
+        armature[arm.joint_names.index(name)] = value
+    return armature
 
 
 def _finite(raw, size: int, source: str, key: str) -> np.ndarray:

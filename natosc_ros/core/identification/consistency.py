@@ -15,7 +15,8 @@ is positive semidefinite (``I`` about the joint frame origin, ``h = m c``): ``J`
 second moment ``int [r; 1] [r; 1]^T dm`` of some mass distribution, which implies ``m >= 0``,
 ``I >= 0`` and the triangle inequality. ``J`` is linear in Pinocchio's ten dynamic parameters,
 so the nearest consistent link set is a small semidefinite program
-(:func:`physically_consistent`).
+(:func:`physically_consistent`). A joint's armature (the parameters after the links',
+:mod:`..dynamics.model`) is physical if it is not negative.
 """
 
 from dataclasses import dataclass
@@ -25,6 +26,7 @@ import warnings
 import numpy as np
 
 from ..dynamics.base import BaseParameters
+from ..dynamics.model import LINK_SIZE
 from ..exceptions import NatoscError
 
 if TYPE_CHECKING:
@@ -65,8 +67,8 @@ class ConsistencyReport:
     """
     The outcome of :func:`physically_consistent`.
 
-    :ivar theta: Link parameters, 10 per joint ([kg], [kg.m], [kg.m^2] about each joint
-        frame), read-only.
+    :ivar theta: Model parameters, 11 per joint: 10 per link ([kg], [kg.m], [kg.m^2] about
+        each joint frame), then the armatures [kg.m^2]; read-only.
     :ivar status: ``'consistent'`` if the nearest realisation of the base parameters already
         was physical and is returned as is, ``'projected'`` if the semidefinite program moved
         it, ``'failed'`` if the solver gave no answer (``theta`` is then that realisation).
@@ -133,6 +135,28 @@ def is_physically_consistent(theta: np.ndarray, tolerance: float = DEFAULT_TOLER
     return True
 
 
+def is_physical_model(theta: np.ndarray, tolerance: float = DEFAULT_TOLERANCE) -> bool:
+    """
+    Tell whether a model set's links are physically consistent and its armatures >= 0.
+
+    :param theta: Model parameters, 11 per joint (10 per link, then the armatures).
+    :param tolerance: Most negative eigenvalue allowed of each normalised ``J`` [-], and
+        armature allowed, relative to the largest diagonal entry of any ``J`` [-].
+    :return: True if the set is physical.
+    :raises NatoscError: If ``theta`` is not a finite multiple of 11 values.
+    """
+    theta = _array(theta, 'model parameters')
+    if theta.ndim != 1 or not theta.size or theta.size % (LINK_SIZE + 1):
+        raise NatoscError(f'model parameters: expected 11 values per joint, got shape '
+                          f'{theta.shape}')
+    theta = _vector(theta, theta.size, 'model parameters')
+    links = theta[:LINK_SIZE * (theta.size // (LINK_SIZE + 1))]
+    top = max(float(np.abs(links[4:].reshape(-1)).max(initial=0.0)), 1e-300)
+    armature = theta[links.size:]
+    physical_links = is_physically_consistent(links, tolerance)
+    return bool(armature.min() >= -tolerance * top) and physical_links
+
+
 def physically_consistent(base: BaseParameters, theta_b: np.ndarray, prior: np.ndarray,
                           determined: Optional[np.ndarray] = None,
                           scales: Optional[np.ndarray] = None,
@@ -158,22 +182,23 @@ def physically_consistent(base: BaseParameters, theta_b: np.ndarray, prior: np.n
     heavy penalty too and the report says by how much they are missed. If the least-norm
     realisation of the targets is already consistent, it is returned without an SDP.
 
-    :param base: The base parameter set (``P``, nb x 10 n).
+    :param base: The base parameter set (``P``, nb x 11 n).
     :param theta_b: Base parameters to realise, in the order of ``base.names`` ([kg], [kg.m],
         [kg.m^2]); entries of undetermined ones are ignored and may be NaN.
-    :param prior: Link parameters to stay near, 10 per joint ([kg], [kg.m], [kg.m^2]); it
+    :param prior: Model parameters to stay near, 11 per joint ([kg], [kg.m], [kg.m^2]); it
         need not be physical.
     :param determined: Which base parameters the data determined (boolean mask over
         ``base.names``); default all.
-    :param scales: Typical size of each link parameter (e.g. ``link_scales(model)``, [kg],
+    :param scales: Typical size of each model parameter (e.g. ``link_scales(model)``, [kg],
         [kg.m], [kg.m^2]), all > 0; default ones.
     :param margin: Smallest eigenvalue required of each scaled pseudo-inertia [-], >= 0.
-    :return: The link set, how it was found and how well it realises ``theta_b``.
+    :return: The model set, how it was found and how well it realises ``theta_b``.
     :raises NatoscError: On wrong shapes, non-finite values or non-positive scales.
     """
     projection = _array(getattr(base, 'projection', None), 'base parameters: projection')
-    if projection.ndim != 2 or projection.shape[1] % 10 or not projection.shape[1]:
-        raise NatoscError(f'base parameters: projection must be nb x 10 n, got shape '
+    size = projection.shape[-1] if projection.ndim else 0
+    if projection.ndim != 2 or size % (LINK_SIZE + 1) or not size:
+        raise NatoscError(f'base parameters: projection must be nb x 11 n, got shape '
                           f'{projection.shape}')
     nb, size = projection.shape
     prior = _vector(prior, size, 'prior link parameters')
@@ -195,7 +220,7 @@ def physically_consistent(base: BaseParameters, theta_b: np.ndarray, prior: np.n
         return problem.report(prior.copy(), 'consistent',
                               'the prior realises the base parameters and is physical')
     theta0 = problem.least_norm()
-    if is_physically_consistent(theta0):
+    if is_physical_model(theta0):
         return problem.report(theta0, 'consistent',
                               'the nearest realisation of the base parameters is physical')
     theta, status = problem.solve(hard_determined=True, hard_undetermined=True)
@@ -232,7 +257,8 @@ class _Problem:
         self.target = np.where(mask, theta_b, projection @ prior)
         self.a = projection * scales[None, :] / self.row_scales[:, None]
         self.r = (self.target - projection @ prior) / self.row_scales
-        self.exact = bool(np.all(np.abs(self.r) <= _EXACT)) and is_physically_consistent(prior)
+        self.exact = bool(np.all(np.abs(self.r) <= _EXACT)) and is_physical_model(prior)
+        self.links = LINK_SIZE * (prior.size // (LINK_SIZE + 1))
 
     def least_norm(self) -> np.ndarray:
         """Realise all targets with the least scaled change (link parameters)."""
@@ -243,9 +269,10 @@ class _Problem:
         return np.abs(self.projection @ theta - self.target) / self.row_scales
 
     def inconsistent(self, theta: np.ndarray) -> List[int]:
-        """List the links (from 1) whose pseudo-inertia is not PSD."""
-        return [k + 1 for k, pi in enumerate(theta.reshape(-1, 10))
-                if not is_physically_consistent(pi)]
+        """List the links (from 1) whose pseudo-inertia is not PSD or armature < 0."""
+        armature = theta[self.links:]
+        return [k + 1 for k, pi in enumerate(theta[:self.links].reshape(-1, 10))
+                if not is_physically_consistent(pi) or armature[k] < 0.0]
 
     def solve(self, hard_determined: bool,
               hard_undetermined: bool) -> Tuple[Optional[np.ndarray], str]:
@@ -281,14 +308,16 @@ class _Problem:
         if problem.status == cp.OPTIMAL_INACCURATE:
             hard_rows = (self.mask & hard_determined) | (~self.mask & hard_undetermined)
             if (np.any(self.misses(theta)[hard_rows] > 1e-6)
-                    or not is_physically_consistent(theta)):
+                    or not is_physical_model(theta)):
                 return None, problem.status
         return theta, problem.status
 
     def _psd(self, d: 'cp.Variable') -> list:
-        """Give the margin constraints on each link's scaled pseudo-inertia."""
-        constraints = []
-        for k in range(self.prior.size // 10):
+        """Give the margin constraints on each link's scaled pseudo-inertia, armatures >= 0."""
+        import cvxpy as cp
+        links = self.links
+        constraints = [self.prior[links:] + cp.multiply(self.scales[links:], d[links:]) >= 0.0]
+        for k in range(links // 10):
             block = slice(10 * k, 10 * (k + 1))
             s = self.scales[block]
             inverse = 1.0 / np.sqrt(np.array([s[4:].mean()] * 3 + [s[0]]))
@@ -302,7 +331,8 @@ class _Problem:
     def report(self, theta: np.ndarray, status: str, message: str) -> ConsistencyReport:
         """Wrap a link set with its residual and eigenvalues."""
         residual = float(self.misses(theta)[self.mask].max()) if self.mask.any() else 0.0
-        eigenvalues = [np.linalg.eigvalsh(pseudo_inertia(pi))[0] for pi in theta.reshape(-1, 10)]
+        eigenvalues = [np.linalg.eigvalsh(pseudo_inertia(pi))[0]
+                       for pi in theta[:self.links].reshape(-1, 10)]
         return ConsistencyReport(theta=theta, status=status, message=message,
                                  base_residual=residual, min_eigenvalue=np.array(eigenvalues))
 

@@ -94,7 +94,7 @@ def pose_errors(model: pin.Model, theta_true: np.ndarray, theta_est: np.ndarray,
                 poses: Optional[np.ndarray] = None, count: int = 200,
                 seed: int = 0) -> PoseErrors:
     """
-    Compare the gravity torque and the mass matrix of two link parameter sets over poses.
+    Compare the gravity torque and the mass matrix of two model parameter sets over poses.
 
     Both sets are put on copies of ``model`` (its kinematics and gravity, the given link
     inertias); ``model`` itself is not changed. Poses where the true arm is balanced
@@ -102,9 +102,10 @@ def pose_errors(model: pin.Model, theta_true: np.ndarray, theta_est: np.ndarray,
     error; if every pose is, the gravity error is 0.
 
     :param model: The Pinocchio model of the arm.
-    :param theta_true: True link parameters, 10 per joint ([kg], [kg.m], [kg.m^2] about
-        each joint frame, as :func:`natosc_ros.core.dynamics.model.link_parameters` gives them).
-    :param theta_est: Estimated link parameters, the same way.
+    :param theta_true: True model parameters, 11 per joint (10 per link: [kg], [kg.m],
+        [kg.m^2] about each joint frame; then the armatures [kg.m^2]), as
+        :func:`natosc_ros.core.dynamics.model.link_parameters` gives them.
+    :param theta_est: Estimated model parameters, the same way.
     :param poses: Joint positions, shape (k, nq) [rad]; default: :func:`sample_poses`.
     :param count: Number of poses to sample when none are given.
     :param seed: Seed of the sampled poses.

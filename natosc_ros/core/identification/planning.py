@@ -545,7 +545,7 @@ def plan_experiments(loop: ClosedLoop, x_prior: np.ndarray, prior_std: np.ndarra
         # Each link scaled, and its centre of mass moved by up to prior_uncertainty of the
         # link's reach, in a random direction.
         factors = 1.0 + settings.prior_uncertainty * rng.uniform(-1.0, 1.0, n)
-        theta = loop.prior * np.repeat(factors, 10)
+        theta = loop.prior * np.concatenate([np.repeat(factors, 10), factors])
         for j in range(n):
             direction = rng.standard_normal(3)
             shift = 0.5 * settings.prior_uncertainty * loop.scales[10 * j + 1]

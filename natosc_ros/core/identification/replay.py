@@ -38,7 +38,7 @@ import pinocchio as pin
 from .experiments import PoseExperiment
 from ..dynamics.base import BaseParameters
 from ..dynamics.control import control_torque, coulomb_compensation
-from ..dynamics.model import ArmModel
+from ..dynamics.model import armature_of, ArmModel, joint_torque_regressor, LINK_SIZE
 from ..exceptions import NatoscError
 
 
@@ -90,9 +90,9 @@ class ClosedLoop:
             with; its factors must be 1).
         :param base: The arm's base parameters.
         :param limits: Effort limits [N.m].
-        :param prior: Link parameters a candidate's base parameters are realised from
-            (10 per joint).
-        :param scales: Typical size of each link parameter, to spread a change over them.
+        :param prior: Model parameters a candidate's base parameters are realised from
+            (11 per joint: the links', then the armatures).
+        :param scales: Typical size of each model parameter, to spread a change over them.
         """
         self.controller = controller
         self.base = base
@@ -134,10 +134,10 @@ class ClosedLoop:
 
     def link_parameters(self, theta_b: np.ndarray) -> np.ndarray:
         """
-        Realise base parameters as a full link set (not necessarily physical).
+        Realise base parameters as a full model set (not necessarily physical).
 
         :param theta_b: Base parameters ([kg], [kg.m], [kg.m^2]).
-        :return: Link parameters with ``P theta = theta_b`` (10 per joint).
+        :return: Model parameters with ``P theta = theta_b`` (11 per joint).
         """
         return self.prior + self._right_inverse @ (np.asarray(theta_b) - self.base.of(
             self.prior))
@@ -148,10 +148,7 @@ class ClosedLoop:
 
         :param theta_b: Base parameters.
         """
-        theta = self.link_parameters(theta_b)
-        for j in range(1, self.plant.njoints):
-            self.plant.inertias[j] = pin.Inertia.FromDynamicParameters(
-                theta[10 * (j - 1):10 * j])
+        _realise(self.plant, self.link_parameters(theta_b))
 
     def plant_of(self, theta_b: np.ndarray) -> Tuple[pin.Model, pin.Data]:
         """
@@ -161,9 +158,7 @@ class ClosedLoop:
         :return: Its Pinocchio model and data.
         """
         plant = self.plant.copy()
-        theta = self.link_parameters(theta_b)
-        for j in range(1, plant.njoints):
-            plant.inertias[j] = pin.Inertia.FromDynamicParameters(theta[10 * (j - 1):10 * j])
+        _realise(plant, self.link_parameters(theta_b))
         return plant, plant.createData()
 
     def run(self, experiment: PoseExperiment, q_start: np.ndarray, dq_start: np.ndarray,
@@ -332,15 +327,13 @@ class ClosedLoop:
                 acceleration[i] = pin.aba(*plants[i], q[i], dq[i], torque[i])
             return acceleration, None
         ddq_dq, ddq_dv, minv = np.empty((m, n, n)), np.empty((m, n, n)), np.empty((m, n, n))
-        regressor = np.empty((m, n, 10 * n))
+        regressor = np.empty((m, n, (LINK_SIZE + 1) * n))
         for i in range(m):
             model, data = plants[i]
             ddq_dq[i], ddq_dv[i], minv[i] = pin.computeABADerivatives(
                 model, data, q[i], dq[i], torque[i])
             acceleration[i] = data.ddq
-            # One joint's regressor comes back as a vector: it fills the row.
-            regressor[i] = pin.computeJointTorqueRegressor(model, data, q[i], dq[i],
-                                                           acceleration[i])
+            regressor[i] = joint_torque_regressor(model, data, q[i], dq[i], acceleration[i])
         y = regressor[:, :, self.base.kept]
         # The friction torque follows the velocity the plant moves at.
         f_v = ddq_dv - minv * (b + c * (1.0 - slip ** 2) / width)[:, None, :]
@@ -351,6 +344,13 @@ class ClosedLoop:
         if gain is not None:
             s_acceleration += minv @ gain
         return acceleration, s_acceleration
+
+
+def _realise(plant: pin.Model, theta: np.ndarray) -> None:
+    """Give a candidate arm model parameters, unchecked (a candidate may be unphysical)."""
+    for j in range(1, plant.njoints):
+        plant.inertias[j] = pin.Inertia.FromDynamicParameters(theta[10 * (j - 1):10 * j])
+    plant.armature = armature_of(theta).copy()
 
 
 @dataclass(frozen=True, eq=False)

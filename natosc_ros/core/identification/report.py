@@ -16,6 +16,7 @@ import numpy as np
 from .metrics import PoseErrors
 from .strategy import Identification
 from ..dynamics.arm import ArmDescription
+from ..dynamics.model import armature_of
 
 
 @dataclass(frozen=True)
@@ -77,13 +78,12 @@ def report_dict(arm: ArmDescription, identification: Identification,
     :param identification: The pose strategy's result.
     :param truth: The true base parameters, where known (a simulated arm's benchmark).
     :return: ``base_parameters`` (name to value), ``identified`` and ``from_prior`` (names),
-        ``report`` (per name: prior, estimate, std, unit, determined, gravity), the viscous
-        [N.m.s/rad] and Coulomb [N.m] friction per joint, the loop's delay [steps], the
-        fit's residual [rad] and the plan's rank and condition number.
+        ``report`` (per name: prior, estimate, std, unit, determined, gravity), ``joints``
+        (:func:`joints_dict`), the loop's delay [steps], the fit's residual [rad] and the
+        plan's rank and condition number.
     """
     rows = report_rows(identification)
     fit, plan = identification.fit, identification.plan
-    nb = len(rows)
     report = {}
     for k, row in enumerate(rows):
         entry = {'prior': row.prior, 'estimate': row.estimate, 'std': row.std,
@@ -91,19 +91,12 @@ def report_dict(arm: ArmDescription, identification: Identification,
         if truth is not None:
             entry['true'] = float(truth[k])
         report[row.name] = entry
-    n = len(arm.joint_names)
-
-    def friction(values, offset):
-        return {name: {'estimate': float(values[j]), 'std': float(fit.std[offset + j]),
-                       'determined': bool(fit.determined[offset + j])}
-                for j, name in enumerate(arm.joint_names)}
     return {
         'base_parameters': {row.name: row.estimate for row in rows},
         'identified': [row.name for row in rows if row.determined],
         'from_prior': [row.name for row in rows if not row.determined],
         'report': report,
-        'viscous_friction': friction(fit.friction, nb),
-        'coulomb_friction': friction(fit.coulomb, nb + n),
+        'joints': joints_dict(arm, identification),
         'fit': {'rms_rad': fit.rms, 'iterations': fit.iterations, 'samples': fit.samples,
                 'delay_steps': fit.delay, 'correlation_samples': fit.correlation,
                 'experiments': len(identification.records),
@@ -114,6 +107,41 @@ def report_dict(arm: ArmDescription, identification: Identification,
                         'message': identification.consistency.message,
                         'base_residual': identification.consistency.base_residual},
     }
+
+
+def joints_dict(arm: ArmDescription, identification: Identification) -> Dict[str, dict]:
+    """
+    Give each joint's drive terms as ``identified.yaml``'s ``joints`` section keeps them.
+
+    :param arm: The arm (joint names).
+    :param identification: The pose strategy's result.
+    :return: Per joint name: ``armature`` [kg.m^2] and where it comes from
+        (``armature_source``: ``identified``, ``prior (undetermined)``, ``merged into`` the
+        base parameters it acts in, or ``arm file`` when armatures are not identified) with
+        ``armature_std`` where identified; ``viscous`` [N.m.s/rad] and ``coulomb`` [N.m]
+        friction with their standard deviations.
+    """
+    base, fit = identification.base, identification.fit
+    nb, n = len(base.names), len(arm.joint_names)
+    armature = armature_of(identification.theta)
+    merged = dict(base.merged)
+    joints = {}
+    for j, name in enumerate(arm.joint_names):
+        entry = {'armature': float(armature[j])}
+        label = f'IA_{j + 1}'
+        if label in base.names:
+            b = base.names.index(label)
+            entry['armature_std'] = float(fit.std[b])
+            entry['armature_source'] = ('identified' if fit.determined[b]
+                                        else 'prior (undetermined)')
+        elif j in merged:
+            entry['armature_source'] = f'merged into {", ".join(merged[j])}'
+        else:
+            entry['armature_source'] = 'arm file'
+        entry.update(viscous=float(fit.friction[j]), viscous_std=float(fit.std[nb + j]),
+                     coulomb=float(fit.coulomb[j]), coulomb_std=float(fit.std[nb + n + j]))
+        joints[name] = entry
+    return joints
 
 
 def summary_table(identification: Identification,

@@ -69,11 +69,14 @@ class PoseSettings:
     :ivar plan: How experiments are planned.
     :ivar fit: How records are fitted.
     :ivar max_falls: Falls tolerated before the run is given up.
+    :ivar armature: Identify each joint's armature (the rotor's inertia through the gearbox)
+        as base parameters; False: the arm file's armatures are known.
     """
 
     plan: PlanSettings = field(default_factory=PlanSettings)
     fit: FitSettings = field(default_factory=FitSettings)
     max_falls: int = 2
+    armature: bool = False
 
 
 @dataclass(frozen=True, eq=False)
@@ -102,9 +105,10 @@ class Identification:
     @property
     def theta(self) -> np.ndarray:
         """
-        Give the identified link parameters the controller should use.
+        Give the identified model parameters the controller should use.
 
-        :return: 10 per joint ([kg], [kg.m], [kg.m^2]), physically consistent.
+        :return: 11 per joint (10 per link: [kg], [kg.m], [kg.m^2]; then the armatures
+            [kg.m^2]), physically consistent.
         """
         return self.consistency.theta
 
@@ -135,8 +139,9 @@ class PoseStrategy:
         self.settings = settings
         self.controller = ArmModel(arm)
         self.prior_theta = self.controller.prior.copy()
-        self.base = base_parameters(self.controller.model, planar=arm.is_planar)
-        self.scales = link_scales(self.controller.model)
+        self.base = base_parameters(self.controller.model, planar=arm.is_planar,
+                                    armature=settings.armature)
+        self.scales = link_scales(self.controller.model, self.base)
         self.loop = ClosedLoop(self.controller, self.base, arm.effort_limits,
                                self.prior_theta, self.scales)
         n = arm.dof

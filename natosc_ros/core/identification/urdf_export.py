@@ -43,9 +43,10 @@ def identified_urdf(arm: ArmDescription, theta: np.ndarray) -> str:
     original URDF's folder.
 
     :param arm: The arm the parameters were identified on.
-    :param theta: Link parameters, 10 per joint, as
-        :func:`natosc_ros.core.dynamics.model.link_parameters` orders them: [kg], [kg.m], [kg.m^2]
-        about each joint frame's origin.
+    :param theta: Model parameters, 11 per joint, as
+        :func:`natosc_ros.core.dynamics.model.link_parameters` orders them: 10 per link [kg],
+        [kg.m], [kg.m^2] about each joint frame's origin, then the joints' armatures, which
+        a URDF cannot hold (``identified.yaml``'s ``joints`` section has them).
     :return: URDF text.
     :raises NatoscError: If theta has the wrong size, a value is not finite or a mass is not
         positive, or the URDF does not match the arm's joints.
@@ -75,10 +76,11 @@ def _checked(arm: ArmDescription, theta: np.ndarray) -> np.ndarray:
     except (TypeError, ValueError):
         raise NatoscError(f'identified parameters of {arm.name}: expected numbers, got '
                           f'{theta!r}') from None
-    expected = 10 * arm.dof
+    expected = 11 * arm.dof
     if theta.shape != (expected,):
         raise NatoscError(f'identified parameters of {arm.name}: expected {expected} values '
-                          f'(10 per joint), got shape {theta.shape}')
+                          f'(10 per link, then an armature per joint), got shape '
+                          f'{theta.shape}')
     for k, joint in enumerate(arm.joint_names):
         pi = theta[10 * k:10 * (k + 1)]
         if not np.all(np.isfinite(pi)):

@@ -170,7 +170,8 @@ def links_of(arm: ArmDescription, theta: np.ndarray) -> dict:
     Write link parameters the way ``estimates_file`` reads them.
 
     :param arm: The arm (for the joint names).
-    :param theta: Link parameters, 10 per joint ([kg], [kg.m], [kg.m^2] about the joint).
+    :param theta: Model parameters: 10 per link ([kg], [kg.m], [kg.m^2] about the joint)
+        first (the armatures after them are the ``joints`` section's).
     :return: Per joint: ``mass`` [kg], ``com`` [m], ``inertia`` about the centre of mass
         (``[ixx, ixy, ixz, iyy, iyz, izz]``) [kg.m^2].
     """

@@ -1,0 +1,62 @@
+"""The joints' armatures identified on MuJoCo, which simulates them (pybullet cannot)."""
+
+from natosc_ros.core import find_config, load_arm
+from natosc_ros.core.dynamics.model import build_model, link_parameters
+from natosc_ros.core.identification.metrics import pose_errors
+from natosc_ros.core.identification.planning import PlanSettings
+from natosc_ros.core.identification.strategy import PoseSettings
+import numpy as np
+from pose_rig import assert_planar_goals, identify
+import pytest
+from sim_node.mujoco_world import MujocoWorld
+from test_pose_real_arm import real_arm_options
+import yaml
+
+#: The rotor inertia behind each joint of the truth [kg.m^2]: a third of the forearm's ZZR.
+ARMATURE = np.array([0.01, 0.005])
+
+
+@pytest.fixture(scope='module')
+def identified():
+    """Identify the unequal 2-DOF arm with armatures on MuJoCo, real-arm preset, 1 step late."""
+    preset = yaml.safe_load(find_config('real_arm.yaml').read_text())
+    coulomb = preset['identifier']['ros__parameters']['poses_coulomb']
+    settings = PoseSettings(plan=PlanSettings(coulomb=coulomb), armature=True)
+    return identify('arm_2dof_unequal.yaml', 'arm_2dof_unequal_prior.yaml',
+                    real_arm_options(1), settings, engine=MujocoWorld, armature=ARMATURE)
+
+
+def truth_parameters():
+    """Give the truth's model parameters: the arm file's links and the armatures."""
+    model = build_model(load_arm(find_config('arm_2dof_unequal.yaml')))
+    model.armature = ARMATURE.copy()
+    return model, link_parameters(model)
+
+
+def test_the_second_armature_is_identified_within_2_percent(identified):
+    """IA_2 comes out within 2 % of the rotor's 0.005 kg.m^2."""
+    strategy, result = identified
+    values = strategy.base.as_dict(result.fit.theta_b)
+    assert values['IA_2'] == pytest.approx(ARMATURE[1], rel=0.02)
+
+
+def test_the_first_armature_is_part_of_the_first_inertia(identified):
+    """ZZR_1 holds joint 1's armature: the planar goals hold against the truth with it."""
+    strategy, result = identified
+    _, theta = truth_parameters()
+    truth = strategy.base.as_dict(strategy.base.of(theta))
+    assert truth['ZZR_1'] == pytest.approx(
+        strategy.base.as_dict(strategy.base.of(theta * np.r_[np.ones(20), 0.0, 1.0]))['ZZR_1']
+        + ARMATURE[0])
+    planar = {name: value for name, value in truth.items() if not name.startswith('IA_')}
+    assert_planar_goals(strategy.base.as_dict(result.fit.theta_b), planar, first=1e-3,
+                        second=5e-3)
+
+
+def test_the_controller_sees_the_mass_matrix_with_the_armatures(identified):
+    """Over 200 poses the estimate's mass matrix (armatures in) is within 5e-3 of the truth."""
+    _, result = identified
+    model, theta = truth_parameters()
+    errors = pose_errors(model, theta, result.theta)
+    assert errors.mass_matrix < 5e-3
+    assert errors.gravity < 1e-3
