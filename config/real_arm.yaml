@@ -25,3 +25,7 @@ identifier:
   ros__parameters:
     strategy: poses
     poses_coulomb: 0.05        # [N.m]: the friction to size releases and gains for
+    # A motor behind every joint: its rotor's inertia through the gearbox (the armature) is
+    # on the mass matrix's diagonal, and the fit identifies it. pybullet has no armature, so
+    # on it IA_j comes out about 0; MuJoCo (engine: mujoco) simulates one from the arm file.
+    poses_armature: true

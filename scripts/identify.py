@@ -393,7 +393,9 @@ def max_errors(identified: dict, arm, prior_arm) -> dict:
     base = identified_base(identified, prior_arm)
     truth = base.as_dict(base.of(link_parameters(build_model(arm))))
     values = identified['base_parameters']
-    armatures = [abs(values[k] / v - 1.0) for k, v in truth.items() if k.startswith('IA_')]
+    # Relative where the truth has a rotor; a rotorless truth (pybullet) has none to divide by.
+    armatures = [abs(values[k] / v - 1.0) for k, v in truth.items()
+                 if k.startswith('IA_') and v > 0.0]
     armature = max(armatures) if armatures else None
     if not arm.is_planar:
         return {'first': None, 'second': None, 'armature': armature}

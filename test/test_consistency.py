@@ -270,3 +270,16 @@ def test_a_model_set_must_have_11_values_per_joint():
     """A links-only set (10 per joint) is refused by the model check."""
     with pytest.raises(NatoscError, match='11 values per joint'):
         is_physical_model(np.ones(20))
+
+
+def test_an_armature_projected_to_zero_is_not_left_below_it(spatial):
+    """The solver's round-off under armature >= 0 comes back as exactly 0, never below."""
+    model, _, theta, scales = spatial
+    base = base_parameters(model, armature=True)
+    theta_b = base.of(theta) * (1.0 + 0.01 * np.random.default_rng(3).standard_normal(
+        len(base.names)))
+    for j, name in enumerate(base.names):
+        if name.startswith('IA_'):
+            theta_b[j] = -1e-9
+    report = physically_consistent(base, theta_b, theta, scales=scales)
+    assert np.all(report.theta[10 * model.nv:] >= 0.0)

@@ -330,6 +330,12 @@ class _Problem:
 
     def report(self, theta: np.ndarray, status: str, message: str) -> ConsistencyReport:
         """Wrap a link set with its residual and eigenvalues."""
+        theta = np.array(theta, dtype=float)
+        armature = theta[self.links:]
+        # The solver meets armature >= 0 to its round-off (seen: -8e-12 kg.m^2), which a
+        # file of the result would then refuse: a round-off below zero is zero.
+        top = float(np.abs(theta[:self.links]).max(initial=0.0))
+        armature[(armature < 0.0) & (armature >= -DEFAULT_TOLERANCE * top)] = 0.0
         residual = float(self.misses(theta)[self.mask].max()) if self.mask.any() else 0.0
         eigenvalues = [np.linalg.eigvalsh(pseudo_inertia(pi))[0]
                        for pi in theta[:self.links].reshape(-1, 10)]
