@@ -34,7 +34,7 @@ from .conversions import EffortCommandWriter, JointStateReader
 from .core import find_config, load_arm, NatoscError
 from .core.dynamics.control import (control_torque, ControlConfig, coulomb_compensation,
                                     fallen_joint, MODES, overspeed_joint)
-from .core.dynamics.model import ArmModel, Factors, load_estimates
+from .core.dynamics.model import ArmModel, Factors, load_estimates, load_offsets
 from .core.dynamics.moves import (Move, move_limits, MoveRefused, plan_move,
                                   stated_velocity_limits)
 from .core.dynamics.takeover import fade, LONGEST_WAIT, missing_torque, SwingTurn
@@ -217,10 +217,11 @@ class ControllerNode(Node):
             move_tolerance=float(values['move_tolerance'])).validated(n)
         factors = Factors(np.array(values['gravity_factors'], dtype=float),
                           np.array(values['inertia_factors'], dtype=float))
-        estimates = None
+        estimates, offset = self.model.prior, np.array(self.arm.torque_offset, dtype=float)
         if values['estimates_file']:
-            estimates = load_estimates(find_config(values['estimates_file']), self.arm)
-        self.model.update(estimates if estimates is not None else self.model.prior, factors)
+            path = find_config(values['estimates_file'])
+            estimates, offset = load_estimates(path, self.arm), load_offsets(path, self.arm)
+        self.model.update(estimates, factors, offset)
         return config
 
     def _centre(self, values: dict) -> np.ndarray:
@@ -246,7 +247,7 @@ class ControllerNode(Node):
         for parameter in parameters:
             if parameter.name in DYNAMIC:
                 values[parameter.name] = parameter.value
-        previous = (self.model.estimate, self.model.factors)
+        previous = (self.model.estimate, self.model.factors, self.model.offset)
         changed = {parameter.name for parameter in parameters}
         try:
             config = self._apply(values)

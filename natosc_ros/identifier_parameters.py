@@ -74,6 +74,10 @@ def declare(node: Node) -> None:
         "the mass matrix's diagonal, as a base parameter (one that acts only with a link's "
         "inertia is merged into it); false: the arm file's armature is known [kg.m^2]",
         False))
+    d('poses_offsets', False, describe(
+        "poses: identify each joint's torque offset, which the drive adds to every command (a "
+        "torque sensor's or a current-to-torque model's error), beside the friction; the "
+        'controller subtracts it once loaded from the result [N.m]', False))
     d('poses_placement', 'move', describe(
         "poses: move: the controller's planned move to each release, and the release once "
         "the arm has settled there, as on a real arm; reset: the simulator's ~/reset puts "
@@ -162,7 +166,8 @@ def pose_settings(node: Node, overrides: Optional[Mapping[str, Any]] = None) -> 
         compensate=p('poses_coulomb_compensation'), delay=p('poses_delay'),
         lag_damping=p('poses_lag_damping'))
     return PoseSettings(plan=plan, fit=FitSettings(
-        prior_uncertainty=p('poses_prior_uncertainty')), armature=p('poses_armature'))
+        prior_uncertainty=p('poses_prior_uncertainty')), armature=p('poses_armature'),
+        offsets=p('poses_offsets'))
 
 
 def validate(node: Node, overrides: Optional[Mapping[str, Any]] = None) -> None:

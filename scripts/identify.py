@@ -343,6 +343,9 @@ def print_report(identified: dict, arm, prior_arm, folder: Path) -> PoseErrors:
         elif source != 'identified':
             print(f'armature of {joint}: {entry["armature"]:.5g} kg.m^2 from the {source}, '
                   f'not identified (true {true_armature[j]:.5g})')
+        if 'offset' in entry:
+            print(f'torque offset of {joint}: {entry["offset"]:+.4f} N.m identified, std '
+                  f'{entry["offset_std"]:.2g} (true {arm.torque_offset[j]:+.4f})')
     estimate = load_estimates(folder / 'identified.yaml', prior_arm)
     prior = link_parameters(build_model(prior_arm))
     print('\nwhat a controller sees, against the truth:')
@@ -389,7 +392,7 @@ def record_figures(log: list) -> dict:
 
 
 def max_errors(identified: dict, arm, prior_arm) -> dict:
-    """Give a planar arm's worst first- and second-moment errors, and the armatures' worst."""
+    """Give a planar arm's worst first- and second-moment errors, the drive terms' worst."""
     base = identified_base(identified, prior_arm)
     truth = base.as_dict(base.of(link_parameters(build_model(arm))))
     values = identified['base_parameters']
@@ -397,10 +400,14 @@ def max_errors(identified: dict, arm, prior_arm) -> dict:
     armatures = [abs(values[k] / v - 1.0) for k, v in truth.items()
                  if k.startswith('IA_') and v > 0.0]
     armature = max(armatures) if armatures else None
+    joints = identified.get('joints') or {}
+    offsets = [abs(entry['offset'] - arm.torque_offset[j])
+               for j, entry in enumerate(joints.values()) if 'offset' in entry]
+    figures = {'armature': armature, 'offset': max(offsets) if offsets else None}
     if not arm.is_planar:
-        return {'first': None, 'second': None, 'armature': armature}
+        return {'first': None, 'second': None, **figures}
     first, second = planar_goal_errors(values, truth)
-    return {'first': first, 'second': second, 'armature': armature}
+    return {'first': first, 'second': second, **figures}
 
 
 def moves_line(folder: Path, prior_arm) -> Optional[Tuple[str, dict]]:

@@ -6,7 +6,7 @@ from pathlib import Path
 
 from natosc_ros.core import find_config, load_arm, NatoscError
 from natosc_ros.core.dynamics.model import (ArmModel, Factors, link_parameters, load_estimates,
-                                            planar_base_parameters)
+                                            load_offsets, planar_base_parameters)
 import numpy as np
 import pinocchio as pin
 import pybullet
@@ -246,6 +246,33 @@ def test_an_inertia_factor_scales_the_armature_with_its_link():
     links = ArmModel(spec, factors=Factors(np.ones(2), np.array([1.0, 1.5]))).mass_matrix(q)
     np.testing.assert_allclose(scaled - links, np.diag([0.0, 1.5 * 0.05]), atol=1e-14)
     assert not np.allclose(plain, scaled)
+
+
+def test_estimates_file_offsets_replace_the_arm_files(tmp_path):
+    """joints.<name>.offset gives that joint's offset; the others keep torque_offset."""
+    spec = load_arm(find_config('arm_2dof'))
+    arm = dataclasses.replace(spec, torque_offset=np.array([0.1, 0.2]))
+    path = tmp_path / 'identified.yaml'
+    path.write_text('links: {}\njoints:\n  joint_2: {offset: -0.25, armature: 0.0}\n')
+    np.testing.assert_array_equal(load_offsets(path, arm), [0.1, -0.25])
+
+
+def test_the_law_sends_the_offset_less():
+    """With an estimated offset o the command is the law's torque minus o, within limits."""
+    from natosc_ros.core.dynamics.control import control_torque, ControlConfig
+    arm = load_arm(find_config('arm_2dof'))
+    model = ArmModel(arm)
+    config = ControlConfig(mode='hold', kp=1.0, kv=0.0, hold_kp=100.0, hold_kv=20.0,
+                           q0=np.zeros(2), free=np.ones(2, dtype=bool),
+                           fall_limit=1.0).validated(2)
+    q, dq, target = np.array([0.2, -0.3]), np.array([0.1, 0.0]), np.array([0.25, -0.3])
+    limits = np.array([100.0, 100.0])
+    plain = control_torque(model, config, q, dq, target, limits)
+    model.update(offset=np.array([0.4, -0.3]))
+    np.testing.assert_allclose(control_torque(model, config, q, dq, target, limits),
+                               plain - [0.4, -0.3], rtol=0.0, atol=1e-12)
+    with pytest.raises(NatoscError, match='torque offset'):
+        model.update(offset=np.array([np.nan, 0.0]))
 
 
 def test_bad_factors_are_refused():

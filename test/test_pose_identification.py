@@ -43,11 +43,12 @@ def test_replay_of_the_truth_follows_the_continuous_arm():
     np.testing.assert_allclose(replayed.q, record.q, rtol=0.0, atol=2e-3)
 
 
-@pytest.mark.parametrize('kv', [0.0, 3.0])
-def test_sensitivities_equal_finite_differences(kv):
+@pytest.mark.parametrize('kv, drive', [(0.0, False), (3.0, False), (0.0, True)])
+def test_sensitivities_equal_finite_differences(kv, drive):
     """The replay's sensitivities (parameters, friction, start) equal finite differences."""
     prior = load_arm(find_config('arm_3dof_offaxis_prior.yaml'))
-    strategy = PoseStrategy(prior)
+    # With the drive: the armatures among the base parameters, the offsets after friction.
+    strategy = PoseStrategy(prior, PoseSettings(armature=drive, offsets=drive))
     loop = strategy.loop
     experiment = PoseExperiment('test', [0.3, -0.6, 0.8], [0.35, -0.65, 0.85], 40.0, 1.0,
                                 kv=kv)

@@ -182,7 +182,8 @@ def control_torque(model: ArmModel, config: ControlConfig, q: np.ndarray, dq: np
 
     Held joints H (``free`` not all, mode not ``hold``) get their correction through the
     held block of the inertia, ``tau_H += A~_HH u_H``, and the free joints none of it. The
-    Coulomb compensation (:func:`coulomb_compensation`) is added before the clamp.
+    Coulomb compensation (:func:`coulomb_compensation`) is added and the model's torque
+    offset (``model.offset``, which the drive adds) subtracted before the clamp.
 
     :param model: The estimated model.
     :param config: The control configuration.
@@ -212,6 +213,8 @@ def control_torque(model: ArmModel, config: ControlConfig, q: np.ndarray, dq: np
         tau[held] += model.mass_matrix(q)[np.ix_(held, held)] @ correction[held]
     if compensation is not None:
         tau = tau + compensation
+    # The drive adds its offset to whatever is sent: the law sends that much less.
+    tau = tau - model.offset
     # Not np.clip: its Python wrapper costs twice the two ufuncs on a few joints.
     return np.minimum(np.maximum(tau, -limits), limits)
 

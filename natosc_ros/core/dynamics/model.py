@@ -238,6 +238,9 @@ class ArmModel:
     The controller's model: Pinocchio with the estimated parameters and the factors.
 
     Every dynamics call takes joint-space numpy arrays in the arm's joint order.
+
+    :ivar offset: The torque each joint's drive adds to every command, as estimated (the arm
+        file's ``torque_offset``, or an identification's): the law subtracts it [N.m].
     """
 
     def __init__(self, arm: ArmDescription, theta: Optional[np.ndarray] = None,
@@ -254,6 +257,7 @@ class ArmModel:
         self.model = build_model(arm)
         self.prior = link_parameters(self.model)
         self.data = self.model.createData()
+        self.offset = np.array(arm.torque_offset, dtype=float)
         self.update(theta, factors)
 
     @property
@@ -266,13 +270,21 @@ class ArmModel:
         return self.model.nv
 
     def update(self, theta: Optional[np.ndarray] = None,
-               factors: Optional[Factors] = None) -> None:
+               factors: Optional[Factors] = None, offset: Optional[np.ndarray] = None) -> None:
         """
         Set new estimates and factors; the next dynamics call uses them.
 
         :param theta: Estimated parameters (11 per joint); None keeps the current ones.
         :param factors: The paper's factors; None keeps the current ones.
+        :param offset: Estimated torque offset per joint [N.m]; None keeps the current one.
+        :raises NatoscError: If the offset is not one finite value per joint.
         """
+        if offset is not None:
+            offset = np.array(offset, dtype=float)
+            if offset.shape != (self.dof,) or not np.all(np.isfinite(offset)):
+                raise NatoscError(f'torque offset: expected {self.dof} finite values, got '
+                                  f'{offset.tolist()}')
+            self.offset = offset
         if theta is not None:
             self.estimate = np.array(theta, dtype=float)
         elif not hasattr(self, 'estimate'):
@@ -373,9 +385,10 @@ def load_estimates(path: str | Path, arm: ArmDescription) -> np.ndarray:
     the joint frame) [m] and ``inertia`` about the centre of mass (``[ixx, ixy, ixz, iyy,
     iyz, izz]``) [kg.m^2]; joints it does not name keep the URDF's values. An optional
     mapping ``joints:`` from joint name to the drive's terms gives each joint's ``armature``
-    [kg.m^2] (joints it does not give keep the arm file's); its other entries (``viscous``,
-    ``coulomb``, the standard deviations) are for people and are ignored here, as are other
-    top-level keys (``base_parameters``, a report).
+    [kg.m^2] (joints it does not give keep the arm file's) and ``offset`` [N.m]
+    (:func:`load_offsets`); its other entries (``viscous``, ``coulomb``, the standard
+    deviations) are for people and are ignored here, as are other top-level keys
+    (``base_parameters``, a report).
 
     :param path: The file.
     :param arm: The arm it is for.
@@ -412,27 +425,54 @@ def load_estimates(path: str | Path, arm: ArmDescription) -> np.ndarray:
     return link_parameters(model)
 
 
+def load_offsets(path: str | Path, arm: ArmDescription) -> np.ndarray:
+    """
+    Read the estimated torque offsets of an estimates file's ``joints:`` section.
+
+    :param path: The file (:func:`load_estimates` reads the rest of it).
+    :param arm: The arm it is for.
+    :return: Per joint ``joints.<name>.offset`` [N.m]; joints without one keep the arm
+        file's ``torque_offset``.
+    :raises ArmFileError: Naming the file, the key and what is wrong.
+    """
+    source = str(path)
+    try:
+        data = yaml.safe_load(Path(path).read_text())
+    except OSError as err:
+        raise ArmFileError(source, '', f'cannot read the estimates ({err.strerror})') from None
+    except yaml.YAMLError:
+        raise ArmFileError(source, '', 'not valid YAML') from None
+    joints = data.get('joints') if isinstance(data, Mapping) else None
+    return _joint_terms(joints, arm, 'offset', arm.torque_offset, source, negative=True)
+
+
 def _joint_armatures(joints, arm: ArmDescription, armature: np.ndarray,
                      source: str) -> np.ndarray:
     """Read the ``joints:`` section's armatures over the arm file's [kg.m^2]."""
-    armature = np.array(armature, dtype=float)
+    return _joint_terms(joints, arm, 'armature', armature, source, negative=False)
+
+
+def _joint_terms(joints, arm: ArmDescription, term: str, default: np.ndarray, source: str,
+                 negative: bool) -> np.ndarray:
+    """Read one drive term per joint from a ``joints:`` section, over the defaults."""
+    values = np.array(default, dtype=float)
     if joints is None:
-        return armature
+        return values
     if not isinstance(joints, Mapping):
         raise ArmFileError(source, 'joints', 'expected a mapping of joint name to drive terms')
-    for name, values in joints.items():
+    for name, entry in joints.items():
         key = f'joints.{name}'
         if name not in arm.joint_names:
             raise ArmFileError(source, key, f'no such joint; the arm has {list(arm.joint_names)}')
-        if not isinstance(values, Mapping):
+        if not isinstance(entry, Mapping):
             raise ArmFileError(source, key, 'expected a mapping (armature, viscous, ...)')
-        if 'armature' not in values:
+        if term not in entry:
             continue
-        value = _finite(values['armature'], 1, source, key + '.armature')[0]
-        if value < 0.0:
-            raise ArmFileError(source, key + '.armature', f'must be >= 0, got {value}')
-        armature[arm.joint_names.index(name)] = value
-    return armature
+        value = _finite(entry[term], 1, source, f'{key}.{term}')[0]
+        if value < 0.0 and not negative:
+            raise ArmFileError(source, f'{key}.{term}', f'must be >= 0, got {value}')
+        values[arm.joint_names.index(name)] = value
+    return values
 
 
 def _finite(raw, size: int, source: str, key: str) -> np.ndarray:

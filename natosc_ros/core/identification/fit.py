@@ -4,7 +4,7 @@ The fit: base parameters and friction that make the replayed records the measure
 Every record is cut into pieces; each piece is replayed on the candidate (:mod:`.replay`)
 from a start state of its own, fitted with the rest (multiple shooting): an error early in a
 record does not pile up along it, and no piece relies on a measured velocity, which a real
-arm's driver differences and filters. The unknowns ``x = (theta_b, b, c)`` and the starts
+arm's driver differences and filters. The unknowns ``x = (theta_b, b, c[, o])`` and the starts
 ``s`` minimise
 
 .. math::
@@ -53,6 +53,7 @@ class FitSettings:
         scale [-].
     :ivar friction_scale: Prior standard deviation of a viscous friction [N.m.s/rad].
     :ivar coulomb_scale: Prior standard deviation of a Coulomb friction [N.m].
+    :ivar offset_scale: Prior standard deviation of a torque offset [N.m].
     :ivar most_delay: Longest loop delay looked for in the records [steps].
     :ivar still: A record is fitted up to where no joint moves more than this in 0.1 s: the
         arm held by stiction [rad].
@@ -85,6 +86,7 @@ class FitSettings:
     prior_uncertainty: float = 0.3
     friction_scale: float = 0.1
     coulomb_scale: float = 0.1
+    offset_scale: float = 0.5
     most_delay: int = 10
     still: float = 1e-3
     determined_ratio: float = 0.1
@@ -106,8 +108,10 @@ class FitResult:
     :ivar theta_b: Base parameters ([kg], [kg.m], [kg.m^2]).
     :ivar friction: Viscous friction per joint [N.m.s/rad].
     :ivar coulomb: Coulomb friction per joint [N.m].
+    :ivar offset: Torque offset per joint the arm adds to every command [N.m]; None if the
+        loop has no offsets.
     :ivar std: Standard deviation of each unknown (base parameters, viscous then Coulomb
-        frictions).
+        frictions, then the offsets).
     :ivar prior_std: The prior's standard deviation of each unknown.
     :ivar determined: Which unknowns the records determined.
     :ivar rms: Position residual after the fit [rad].
@@ -136,6 +140,18 @@ class FitResult:
     segment: float = 0.0
     correlation: float = 1.0
     coulomb_width: float = COULOMB_WIDTH
+    offset: Optional[np.ndarray] = None
+
+    @property
+    def drive(self) -> np.ndarray:
+        """
+        Stack the fitted drive terms as the replay takes them.
+
+        :return: Viscous [N.m.s/rad] then Coulomb [N.m] frictions, then the offsets [N.m]
+            if fitted.
+        """
+        return np.concatenate([self.friction, self.coulomb]
+                              + ([] if self.offset is None else [self.offset]))
 
 
 def parameter_scales(loop: ClosedLoop, scales: np.ndarray) -> np.ndarray:
@@ -546,7 +562,7 @@ def fit_records(loop: ClosedLoop, records: Sequence[Record], x_prior: np.ndarray
                     settings.iterations, settings, progress, workers=workers)
                 iterations += taken
         for narrower in widths[1:]:
-            if np.max(np.abs(x[nb + n:]), initial=0.0) <= settings.narrow_above:
+            if np.max(np.abs(x[nb + n:nb + 2 * n]), initial=0.0) <= settings.narrow_above:
                 # No friction to hold a joint (a clean arm): a narrower tanh only costs time.
                 break
             # Narrowing the friction changes the replay, not the pieces: their fitted starts
@@ -577,7 +593,9 @@ def fit_records(loop: ClosedLoop, records: Sequence[Record], x_prior: np.ndarray
     for array in (std, determined):
         array.setflags(write=False)
     return FitResult(theta_b=x[:nb].copy(), friction=x[nb:nb + n].copy(),
-                     coulomb=x[nb + n:].copy(), std=std, prior_std=prior_std,
+                     coulomb=x[nb + n:nb + 2 * n].copy(),
+                     offset=x[nb + 2 * n:].copy() if loop.offsets else None,
+                     std=std, prior_std=prior_std,
                      determined=determined, rms=rms, iterations=iterations,
                      samples=current.count, delay=delay, starts=tuple(current.starts),
                      segment=settings.segment, correlation=tau, coulomb_width=width)
@@ -629,7 +647,7 @@ def fitted_traces(loop: ClosedLoop, records: Sequence[Record], fit: FitResult, d
     """
     n = loop.dof
     loop.set_candidate(fit.theta_b)
-    frictions = np.concatenate([fit.friction, fit.coulomb])
+    frictions = fit.drive
     pieces = cut_pieces(records, fit.segment, dt, fit.delay, still)
     times = [[] for _ in records]
     positions = [[] for _ in records]

@@ -2,12 +2,13 @@ r"""
 The closed loop of an experiment replayed on a candidate arm, with its sensitivities.
 
 The controller's law is known exactly (its model, mode, gains and effort limits), the arm's
-dynamics only through the candidate base parameters ``theta_b`` and its joint friction,
-viscous ``b`` and Coulomb ``c``:
+dynamics only through the candidate base parameters ``theta_b``, its joint friction, viscous
+``b`` and Coulomb ``c``, and (if the loop has them) its drives' torque offsets ``o``, added
+to every command by the arm (a torque sensor's or a current-to-torque model's error):
 
 .. math::
 
-    A(q) \ddot q + h(q, \dot q) = \tau_c(q_{k-d}, \dot q_{k-d}) - b \circ \dot q
+    A(q) \ddot q + h(q, \dot q) = \tau_c(q_{k-d}, \dot q_{k-d}) + o - b \circ \dot q
     - c \circ \tanh(\dot q / v_c),
     \qquad Y_b(q, \dot q, \ddot q)\, \theta_b = A \ddot q + h,
 
@@ -18,13 +19,13 @@ constant acceleration and second order for the arm's own forces: the continuous 
 simulator's integrator. The smooth ``tanh`` of width ``v_c`` stands for the sign of Coulomb
 friction, so that its sensitivities exist; where a real joint sticks it creeps, the less the
 narrower ``v_c`` (the fit narrows it pass by pass). Beside the positions the replay
-propagates their sensitivities ``S = dq / d(theta_b, b, c)`` (and, if asked, to the piece's
-start state) through the same steps: with the forward dynamics ``f``,
+propagates their sensitivities ``S = dq / d(theta_b, b, c[, o])`` (and, if asked, to the
+piece's start state) through the same steps: with the forward dynamics ``f``,
 ``df/dtheta_b = -A^-1 Y_b``, ``df/db_j = -A^-1 e_j dq_j``,
-``df/dc_j = -A^-1 e_j tanh(dq_j / v_c)``, the plant's ``df/dq`` from Pinocchio's ABA
-derivatives and the command's ``dtau_c/dq`` from its RNEA derivatives taken at the state the
-command answers, so one pass gives the Jacobian a Gauss-Newton fit needs, with no finite
-differences.
+``df/dc_j = -A^-1 e_j tanh(dq_j / v_c)``, ``df/do_j = A^-1 e_j``, the plant's ``df/dq``
+from Pinocchio's ABA derivatives and the command's ``dtau_c/dq`` from its RNEA derivatives
+taken at the state the command answers, so one pass gives the Jacobian a Gauss-Newton fit
+needs, with no finite differences.
 """
 
 from contextlib import contextmanager
@@ -59,9 +60,9 @@ class Trajectory:
     :ivar q: Joint positions, one row per step, the start included [rad].
     :ivar dq: Joint velocities, one row per step [rad/s].
     :ivar tau: Motor torque acting in each step (the last row repeats) [N.m].
-    :ivar sensitivity: ``dq / d(theta_b, b, c)`` per step, shape (steps + 1, n, nb + 2 n),
-        then ``dq / d(q_start, dq_start)`` (2 n more columns) if asked for, or None
-        ([rad] per unit of each parameter).
+    :ivar sensitivity: ``dq / d(theta_b, b, c[, o])`` per step, shape (steps + 1, n,
+        :attr:`ClosedLoop.unknowns`), then ``dq / d(q_start, dq_start)`` (2 n more columns)
+        if asked for, or None ([rad] per unit of each parameter).
     :ivar saturated: True if a command reached an effort limit.
     """
 
@@ -82,7 +83,7 @@ class ClosedLoop:
     """
 
     def __init__(self, controller: ArmModel, base: BaseParameters, limits: np.ndarray,
-                 prior: np.ndarray, scales: np.ndarray):
+                 prior: np.ndarray, scales: np.ndarray, offsets: bool = False):
         """
         Build the candidate's model from the controller's kinematics.
 
@@ -93,6 +94,8 @@ class ClosedLoop:
         :param prior: Model parameters a candidate's base parameters are realised from
             (11 per joint: the links', then the armatures).
         :param scales: Typical size of each model parameter, to spread a change over them.
+        :param offsets: The candidate has a torque offset per joint, an unknown after the
+            frictions.
         """
         self.controller = controller
         self.base = base
@@ -102,6 +105,7 @@ class ClosedLoop:
         self.prior = np.asarray(prior, dtype=float)
         self.scales = np.asarray(scales, dtype=float)
         self.dof = self.plant.nv
+        self.offsets = bool(offsets)
         self.coulomb_width = COULOMB_WIDTH
         p = base.projection
         weighted = p * scales
@@ -115,9 +119,10 @@ class ClosedLoop:
         """
         Count the replay's parameters.
 
-        :return: Base parameters plus a viscous and a Coulomb friction per joint.
+        :return: Base parameters plus a viscous and a Coulomb friction per joint, and a
+            torque offset per joint if the loop has them.
         """
-        return len(self.base.names) + 2 * self.dof
+        return len(self.base.names) + (3 if self.offsets else 2) * self.dof
 
     @contextmanager
     def coulomb_width_of(self, width: float) -> Iterator[None]:
@@ -175,7 +180,8 @@ class ClosedLoop:
         :param steps: Time steps to take.
         :param dt: Time step [s].
         :param friction: Viscous friction per joint [N.m.s/rad], optionally followed by
-            Coulomb friction per joint [N.m].
+            Coulomb friction per joint [N.m], then the torque offsets [N.m] (a loop with
+            offsets).
         :param sensitivity: Propagate ``dq/d(theta_b, b, c)`` too.
         :param delay: Steps between the state a command answers and the step it acts in.
         :param applied: Motor torques of the first ``delay`` steps, whose commands answered
@@ -210,7 +216,8 @@ class ClosedLoop:
             compensation.
         :param dt: Time step [s].
         :param friction: Viscous friction per joint [N.m.s/rad], optionally followed by
-            Coulomb friction per joint [N.m].
+            Coulomb friction per joint [N.m], then the torque offsets [N.m] (a loop with
+            offsets).
         :param sensitivity: Propagate ``dq/d(theta_b, b, c)`` too.
         :param delay: Steps between the state a command answers and the step it acts in.
         :param start_sensitivity: Propagate ``dq/d(q_start, dq_start)`` too.
@@ -223,11 +230,13 @@ class ClosedLoop:
             raise NatoscError('the replay needs the controller without inertia factors')
         if not shots:
             return []
-        n, nb = self.dof, len(self.base.names)
+        n = self.dof
         count = len(shots)
         friction = np.asarray(friction, dtype=float)
         b = friction[:n]
-        c = friction[n:] if len(friction) > n else np.zeros(n)
+        c = friction[n:2 * n] if len(friction) > n else np.zeros(n)
+        # The arm adds its offset to every command; a zero adds nothing.
+        o = friction[2 * n:3 * n] if len(friction) > 2 * n else np.zeros(n)
         if plants is None:
             plants = [(self.plant, self.data)] * count
         if substeps is None:
@@ -247,7 +256,7 @@ class ClosedLoop:
         qs, dqs = np.empty((count, longest + 1, n)), np.empty((count, longest + 1, n))
         taus = np.zeros((count, longest + 1, n))
         qs[:, 0], dqs[:, 0] = q, dq
-        p = nb + 2 * n
+        p = self.unknowns
         width = p + (2 * n if start_sensitivity else 0)
         sens = s_q = s_v = None
         if sensitivity:
@@ -278,6 +287,7 @@ class ClosedLoop:
             else:
                 tau = command
             taus[:m, k] = tau
+            acting = tau + o
             qm, dqm = q[:m], dq[:m]
             sqm = s_q[:m] if sensitivity else None
             svm = s_v[:m] if sensitivity else None
@@ -286,14 +296,14 @@ class ClosedLoop:
             # the arm's own forces (gravity, Coriolis, friction) to second order.
             for _ in range(substeps):
                 acceleration, s_acceleration = self._accelerations(
-                    plants, qm, dqm, tau, b, c, gain, sqm, svm, sensitivity)
+                    plants, qm, dqm, acting, b, c, gain, sqm, svm, sensitivity)
                 dqm = dqm + 0.5 * h * acceleration
                 qm = qm + h * dqm
                 if sensitivity:
                     svm = svm + 0.5 * h * s_acceleration
                     sqm = sqm + h * svm
                 acceleration, s_acceleration = self._accelerations(
-                    plants, qm, dqm, tau, b, c, gain, sqm, svm, sensitivity)
+                    plants, qm, dqm, acting, b, c, gain, sqm, svm, sensitivity)
                 dqm = dqm + 0.5 * h * acceleration
                 if sensitivity:
                     svm = svm + 0.5 * h * s_acceleration
@@ -341,6 +351,8 @@ class ClosedLoop:
         s_acceleration[:, :, :nb] -= minv @ y
         s_acceleration[:, :, nb:nb + n] -= minv * dq[:, None, :]
         s_acceleration[:, :, nb + n:nb + 2 * n] -= minv * slip[:, None, :]
+        if self.offsets:
+            s_acceleration[:, :, nb + 2 * n:nb + 3 * n] += minv
         if gain is not None:
             s_acceleration += minv @ gain
         return acceleration, s_acceleration
@@ -387,6 +399,8 @@ class _Law:
         n = loop.dof
         count = len(shots)
         self.model, self.data = loop.controller.model, loop.controller.data
+        # The law sends the controller's own offset less (control_torque).
+        self.offset = loop.controller.offset
         self.limits = loop.limits
         configs = [s.experiment.config() for s in shots]
         for config in configs:
@@ -454,6 +468,7 @@ class _Law:
             slip = np.tanh(dq / self.velocity[rows])
             tau += self.level[rows] * slip + (0.0 if self.given is None
                                               else self.given[rows, k])
+        tau -= self.offset
         command = np.minimum(np.maximum(tau, -self.limits), self.limits)
         clipped = np.abs(command) >= self.limits
         if s_q is None:

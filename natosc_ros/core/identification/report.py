@@ -119,7 +119,8 @@ def joints_dict(arm: ArmDescription, identification: Identification) -> Dict[str
         (``armature_source``: ``identified``, ``prior (undetermined)``, ``merged into`` the
         base parameters it acts in, or ``arm file`` when armatures are not identified) with
         ``armature_std`` where identified; ``viscous`` [N.m.s/rad] and ``coulomb`` [N.m]
-        friction with their standard deviations.
+        friction, and the torque ``offset`` [N.m] the drive adds to every command where
+        identified, with their standard deviations.
     """
     base, fit = identification.base, identification.fit
     nb, n = len(base.names), len(arm.joint_names)
@@ -140,6 +141,9 @@ def joints_dict(arm: ArmDescription, identification: Identification) -> Dict[str
             entry['armature_source'] = 'arm file'
         entry.update(viscous=float(fit.friction[j]), viscous_std=float(fit.std[nb + j]),
                      coulomb=float(fit.coulomb[j]), coulomb_std=float(fit.std[nb + n + j]))
+        if fit.offset is not None:
+            entry.update(offset=float(fit.offset[j]),
+                         offset_std=float(fit.std[nb + 2 * n + j]))
         joints[name] = entry
     return joints
 

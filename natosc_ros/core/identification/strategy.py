@@ -71,12 +71,15 @@ class PoseSettings:
     :ivar max_falls: Falls tolerated before the run is given up.
     :ivar armature: Identify each joint's armature (the rotor's inertia through the gearbox)
         as base parameters; False: the arm file's armatures are known.
+    :ivar offsets: Identify each joint's torque offset, which the arm adds to every command
+        (after the controller cancelled the arm file's ``torque_offset``); False: none.
     """
 
     plan: PlanSettings = field(default_factory=PlanSettings)
     fit: FitSettings = field(default_factory=FitSettings)
     max_falls: int = 2
     armature: bool = False
+    offsets: bool = False
 
 
 @dataclass(frozen=True, eq=False)
@@ -143,17 +146,21 @@ class PoseStrategy:
                                     armature=settings.armature)
         self.scales = link_scales(self.controller.model, self.base)
         self.loop = ClosedLoop(self.controller, self.base, arm.effort_limits,
-                               self.prior_theta, self.scales)
+                               self.prior_theta, self.scales, offsets=settings.offsets)
         n = arm.dof
-        # The expected Coulomb friction is the prior's: the plan was sized for it.
+        offsets = n if settings.offsets else 0
+        # The expected Coulomb friction is the prior's: the plan was sized for it. An offset
+        # left after the controller cancels the arm file's is expected to be none.
         self.x_prior = np.concatenate([self.base.of(self.prior_theta), np.zeros(n),
-                                       np.full(n, settings.plan.coulomb)])
+                                       np.full(n, settings.plan.coulomb), np.zeros(offsets)])
         self.prior_std = np.concatenate([
             settings.plan.prior_uncertainty * parameter_scales(self.loop, self.scales),
-            np.full(n, settings.fit.friction_scale), np.full(n, settings.fit.coulomb_scale)])
+            np.full(n, settings.fit.friction_scale), np.full(n, settings.fit.coulomb_scale),
+            np.full(offsets, settings.fit.offset_scale)])
         # Every base parameter that acts in gravity must be determined: gravity errors are
         # what a gain never compensates (paper section V).
-        self.required = np.concatenate([self.base.gravity, np.zeros(2 * n, dtype=bool)])
+        self.required = np.concatenate([self.base.gravity,
+                                        np.zeros(2 * n + offsets, dtype=bool)])
         self.plan: Optional[Plan] = None
         self.records: List[Record] = []
         #: A fall after the first record: the experiments left are planned again.
@@ -314,7 +321,7 @@ class PoseStrategy:
             try:
                 fit = fit_records(self.loop, self.records, self.x_prior, self.prior_std, dt,
                                   quick, delay=delay)
-                learned = np.concatenate([fit.theta_b, fit.friction, fit.coulomb])
+                learned = np.concatenate([fit.theta_b, fit.drive])
                 known = information(self.loop, self.records, learned, settings.segment, dt,
                                     delay, still=quick.still).hessian
                 known /= settings.expected_noise ** 2

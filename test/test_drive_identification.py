@@ -1,4 +1,4 @@
-"""The joints' armatures identified on MuJoCo, which simulates them (pybullet cannot)."""
+"""The joints' drive identified: armatures on MuJoCo (pybullet has none), torque offsets."""
 
 from natosc_ros.core import find_config, load_arm
 from natosc_ros.core.dynamics.model import build_model, link_parameters
@@ -9,6 +9,7 @@ import numpy as np
 from pose_rig import assert_planar_goals, identify
 import pytest
 from sim_node.mujoco_world import MujocoWorld
+from sim_node.world import ArmWorld
 from test_pose_real_arm import real_arm_options
 import yaml
 
@@ -60,3 +61,32 @@ def test_the_controller_sees_the_mass_matrix_with_the_armatures(identified):
     errors = pose_errors(model, theta, result.theta)
     assert errors.mass_matrix < 5e-3
     assert errors.gravity < 1e-3
+
+
+#: Torque offsets of the truth's drives [N.m]: a torque sensor's bias of either sign.
+OFFSET = np.array([0.3, -0.2])
+
+
+@pytest.fixture(scope='module')
+def offsets():
+    """Identify the unequal 2-DOF arm with torque offsets on pybullet, real-arm preset."""
+    preset = yaml.safe_load(find_config('real_arm.yaml').read_text())
+    coulomb = preset['identifier']['ros__parameters']['poses_coulomb']
+    settings = PoseSettings(plan=PlanSettings(coulomb=coulomb), offsets=True)
+    return identify('arm_2dof_unequal.yaml', 'arm_2dof_unequal_prior.yaml',
+                    real_arm_options(1), settings, engine=ArmWorld, torque_offset=OFFSET)
+
+
+def test_torque_offsets_are_identified_within_a_hundredth_of_a_newton_metre(offsets):
+    """Each joint's offset comes out within 0.01 N.m of the drive's."""
+    _, result = offsets
+    np.testing.assert_allclose(result.fit.offset, OFFSET, rtol=0.0, atol=0.01)
+
+
+def test_with_offsets_identified_the_planar_goals_hold(offsets):
+    """The offsets do not leak into the first moments: MZR, MXR 1e-3 and ZZR 5e-3."""
+    strategy, result = offsets
+    model = build_model(load_arm(find_config('arm_2dof_unequal.yaml')))
+    truth = strategy.base.as_dict(strategy.base.of(link_parameters(model)))
+    assert_planar_goals(strategy.base.as_dict(result.fit.theta_b), truth, first=1e-3,
+                        second=5e-3)
