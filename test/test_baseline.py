@@ -1,5 +1,6 @@
 """The least-squares baseline on the simulated planar bars against their textbook values."""
 
+import dataclasses
 import importlib.util
 from pathlib import Path
 
@@ -145,6 +146,20 @@ def test_viscous_friction_is_identified(arm):
     # Measured: friction to 1.0e-6 N.m.s/rad, MZR 2.1e-6, ZZR 7.3e-6 (as without friction;
     # left out of the model, the friction would bias MZR and ZZR by 3e-2).
     np.testing.assert_allclose(result.viscous, friction, rtol=0.0, atol=1e-5)
+    assert mzr < 3e-5 and zzr < 3e-5
+
+
+def test_torque_offsets_are_identified(arm):
+    """A drive that adds +0.2 and -0.1 N.m to every command: least squares finds both."""
+    offset = np.array([0.2, -0.1])
+    biased = dataclasses.replace(arm, torque_offset=offset)
+    excitation, t, q, tau = record(biased, WorldOptions(), 10.0)
+    estimate, result = identify(arm, t, q, tau, cutoff=3.0 * excitation.highest_frequency,
+                                offset=True)
+    mzr, zzr, _ = worst_errors(estimate, bar_base_parameters(arm))
+    # Measured: 1.1e-4 and 4e-5 N.m off, MZR 1.2e-5 and ZZR 1.4e-5; the offsets left out of
+    # the regressor, MZR 1.6e-2 and ZZR 2.7e-2.
+    np.testing.assert_allclose(result.offset, offset, rtol=0.0, atol=5e-4)
     assert mzr < 3e-5 and zzr < 3e-5
 
 

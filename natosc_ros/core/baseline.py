@@ -160,6 +160,8 @@ class LeastSquaresResult:
     :ivar viscous: Viscous friction per joint [N.m.s/rad], or None if not identified.
     :ivar viscous_std: Its standard deviations [N.m.s/rad], or None.
     :ivar coulomb: Coulomb friction per joint [N.m], or None if not identified.
+    :ivar offset: Torque offset per joint the drive adds to every command [N.m], or None if
+        not identified.
     :ivar residual_rms: Root mean square of the torque residual per joint [N.m].
     :ivar samples: Number of time samples in the regression.
     """
@@ -171,6 +173,7 @@ class LeastSquaresResult:
     residual_rms: np.ndarray
     samples: int
     coulomb: Optional[np.ndarray] = None
+    offset: Optional[np.ndarray] = None
 
 
 def low_pass(x: np.ndarray, dt: float, cutoff: float, order: int = 4) -> np.ndarray:
@@ -208,7 +211,8 @@ def differentiate(q: np.ndarray, dt: float) -> Tuple[np.ndarray, np.ndarray]:
 def least_squares(base: BaseParameters, model: pin.Model, data: pin.Data, t: np.ndarray,
                   q: np.ndarray, tau: np.ndarray, cutoff: Optional[float] = None,
                   viscous: bool = False, weighted: bool = False, order: int = 4,
-                  edge: Optional[float] = None, coulomb: bool = False) -> LeastSquaresResult:
+                  edge: Optional[float] = None, coulomb: bool = False,
+                  offset: bool = False) -> LeastSquaresResult:
     """
     Identify the base parameters by least squares from measured positions and torques.
 
@@ -234,6 +238,9 @@ def least_squares(base: BaseParameters, model: pin.Model, data: pin.Data, t: np.
     :param order: Order of the one-way Butterworth filter.
     :param edge: Time dropped at each end [s]; default 3 / cutoff with a filter, else none.
     :param coulomb: Also identify a Coulomb friction ``c_i sign(dq_i)`` per joint.
+    :param offset: Also identify a torque offset ``o_i`` per joint, which the drive adds to
+        the torque given (``tau + o`` acts): its column is ``-e_i``. The base set's
+        armatures (``base.armature``) are its own columns already.
     :return: The estimates, their standard deviations and the residual.
     :raises NatoscError: On inconsistent shapes, non-uniform times or too few samples.
     """
@@ -254,13 +261,12 @@ def least_squares(base: BaseParameters, model: pin.Model, data: pin.Data, t: np.
     skip = edge if edge is not None else (3.0 / cutoff if cutoff is not None else 0.0)
     keep = np.arange(1, t.size - 1)
     keep = keep[(t[keep] >= t[0] + skip) & (t[keep] <= t[-1] - skip)]
-    if keep.size * n < base.projection.shape[0] + (n if viscous else 0) + (
-            n if coulomb else 0):
+    if keep.size * n < base.projection.shape[0] + n * (viscous + coulomb + offset):
         raise NatoscError(f'least squares: {keep.size} samples are too few')
     # The regressor is not filtered again: the filter's gain error would then act twice on
     # the positions, no longer cancelling against the torque's (20 times worse, measured).
-    y = np.vstack([_row(base, model, data, q[k], dq[k - 1], ddq[k - 1], viscous, coulomb)
-                   for k in keep])
+    y = np.vstack([_row(base, model, data, q[k], dq[k - 1], ddq[k - 1], viscous, coulomb,
+                        offset) for k in keep])
     target = tau[keep]
     if not base.armature:
         # A known armature's torque is the model's, not the fit's.
@@ -277,21 +283,27 @@ def least_squares(base: BaseParameters, model: pin.Model, data: pin.Data, t: np.
     std = _standard_deviations(y * weights[:, None], residual * weights)
     nb = base.projection.shape[0]
     nv = nb + (n if viscous else 0)
+    nc = nv + (n if coulomb else 0)
     return LeastSquaresResult(
         theta_b=solution[:nb], std=std[:nb],
         viscous=solution[nb:nv] if viscous else None,
         viscous_std=std[nb:nv] if viscous else None,
         residual_rms=_rms(residual.reshape(-1, n)), samples=int(keep.size),
-        coulomb=solution[nv:] if coulomb else None)
+        coulomb=solution[nv:nc] if coulomb else None,
+        offset=solution[nc:] if offset else None)
 
 
 def _row(base: BaseParameters, model: pin.Model, data: pin.Data, q: np.ndarray,
-         dq: np.ndarray, ddq: np.ndarray, viscous: bool, coulomb: bool = False) -> np.ndarray:
+         dq: np.ndarray, ddq: np.ndarray, viscous: bool, coulomb: bool = False,
+         offset: bool = False) -> np.ndarray:
     columns = [base.regressor(model, data, q, dq, ddq)]
     if viscous:
         columns.append(np.diag(dq))
     if coulomb:
         columns.append(np.diag(np.sign(dq)))
+    if offset:
+        # The torque given is what acts less the offset.
+        columns.append(-np.eye(len(q)))
     return np.hstack(columns)
 
 
