@@ -618,6 +618,11 @@ def plan_experiments(loop: ClosedLoop, x_prior: np.ndarray, prior_std: np.ndarra
     data = total - prior_information
     scale = np.asarray(prior_std)
     scaled = data * np.outer(scale, scale)
+    if not np.all(np.isfinite(scaled)):
+        # A candidate arm whose replays overflow (a fit of few records gone far off) gives
+        # no information to plan with; numpy would fail without saying why.
+        raise PlanningError('the predicted information is not finite: the replays overflow '
+                            'on the arm planned for')
     eigenvalues = np.linalg.eigvalsh(scaled)
     rank = int(np.sum(eigenvalues > 1e-10 * eigenvalues.max()))
     condition = float(eigenvalues.max() / max(eigenvalues.min(), 1e-300))

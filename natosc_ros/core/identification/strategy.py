@@ -325,10 +325,14 @@ class PoseStrategy:
                 known = information(self.loop, self.records, learned, settings.segment, dt,
                                     delay, still=quick.still).hessian
                 known /= settings.expected_noise ** 2
+                if not np.all(np.isfinite(known)):
+                    # Seen: a Panda with rotors the prior lacks, three records in, whose
+                    # replays overflowed on the fitted arm; its information is no guide.
+                    raise FitError('the records so far give no finite information')
             except FitError:
                 # Records the fit cannot reproduce teach nothing safe: the prior, and the
                 # delay.
-                pass
+                learned, known = self.x_prior, None
         # Poses not drawn before: each fall re-plans once.
         attempts = [replace(settings, experiments=needed, delay=d, lag_damping=damped,
                             seed=settings.seed + 1000 * self.falls)
