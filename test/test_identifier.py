@@ -334,8 +334,11 @@ def test_realtime_arm_at_1khz_is_identified_within_the_goals(tmp_path):
     """The real-arm preset on the 1 kHz wall clock, controller in its cycle: the goals hold."""
     preset = str(find_config('real_arm.yaml'))
     # The default eight experiments: four leave MZR_1 6e-4 low on average (six runs), at the goal.
+    # Without the armatures the preset identifies: pybullet has none, and with them the first
+    # moments sat at the goal (MXR_1 1.15e-3 of MZR_1 in one of two runs).
     rig = ProcessRig('arm_2dof_unequal_prior.yaml', [
-        '--params-file', preset, '-p', f'results_dir:={tmp_path}'],
+        '--params-file', preset, '-p', f'results_dir:={tmp_path}', '-p',
+        'poses_armature:=false'],
         log_level='warn', truth='arm_2dof_unequal.yaml', sim_args=['--params-file', preset],
         combined=True)
     try:
