@@ -18,13 +18,11 @@ seconds. Writes ``results/bench_drive.md`` and prints it.
 """
 
 import argparse
-import json
 from pathlib import Path
-import subprocess
 import sys
 import tempfile
-import time
 
+from bench_no_reset import identify_summary, write_table
 import yaml
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -61,19 +59,10 @@ def params_file(armature: bool, offsets: bool, folder: Path) -> Path:
 
 
 def run(arm: str, start: str, truth: Path, params: Path, results: Path) -> dict:
-    """Run scripts/identify.py once; give its summary, or the failure's last line."""
-    summary = results / f'{truth.stem}_{params.stem}.json'
-    command = [sys.executable, str(ROOT / 'scripts' / 'identify.py'), '--arm',
-               str(CONFIG / f'{arm}_prior.yaml'), '--truth', str(truth), '--params',
-               str(params), '--start', start, '--results', str(results), '--summary',
-               str(summary), '--sim-param', 'engine:=mujoco']
-    begun = time.monotonic()
-    done = subprocess.run(command, capture_output=True, text=True)
-    if done.returncode != 0 or not summary.is_file():
-        lines = (done.stderr or done.stdout).strip().splitlines()
-        return {'failed': lines[-1] if lines else f'exit {done.returncode}',
-                'wall_seconds': time.monotonic() - begun}
-    return json.loads(summary.read_text())
+    """Run scripts/identify.py once on MuJoCo; give its summary, or the failure's last line."""
+    return identify_summary(['--arm', str(CONFIG / f'{arm}_prior.yaml'), '--truth', str(truth),
+                             '--params', str(params), '--start', start, '--results',
+                             str(results), '--sim-param', 'engine:=mujoco'])
 
 
 def row_line(arm: str, drive: dict, armature: bool, figures: dict) -> str:
@@ -118,18 +107,13 @@ def main() -> int:
             figures = run(arm, start, truth, params, results)
             lines.append(row_line(arm, drive, armature, figures))
             print(lines[-1], flush=True)
-    table = '\n'.join(
-        ["# The joint's drive: rotors on MuJoCo, identified or left out", '',
-         'scripts/identify.py on MuJoCo under config/real_arm.yaml in lockstep (one step of '
-         'delay), from a far start, no reset. Relative errors: the largest over the first '
-         '(kg.m) and second (kg.m^2) moments and over the identified armatures; gravity '
-         'torque and mass matrix (the armatures on its diagonal) rms over 200 poses within '
-         'the limits, relative to the truth; offsets: the largest absolute error.', '',
-         *lines, ''])
-    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-    Path(args.out).write_text(table)
-    print('\n' + table)
-    return 0 if all('FAILED' not in line for line in lines) else 1
+    return write_table(
+        args.out, "The joint's drive: rotors on MuJoCo, identified or left out",
+        'scripts/identify.py on MuJoCo under config/real_arm.yaml in lockstep (one step of '
+        'delay), from a far start, no reset. Relative errors: the largest over the first '
+        '(kg.m) and second (kg.m^2) moments and over the identified armatures; gravity '
+        'torque and mass matrix (the armatures on its diagonal) rms over 200 poses within '
+        'the limits, relative to the truth; offsets: the largest absolute error.', lines)
 
 
 if __name__ == '__main__':

@@ -24,6 +24,7 @@ import subprocess
 import sys
 import tempfile
 import time
+from typing import Sequence
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -42,23 +43,51 @@ ROWS = [
 ROUTE_ARGS = {'lockstep': [], 'reset': ['--reset'], '1 kHz': ['--realtime']}
 
 
-def run_row(arm: str, start: str, route: str, results: Path) -> dict:
-    """Run one row; give its summary, or the failure's last line."""
+def identify_summary(arguments: Sequence[str]) -> dict:
+    """
+    Run scripts/identify.py once; give its summary, or the failure's last line.
+
+    :param arguments: The script's arguments, ``--summary`` left out.
+    :return: The summary's figures, or ``failed`` (the last line printed) and
+        ``wall_seconds``.
+    """
     with tempfile.NamedTemporaryFile(suffix='.json', delete=False) as out:
         summary = Path(out.name)
-    command = [sys.executable, str(ROOT / 'scripts' / 'identify.py'), '--arm', arm,
-               '--start', start, '--results', str(results), '--summary', str(summary),
-               *ROUTE_ARGS[route]]
+    command = [sys.executable, str(ROOT / 'scripts' / 'identify.py'), *arguments,
+               '--summary', str(summary)]
     begun = time.monotonic()
     done = subprocess.run(command, capture_output=True, text=True)
-    wall = time.monotonic() - begun
     try:
         if done.returncode != 0 or not summary.read_text().strip():
             lines = (done.stderr or done.stdout).strip().splitlines()
-            return {'failed': lines[-1] if lines else f'exit {done.returncode}', 'wall': wall}
+            return {'failed': lines[-1] if lines else f'exit {done.returncode}',
+                    'wall_seconds': time.monotonic() - begun}
         return json.loads(summary.read_text())
     finally:
         summary.unlink(missing_ok=True)
+
+
+def run_row(arm: str, start: str, route: str, results: Path) -> dict:
+    """Run one row; give its summary, or the failure's last line."""
+    return identify_summary(['--arm', arm, '--start', start, '--results', str(results),
+                             *ROUTE_ARGS[route]])
+
+
+def write_table(out: str, title: str, legend: str, lines: Sequence[str]) -> int:
+    """
+    Write a benchmark's table to a file and print it.
+
+    :param out: The file.
+    :param title: Its heading.
+    :param legend: What the columns mean.
+    :param lines: The table's lines, header first.
+    :return: Exit code: 0, or 1 if a row failed.
+    """
+    table = '\n'.join([f'# {title}', '', legend, '', *lines, ''])
+    Path(out).parent.mkdir(parents=True, exist_ok=True)
+    Path(out).write_text(table)
+    print('\n' + table)
+    return 0 if all('FAILED' not in line for line in lines) else 1
 
 
 def row_line(arm: str, route: str, figures: dict) -> str:
@@ -111,19 +140,14 @@ def main() -> int:
         figures = run_row(arm, start, route, results)
         lines.append(row_line(arm, route, figures))
         print(lines[-1], flush=True)
-    table = '\n'.join(
-        ['# Without the reset: scripts/identify.py from a far start', '',
-         'Relative errors: the largest over the first (kg.m) and the second (kg.m^2) '
-         'moments; gravity torque and mass matrix rms over 200 poses within the limits, '
-         'relative to the truth. Peaks measured on /joint_states, as a share of the '
-         'velocity and acceleration limits; moves are planned at move_speed of them. '
-         "The records' fastest swing: as a share of the velocity limits the arm states, "
-         'or in rad/s where it states none (the planar arms).', '',
-         *lines, ''])
-    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-    Path(args.out).write_text(table)
-    print('\n' + table)
-    return 0 if all('FAILED' not in line for line in lines) else 1
+    return write_table(
+        args.out, 'Without the reset: scripts/identify.py from a far start',
+        'Relative errors: the largest over the first (kg.m) and the second (kg.m^2) '
+        'moments; gravity torque and mass matrix rms over 200 poses within the limits, '
+        'relative to the truth. Peaks measured on /joint_states, as a share of the '
+        'velocity and acceleration limits; moves are planned at move_speed of them. '
+        "The records' fastest swing: as a share of the velocity limits the arm states, "
+        'or in rad/s where it states none (the planar arms).', lines)
 
 
 if __name__ == '__main__':

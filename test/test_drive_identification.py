@@ -17,14 +17,19 @@ import yaml
 ARMATURE = np.array([0.01, 0.005])
 
 
-@pytest.fixture(scope='module')
-def identified():
-    """Identify the unequal 2-DOF arm with armatures on MuJoCo, real-arm preset, 1 step late."""
+def identify_2dof(engine, drive: dict, **truth_keys):
+    """Identify the unequal 2-DOF arm under the real-arm preset, 1 step late, the drive asked."""
     preset = yaml.safe_load(find_config('real_arm.yaml').read_text())
     coulomb = preset['identifier']['ros__parameters']['poses_coulomb']
-    settings = PoseSettings(plan=PlanSettings(coulomb=coulomb), armature=True)
+    settings = PoseSettings(plan=PlanSettings(coulomb=coulomb), **drive)
     return identify('arm_2dof_unequal.yaml', 'arm_2dof_unequal_prior.yaml',
-                    real_arm_options(1), settings, engine=MujocoWorld, armature=ARMATURE)
+                    real_arm_options(1), settings, engine=engine, **truth_keys)
+
+
+@pytest.fixture(scope='module')
+def identified():
+    """Identify the unequal 2-DOF arm with armatures on MuJoCo."""
+    return identify_2dof(MujocoWorld, {'armature': True}, armature=ARMATURE)
 
 
 def truth_parameters():
@@ -69,12 +74,8 @@ OFFSET = np.array([0.3, -0.2])
 
 @pytest.fixture(scope='module')
 def offsets():
-    """Identify the unequal 2-DOF arm with torque offsets on pybullet, real-arm preset."""
-    preset = yaml.safe_load(find_config('real_arm.yaml').read_text())
-    coulomb = preset['identifier']['ros__parameters']['poses_coulomb']
-    settings = PoseSettings(plan=PlanSettings(coulomb=coulomb), offsets=True)
-    return identify('arm_2dof_unequal.yaml', 'arm_2dof_unequal_prior.yaml',
-                    real_arm_options(1), settings, engine=ArmWorld, torque_offset=OFFSET)
+    """Identify the unequal 2-DOF arm with torque offsets on pybullet."""
+    return identify_2dof(ArmWorld, {'offsets': True}, torque_offset=OFFSET)
 
 
 def test_torque_offsets_are_identified_within_a_hundredth_of_a_newton_metre(offsets):

@@ -395,13 +395,7 @@ def load_estimates(path: str | Path, arm: ArmDescription) -> np.ndarray:
     :return: Model parameters (11 per joint, :func:`link_parameters`).
     :raises ArmFileError: Naming the file, the key and what is wrong.
     """
-    source = str(path)
-    try:
-        data = yaml.safe_load(Path(path).read_text())
-    except OSError as err:
-        raise ArmFileError(source, '', f'cannot read the estimates ({err.strerror})') from None
-    except yaml.YAMLError:
-        raise ArmFileError(source, '', 'not valid YAML') from None
+    source, data = _read_estimates(path)
     if not isinstance(data, Mapping) or not isinstance(data.get('links'), Mapping):
         raise ArmFileError(source, 'links', 'expected a mapping of joint name to parameters')
     model = build_model(arm)
@@ -421,7 +415,8 @@ def load_estimates(path: str | Path, arm: ArmDescription) -> np.ndarray:
         if np.linalg.eigvalsh(tensor).min() < 0.0:
             raise ArmFileError(source, key + '.inertia', 'is not positive semi-definite')
         model.inertias[arm.joint_names.index(name) + 1] = pin.Inertia(mass, com, tensor)
-    model.armature = _joint_armatures(data.get('joints'), arm, model.armature, source)
+    model.armature = _joint_terms(data.get('joints'), arm, 'armature', model.armature, source,
+                                  negative=False)
     return link_parameters(model)
 
 
@@ -435,21 +430,20 @@ def load_offsets(path: str | Path, arm: ArmDescription) -> np.ndarray:
         file's ``torque_offset``.
     :raises ArmFileError: Naming the file, the key and what is wrong.
     """
-    source = str(path)
-    try:
-        data = yaml.safe_load(Path(path).read_text())
-    except OSError as err:
-        raise ArmFileError(source, '', f'cannot read the estimates ({err.strerror})') from None
-    except yaml.YAMLError:
-        raise ArmFileError(source, '', 'not valid YAML') from None
+    source, data = _read_estimates(path)
     joints = data.get('joints') if isinstance(data, Mapping) else None
     return _joint_terms(joints, arm, 'offset', arm.torque_offset, source, negative=True)
 
 
-def _joint_armatures(joints, arm: ArmDescription, armature: np.ndarray,
-                     source: str) -> np.ndarray:
-    """Read the ``joints:`` section's armatures over the arm file's [kg.m^2]."""
-    return _joint_terms(joints, arm, 'armature', armature, source, negative=False)
+def _read_estimates(path: str | Path):
+    """Give an estimates file's name and its parsed YAML, or raise ArmFileError."""
+    source = str(path)
+    try:
+        return source, yaml.safe_load(Path(path).read_text())
+    except OSError as err:
+        raise ArmFileError(source, '', f'cannot read the estimates ({err.strerror})') from None
+    except yaml.YAMLError:
+        raise ArmFileError(source, '', 'not valid YAML') from None
 
 
 def _joint_terms(joints, arm: ArmDescription, term: str, default: np.ndarray, source: str,

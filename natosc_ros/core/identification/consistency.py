@@ -141,7 +141,7 @@ def is_physical_model(theta: np.ndarray, tolerance: float = DEFAULT_TOLERANCE) -
 
     :param theta: Model parameters, 11 per joint (10 per link, then the armatures).
     :param tolerance: Most negative eigenvalue allowed of each normalised ``J`` [-], and
-        armature allowed, relative to the largest diagonal entry of any ``J`` [-].
+        armature allowed, relative to the largest link parameter [-].
     :return: True if the set is physical.
     :raises NatoscError: If ``theta`` is not a finite multiple of 11 values.
     """
@@ -151,10 +151,13 @@ def is_physical_model(theta: np.ndarray, tolerance: float = DEFAULT_TOLERANCE) -
                           f'{theta.shape}')
     theta = _vector(theta, theta.size, 'model parameters')
     links = theta[:LINK_SIZE * (theta.size // (LINK_SIZE + 1))]
-    top = max(float(np.abs(links[4:].reshape(-1)).max(initial=0.0)), 1e-300)
-    armature = theta[links.size:]
     physical_links = is_physically_consistent(links, tolerance)
-    return bool(armature.min() >= -tolerance * top) and physical_links
+    return bool(theta[links.size:].min() >= -_round_off(links, tolerance)) and physical_links
+
+
+def _round_off(links: np.ndarray, tolerance: float) -> float:
+    """Give how far below zero an armature may be by round-off alone [kg.m^2]."""
+    return tolerance * max(float(np.abs(links).max(initial=0.0)), 1e-300)
 
 
 def physically_consistent(base: BaseParameters, theta_b: np.ndarray, prior: np.ndarray,
@@ -334,8 +337,8 @@ class _Problem:
         armature = theta[self.links:]
         # The solver meets armature >= 0 to its round-off (seen: -8e-12 kg.m^2), which a
         # file of the result would then refuse: a round-off below zero is zero.
-        top = float(np.abs(theta[:self.links]).max(initial=0.0))
-        armature[(armature < 0.0) & (armature >= -DEFAULT_TOLERANCE * top)] = 0.0
+        floor = _round_off(theta[:self.links], DEFAULT_TOLERANCE)
+        armature[(armature < 0.0) & (armature >= -floor)] = 0.0
         residual = float(self.misses(theta)[self.mask].max()) if self.mask.any() else 0.0
         eigenvalues = [np.linalg.eigvalsh(pseudo_inertia(pi))[0]
                        for pi in theta[:self.links].reshape(-1, 10)]
