@@ -29,6 +29,7 @@ setup(
             'sim_with_controller = sim_node.with_controller:main',
             'controller = natosc_ros.controller:main',
             'identifier = natosc_ros.identifier:main',
+            'identify_offline = natosc_ros.identify_offline:main',
         ],
     },
 )

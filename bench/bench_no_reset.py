@@ -93,7 +93,7 @@ def write_table(out: str, title: str, legend: str, lines: Sequence[str]) -> int:
 def row_line(arm: str, route: str, figures: dict) -> str:
     """Format one table row."""
     if 'failed' in figures:
-        return f'| {arm} | {route} | FAILED: {figures["failed"][:120]} |' + ' |' * 11
+        return f'| {arm} | {route} | FAILED: {figures["failed"][:120]} |' + ' |' * 12
     phases = figures.get('phase_seconds', {})
     split = ' / '.join(f'{phases.get(key, 0.0):.0f}' for key in
                        ('planning', 'moving', 'experiment', 'fitting'))
@@ -118,8 +118,18 @@ def row_line(arm: str, route: str, figures: dict) -> str:
             f'{figures.get("simulated_seconds", 0.0):.1f} | '
             f'{"-" if rate is None else f"{rate:.0f}"} | {first} | {second} | '
             f'{figures["gravity_rms"]:.1e} | '
-            f'{figures["mass_matrix_rms"]:.1e} | {figures["falls"]} | {shares} | {swings} | '
+            f'{figures["mass_matrix_rms"]:.1e} | {validation_cell(figures)} | '
+            f'{figures["falls"]} | {shares} | {swings} | '
             f'{figures["wall_seconds"]:.0f} | {split} |')
+
+
+def validation_cell(figures: dict) -> str:
+    """Give the validation records' position rms, identified against the prior."""
+    validation = figures.get('validation')
+    if not validation:
+        return '-'
+    return (f'{validation["identified"]["position_rms"]:.1e} / '
+            f'{validation["prior"]["position_rms"]:.1e}')
 
 
 def main() -> int:
@@ -131,9 +141,10 @@ def main() -> int:
     results = Path(tempfile.mkdtemp(prefix='bench_no_reset_'))
     lines = ['| arm | route | experiments | simulated [s] | steps/s recording | first moments '
              '| second moments | gravity torque '
-             '| mass matrix | falls | moves: peak velocity / acceleration; brakes '
+             '| mass matrix | validation: identified / prior [rad] | falls '
+             '| moves: peak velocity / acceleration; brakes '
              '| records: fastest swing | wall [s] | plan / moves / records / fit [s] |',
-             '|' + '---|' * 14]
+             '|' + '---|' * 15]
     for arm, start, route in ROWS:
         if args.only and arm != args.only:
             continue
@@ -144,7 +155,10 @@ def main() -> int:
         args.out, 'Without the reset: scripts/identify.py from a far start',
         'Relative errors: the largest over the first (kg.m) and the second (kg.m^2) '
         'moments; gravity torque and mass matrix rms over 200 poses within the limits, '
-        'relative to the truth. Peaks measured on /joint_states, as a share of the '
+        'relative to the truth. Validation: the position rms of the records the fit never '
+        'saw (the poses_validation experiment), replayed from their first state by the '
+        'identified model and by the prior: what a real arm can show. Peaks measured on '
+        '/joint_states, as a share of the '
         'velocity and acceleration limits; moves are planned at move_speed of them. '
         "The records' fastest swing: as a share of the velocity limits the arm states, "
         'or in rad/s where it states none (the planar arms).', lines)

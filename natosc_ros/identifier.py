@@ -28,7 +28,7 @@ from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile
 from rclpy.task import Future
 from sensor_msgs.msg import JointState
-from std_msgs.msg import String
+from std_msgs.msg import Float64MultiArray, String
 from std_srvs.srv import Trigger
 
 from . import identifier_parameters
@@ -45,6 +45,7 @@ from .core.identification.workers import follow_parent
 from .core.paper.stage import paper_search, PaperStage
 from .core.results.files import append_jsonl, new_run_directory, to_json, write_trace
 from .core.results.progress import Progress
+from .core.results.run_records import file_digest, RunInfo, RunRecords
 from .core.stages import Run, Stage, StageFailed
 from .identified_files import (uniform_bars_warning, write_paper_results, write_plots,
                                write_pose_results)
@@ -99,6 +100,8 @@ class IdentifierNode(Node):
         self.recorder = StateRecorder(self.arm.joint_names, self.get_logger())
         self._last_trace = None
         self._run_dir: Optional[Path] = None
+        self._records: Optional[RunRecords] = None
+        self._stage_now: Optional[Stage] = None
         self._progress = Progress('', 0)
         self._numbers: Dict[str, int] = {}
         self._record_wall = 0.0
@@ -126,6 +129,10 @@ class IdentifierNode(Node):
             callback_group=group)
         self.state_subscription = self.create_subscription(
             JointState, '/joint_states', self.recorder.on_joint_state, 1000,
+            callback_group=group)
+        # The commands as they passed go into the records' bag beside the states.
+        self.command_subscription = self.create_subscription(
+            Float64MultiArray, '/effort_controller/commands', self.recorder.on_command, 1000,
             callback_group=group)
         self.stage_services = [
             self.create_service(Trigger, '~/identify_gravity', self._on_identify_gravity,
@@ -367,6 +374,7 @@ class IdentifierNode(Node):
         """Run a stage: the one loop every strategy's stages go through."""
         progress = self._progress
         progress.enter(stage.name)
+        self._stage_now = stage
         entries = []
         held_at = None
         while True:
@@ -407,6 +415,8 @@ class IdentifierNode(Node):
                      'record_wall_seconds': self._record_wall,
                      'wall_seconds': time.monotonic() - wall}
             append_jsonl(self._run_dir / 'experiments.jsonl', entry)
+            self._records.add(entry, t, record.q, record.dq, record.effort,
+                              *self.recorder.commands(t[0], t[-1]))
             self.experiment_publisher.publish(String(data=to_json(entry)))
             entries.append(entry)
             of = f' of {progress.planned}' if progress.planned else ''
@@ -420,6 +430,9 @@ class IdentifierNode(Node):
                 # The fall guard holds the arm where it caught it; this stage wants it back.
                 await self._set_controller(mode='hold', q0=run.hold_after_fall)
         job = stage.result_job()
+        if isinstance(stage, PoseStage):
+            # Before the fit: a fit that fails, or is stopped, leaves the records to refit.
+            await self._keep_records()
         if self._moves and self._park is not None:
             # The fit takes up to minutes: the arm waits at its park pose, brought there on a
             # planned move from wherever the last record left it.
@@ -532,11 +545,12 @@ class IdentifierNode(Node):
         self._stage_count = self.recorder.count
         self.recorder.last_state_wall = time.monotonic()
         summary = []
-        self._run_dir = None
+        self._run_dir = self._records = self._stage_now = None
         self._progress = Progress(name, 1)
         self._numbers = {}
         try:
             self._run_dir = new_run_directory(self.get_parameter('results_dir').value, name)
+            self._records = RunRecords(self._run_dir, self.arm.joint_names)
             if self.get_parameter('strategy').value == 'poses' and name != 'sweep' and \
                     self.recorder.period() is None:
                 # The plan is for the period the arm's states come at: wait for a few.
@@ -560,6 +574,7 @@ class IdentifierNode(Node):
                 except StageFailed as err:
                     raise StageError(str(err)) from None
                 self._adopt(stage)
+            await self._keep_records()
             path = self._write_identified(summary)
             warning = uniform_bars_warning(path)
             if warning:
@@ -581,6 +596,7 @@ class IdentifierNode(Node):
             response.message = f'{"; ".join(summary)}; results in {self._run_dir}'
             self._report('done')
         except Exception as err:  # noqa: B902 (a failed run must not take the node down)
+            await self._keep_records()
             kept = self._kept()
             if not isinstance(err, (StageError, NatoscError)):
                 # A bug or a numerical failure: say where, keep serving.
@@ -599,6 +615,37 @@ class IdentifierNode(Node):
         finally:
             self.stage = None
         return response
+
+    async def _keep_records(self) -> None:
+        """Write the call's records as the run's bag, with what a refit needs beside it."""
+        records, stage = self._records, self._stage_now
+        if records is None or records.written or not records.records:
+            return
+        plan = getattr(stage, 'plan', None)
+        arm_file = Path(find_config(self.get_parameter('arm').value)).resolve()
+        info = RunInfo(arm=self.arm.name, arm_file=str(arm_file),
+                       arm_sha256=file_digest(arm_file), joint_names=self.arm.joint_names,
+                       strategy=self.get_parameter('strategy').value,
+                       time_step=getattr(stage, 'arm', self.arm).time_step,
+                       rank=plan.rank if plan is not None else 0,
+                       condition=plan.condition if plan is not None else math.nan)
+        try:
+            bag = await self._in_thread(records.write, info, self._parameter_values())
+        except (OSError, NatoscError, TypeError, ValueError) as err:
+            # The run's result does not depend on its bag: say why there is none.
+            self.get_logger().warning(f'the records could not be kept as a bag: {err}')
+            return
+        self.get_logger().info(f'records kept in {bag} (identify_offline refits them)')
+
+    def _parameter_values(self) -> dict:
+        """Give every parameter that has a value, as plain values."""
+        values = {}
+        for name, parameter in self.get_parameters_by_prefix('').items():
+            value = parameter.value
+            if value is None:
+                continue
+            values[name] = value if isinstance(value, (bool, int, float, str)) else list(value)
+        return values
 
     def _kept(self) -> str:
         """Say what a failed call kept; remove its folder if it holds nothing."""

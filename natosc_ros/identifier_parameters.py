@@ -78,6 +78,10 @@ def declare(node: Node) -> None:
         "poses: identify each joint's torque offset, which the drive adds to every command (a "
         "torque sensor's or a current-to-torque model's error), beside the friction; the "
         'controller subtracts it once loaded from the result [N.m]', False))
+    d('poses_validation', 1, describe(
+        'poses: validation experiments, at poses of their own after the fitted ones: their '
+        'records are not fitted but predicted by the identified model and by the prior '
+        '(identified.yaml validation); 0: none', False))
     d('poses_placement', 'move', describe(
         "poses: move: the controller's planned move to each release, and the release once "
         "the arm has settled there, as on a real arm; reset: the simulator's ~/reset puts "
@@ -167,7 +171,7 @@ def pose_settings(node: Node, overrides: Optional[Mapping[str, Any]] = None) -> 
         lag_damping=p('poses_lag_damping'))
     return PoseSettings(plan=plan, fit=FitSettings(
         prior_uncertainty=p('poses_prior_uncertainty')), armature=p('poses_armature'),
-        offsets=p('poses_offsets'))
+        offsets=p('poses_offsets'), validation=p('poses_validation'))
 
 
 def validate(node: Node, overrides: Optional[Mapping[str, Any]] = None) -> None:
@@ -184,4 +188,8 @@ def validate(node: Node, overrides: Optional[Mapping[str, Any]] = None) -> None:
     placement = _reader(node, overrides)('poses_placement')
     if placement not in PLACEMENTS:
         raise NatoscError(f'poses_placement must be one of {PLACEMENTS}, got {placement!r}')
-    pose_settings(node, overrides).plan.validated()
+    settings = pose_settings(node, overrides)
+    if not 0 <= settings.validation <= 10:
+        raise NatoscError(f'poses_validation must be 0-10 experiments, got '
+                          f'{settings.validation}')
+    settings.plan.validated()

@@ -22,9 +22,9 @@ from typing import List, Optional, Tuple
 import numpy as np
 from rclpy.task import Future
 from sensor_msgs.msg import JointState
-from std_msgs.msg import String
+from std_msgs.msg import Float64MultiArray, String
 
-from .conversions import JointStateReader
+from .conversions import command_stamp, JointStateReader
 from .core import NatoscError
 from .core.identification.experiments import stands_still, STILL_EVERY, STILL_WINDOW
 
@@ -64,6 +64,8 @@ class StateRecorder:
         self._release_after: Optional[float] = None
         self._stamps: deque = deque(maxlen=201)
         self._history: deque = deque(maxlen=HISTORY)
+        #: The latest effort commands: (stamp of the state answered [s], efforts [N.m]).
+        self._commands: deque = deque(maxlen=HISTORY)
         self._seeded = False
         self._still = 0.0
         self.stopped_early = False
@@ -172,6 +174,30 @@ class StateRecorder:
         if after < sample[0] <= self._until and (not self._recording
                                                  or sample[0] > self._recording[-1][0]):
             self._recording.append(sample)
+
+    def on_command(self, msg: Float64MultiArray) -> None:
+        """
+        Keep an effort command that says which state it answers (the records' bag holds them).
+
+        :param msg: A command of ``/effort_controller/commands``.
+        """
+        stamp = command_stamp(msg)
+        if stamp is not None and len(msg.data) == len(self.reader.joint_names):
+            self._commands.append((stamp[0] + stamp[1] * 1e-9, np.array(msg.data)))
+
+    def commands(self, first: float, last: float) -> Tuple[np.ndarray, np.ndarray]:
+        """
+        Give the commands that answered the states of a span.
+
+        :param first: The span's first stamp [s].
+        :param last: Its last stamp [s].
+        :return: (stamps of the states answered [s], efforts, one row per command [N.m]),
+            oldest first.
+        """
+        kept = [c for c in self._commands if first - 0.5e-9 <= c[0] <= last + 0.5e-9]
+        if not kept:
+            return np.zeros(0), np.zeros((0, len(self.reader.joint_names)))
+        return np.array([c[0] for c in kept]), np.array([c[1] for c in kept])
 
     def on_controller_event(self, msg: String) -> None:
         """

@@ -219,10 +219,11 @@ def main() -> int:
             'max_error': max_errors(identified, arm, prior_arm), 'planar': arm.is_planar,
             'gravity_rms': errors.gravity, 'mass_matrix_rms': errors.mass_matrix,
             'fit_rms': identified['fit']['rms_rad'],
+            'validation': identified.get('validation'),
             **(moves[1] if moves else {}), **(swings[1] if swings else {})}, indent=1))
     print(f'\ntrue values from {truth_file} (sim_node); prior {prior_file}')
     kept = [name for name in ('experiments.jsonl', 'identified.yaml', 'identified.urdf',
-                              'traces', 'plots') if (folder / name).exists()]
+                              'records', 'traces', 'plots') if (folder / name).exists()]
     print(f'results: {folder} ({", ".join(kept)})')
     print(f'use them: controller --ros-args -p arm:={prior_file} '
           f'-p estimates_file:={folder / "identified.yaml"}')
@@ -352,7 +353,22 @@ def print_report(identified: dict, arm, prior_arm, folder: Path) -> PoseErrors:
     print(errors_line('prior', pose_errors(model, truth, prior)))
     errors = pose_errors(model, truth, estimate)
     print(errors_line('estimate', errors))
+    validation = identified.get('validation')
+    if validation:
+        print(validation_line(validation))
     return errors
+
+
+def validation_line(validation: dict) -> str:
+    """Say how the identified model and the prior predict the records the fit never saw."""
+    mine, prior = validation['identified'], validation['prior']
+    line = (f'\nwhat a real arm can show, on {validation["records"]} validation record(s) the '
+            f'fit never saw: positions {mine["position_rms"]:.2e} rad rms predicted by the '
+            f'estimate, {prior["position_rms"]:.2e} by the prior')
+    if mine.get('torque_rms') is not None:
+        line += (f'; torques {mine["torque_rms"]:.2e} N.m rms, prior '
+                 f'{prior["torque_rms"]:.2e}')
+    return line
 
 
 def swings_line(folder: Path, prior_arm) -> Optional[Tuple[str, dict]]:

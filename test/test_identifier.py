@@ -225,7 +225,9 @@ def test_pose_strategy_identifies_an_offaxis_arm_through_the_service(ros, tmp_pa
         assert identified['report'][name]['determined']
     assert identified['from_prior'] == []
     log = read_jsonl(folder / 'experiments.jsonl')
-    assert len(log) == 4 and not any(r['fell'] for r in log)
+    # The four fitted records, then the validation record (predicted, not fitted).
+    assert [r.get('validation', False) for r in log] == [False] * 4 + [True]
+    assert not any(r['fell'] for r in log)
     assert rig.controller.get_parameter('estimates_file').value.endswith('identified.yaml')
 
 

@@ -13,9 +13,11 @@ UNEQUAL = {'arm': 'arm_2dof_unequal_prior.yaml', 'truth': 'arm_2dof_unequal.yaml
 #: The paper's sweep of two over-compensated gravity factors: two short records, no fit.
 SWEEP = dict(UNEQUAL, quick={'strategy': 'paper', 'settle_updates': 50, 'gravity_updates': 300,
                              'sweep_factors': [1.05, 1.02]})
-#: The pose strategy, as short as it plans on this arm: a plan, three records, a fit.
+#: The pose strategy, as short as it plans on this arm: a plan, three records, a fit (no
+#: validation record).
 POSES = {'arm': 'arm_2dof_offaxis_prior.yaml', 'truth': 'arm_2dof_offaxis.yaml',
-         'quick': {'settle_updates': 50, 'poses_experiments': 3, 'poses_duration': 2.0}}
+         'quick': {'settle_updates': 50, 'poses_experiments': 3, 'poses_duration': 2.0,
+                   'poses_validation': 0}}
 WALL = ('wall_seconds', 'record_wall_seconds')
 
 

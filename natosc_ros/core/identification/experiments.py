@@ -15,7 +15,7 @@ dg~/dq)`` (the mass matrix against the model's); the record carries both.
 """
 
 from dataclasses import dataclass
-from typing import Any, Optional, Sequence
+from typing import Any, Mapping, Optional, Sequence
 
 import numpy as np
 
@@ -139,6 +139,28 @@ class PoseExperiment:
             entry.update(coulomb_compensation=float(self.coulomb),
                          coulomb_velocity=float(self.coulomb_velocity))
         return entry
+
+    @classmethod
+    def from_dict(cls, entry: Mapping[str, Any]) -> 'PoseExperiment':
+        """
+        Read an experiment back from its log entry (:meth:`to_dict`), as a bag holds it.
+
+        :param entry: The entry.
+        :return: The experiment.
+        :raises NatoscError: If a key the law needs is missing or a value is wrong.
+        """
+        label = str(entry.get('label', 'experiment'))
+        try:
+            return cls(label=label, q0=entry['q0'], start=entry['start'],
+                       kp=float(entry['kp']), duration=float(entry['duration']),
+                       fall_limit=float(entry.get('fall_limit', 1.0)),
+                       coulomb=float(entry.get('coulomb_compensation', 0.0)),
+                       coulomb_velocity=float(entry.get('coulomb_velocity', 0.05)),
+                       kv=float(entry.get('kv', 0.0)))
+        except KeyError as err:
+            raise NatoscError(f'{label}: the experiment has no {err.args[0]!r}') from None
+        except (TypeError, ValueError) as err:
+            raise NatoscError(f'{label}: {err}') from None
 
 
 @dataclass(frozen=True, eq=False)

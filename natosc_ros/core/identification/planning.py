@@ -179,6 +179,9 @@ class Plan:
         refused); a re-plan keeps them.
     :ivar done: Leading experiments that had run when it was planned (a re-plan's, which
         rank, condition and predicted_std count in).
+    :ivar validation: Experiments at poses of their own whose records are not fitted: the
+        identified model's prediction of them is the run's check (admissible candidates not
+        chosen).
     """
 
     experiments: Tuple[PoseExperiment, ...]
@@ -189,6 +192,7 @@ class Plan:
     rejected: Tuple[Tuple[str, int], ...] = field(default=())
     settings: Optional[PlanSettings] = None
     done: int = 0
+    validation: Tuple[PoseExperiment, ...] = ()
 
 
 def usable_range(model: pin.Model, margin: float) -> Tuple[np.ndarray, np.ndarray]:

@@ -79,8 +79,9 @@ def report_dict(arm: ArmDescription, identification: Identification,
     :param truth: The true base parameters, where known (a simulated arm's benchmark).
     :return: ``base_parameters`` (name to value), ``identified`` and ``from_prior`` (names),
         ``report`` (per name: prior, estimate, std, unit, determined, gravity), ``joints``
-        (:func:`joints_dict`), the loop's delay [steps], the fit's residual [rad] and the
-        plan's rank and condition number.
+        (:func:`joints_dict`), the loop's delay [steps], the fit's residual [rad], the
+        plan's rank and condition number, and ``validation`` (records the fit never saw,
+        predicted by the identified model and the prior) if there were any.
     """
     rows = report_rows(identification)
     fit, plan = identification.fit, identification.plan
@@ -106,6 +107,8 @@ def report_dict(arm: ArmDescription, identification: Identification,
         'consistency': {'status': identification.consistency.status,
                         'message': identification.consistency.message,
                         'base_residual': identification.consistency.base_residual},
+        **({'validation': identification.validation.to_dict()}
+           if identification.validation is not None else {}),
     }
 
 
@@ -176,6 +179,8 @@ def summary_table(identification: Identification,
                  f'relative std {worst:.2g}; fit {identification.fit.rms:.2g} rad rms over '
                  f'{len(identification.records)} experiments, '
                  f'{identification.simulated_seconds:.1f} s')
+    if identification.validation is not None:
+        lines.append(identification.validation.summary())
     return '\n'.join(lines)
 
 

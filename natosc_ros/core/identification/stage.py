@@ -102,6 +102,7 @@ class PoseStage(Stage):
         :raises StageFailed: If the arm fell too often.
         """
         experiment = run.experiment
+        validation = self.strategy.is_validation(experiment)
         span = record.t[-1] - record.t[0]
         guarded = ''
         if record.fell and record.cause and span >= KEPT_AFTER_GUARD * experiment.duration:
@@ -115,10 +116,14 @@ class PoseStage(Stage):
             raise StageFailed(str(err)) from None
         entry = {'strategy': 'poses', **experiment.to_dict(),
                  'mean_offset': (np.mean(record.q, axis=0) - experiment.q0).tolist()}
+        if validation:
+            entry['validation'] = True
         fall = record.fall(self.arm.joint_names)
         line = (f'kp {experiment.kp:.3g} 1/s^2: '
                 + (f'fell: {fall}; the fall guard held the arm'
                    if record.fell else f'{span:.2f} s recorded'))
+        if validation:
+            line += ', a validation record (predicted, not fitted)'
         if guarded:
             line += f', ended by the velocity guard ({guarded}) and kept'
             entry['kept_after_guard'] = guarded
@@ -133,7 +138,8 @@ class PoseStage(Stage):
         :return: (:func:`identify_records`, its arguments).
         """
         return identify_records, (self.arm, self.settings, self.strategy.plan,
-                                  tuple(self.strategy.records))
+                                  tuple(self.strategy.records),
+                                  tuple(self.strategy.validation_records))
 
     def finished(self, value: Identification) -> str:
         """
@@ -150,9 +156,10 @@ class PoseStage(Stage):
         self.identification = value
         fit = value.fit
         nb = len(value.base.names)
-        return (f'poses: {int(fit.determined[:nb].sum())} of {nb} base parameters determined,'
+        line = (f'poses: {int(fit.determined[:nb].sum())} of {nb} base parameters determined,'
                 f' fit {fit.rms:.2g} rad rms ({len(value.records)} experiments, '
                 f'{value.simulated_seconds:.1f} s simulated)')
+        return line + (f'; {value.validation.summary()}' if value.validation else '')
 
     def table(self) -> str:
         """
@@ -170,7 +177,8 @@ class PoseStage(Stage):
         :return: The count (each fall adds a replacement), or None before the plan.
         """
         plan = self.strategy.plan
-        return None if plan is None else len(plan.experiments) + self.strategy.falls
+        return None if plan is None else (len(plan.experiments) + len(plan.validation)
+                                          + self.strategy.falls)
 
     def fitted_records(self) -> Tuple[FittedRecord, ...]:
         """

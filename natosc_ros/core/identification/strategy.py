@@ -32,6 +32,7 @@ from .fit import (fit_records, FitError, FitResult, FitSettings, fitted_traces, 
 from .planning import Plan, plan_experiments, PlanningError, PlanSettings
 from .replay import ClosedLoop
 from .timing import estimate_delay, sample_interval
+from .validation import predict, Validation
 from ..dynamics.arm import ArmDescription
 from ..dynamics.base import base_parameters, BaseParameters, link_scales
 from ..dynamics.model import ArmModel
@@ -73,6 +74,8 @@ class PoseSettings:
         as base parameters; False: the arm file's armatures are known.
     :ivar offsets: Identify each joint's torque offset, which the arm adds to every command
         (after the controller cancelled the arm file's ``torque_offset``); False: none.
+    :ivar validation: Experiments whose records are not fitted but predicted, at poses of
+        their own after the fitted ones; 0: none.
     """
 
     plan: PlanSettings = field(default_factory=PlanSettings)
@@ -80,6 +83,7 @@ class PoseSettings:
     max_falls: int = 2
     armature: bool = False
     offsets: bool = False
+    validation: int = 1
 
 
 @dataclass(frozen=True, eq=False)
@@ -95,6 +99,8 @@ class Identification:
     :ivar records: The records fitted.
     :ivar fitted: Per record, the fit's replay of its pieces: (times [s], positions [rad]),
         NaN rows between pieces.
+    :ivar validation: The identified model and the prior on the validation records, or None
+        without any.
     """
 
     base: BaseParameters
@@ -104,6 +110,7 @@ class Identification:
     plan: Plan
     records: Tuple[Record, ...]
     fitted: Tuple[Tuple[np.ndarray, np.ndarray], ...] = ()
+    validation: Optional[Validation] = None
 
     @property
     def theta(self) -> np.ndarray:
@@ -166,8 +173,12 @@ class PoseStrategy:
         #: A fall after the first record: the experiments left are planned again.
         self.replan_due = False
         self.fell_records: List[Record] = []
+        #: The validation experiments' records (not fitted), and those that fell.
+        self.validation_records: List[Record] = []
+        self.validation_fell: List[Record] = []
         self._queue: List[PoseExperiment] = []
         self._reserve: List[PoseExperiment] = []
+        self._validation: List[PoseExperiment] = []
 
     @property
     def falls(self) -> int:
@@ -234,8 +245,13 @@ class PoseStrategy:
                             else attempts + damped)
             # As few as half the experiments, where no more candidates are admissible, if
             # those still determine what is required.
-            self.adopt(self._first_plan(
-                attempts, math.ceil(FEWEST_SHARE * settings.experiments)))
+            plan = self._first_plan(attempts, math.ceil(FEWEST_SHARE * settings.experiments))
+            # Validation poses are admissible candidates the plan did not choose: poses of
+            # their own, planned not to fall like the others.
+            count = min(self.settings.validation, len(plan.reserve))
+            validation = tuple(replace(e, label=f'validation {k + 1}')
+                               for k, e in enumerate(plan.reserve[:count]))
+            self.adopt(replace(plan, reserve=plan.reserve[count:], validation=validation))
         return self.plan
 
     def _first_plan(self, attempts: Sequence[PlanSettings], fewest: int,
@@ -269,6 +285,8 @@ class PoseStrategy:
         self.plan = plan
         self._queue = list(plan.experiments[plan.done:])
         self._reserve = list(plan.reserve)
+        recorded = {r.experiment.label for r in self.validation_records + self.validation_fell}
+        self._validation = [e for e in plan.validation if e.label not in recorded]
         self.replan_due = False
 
     def propose(self, near: Optional[np.ndarray] = None,
@@ -286,6 +304,9 @@ class PoseStrategy:
         self.planned()
         if self.replan_due:
             self.adopt(self.replanned())
+        if not self._queue and self._validation:
+            # After every fitted experiment: a validation record that falls re-plans nothing.
+            self._queue = [self._validation.pop(0)]
         if not self._queue:
             return None
         if near is not None:
@@ -351,7 +372,8 @@ class PoseStrategy:
         experiments = tuple(replace(e, label=f'pose {count + k + 1} (re-planned)')
                             for k, e in enumerate(new.experiments))
         return replace(new, experiments=done + experiments, done=len(done),
-                       settings=replace(new.settings, experiments=settings.experiments))
+                       settings=replace(new.settings, experiments=settings.experiments),
+                       validation=self.plan.validation)
 
     def tell(self, record: Record) -> None:
         """
@@ -363,6 +385,9 @@ class PoseStrategy:
         if not self._queue or record.experiment is not self._queue[0]:
             raise NatoscError(f'{record.experiment.label}: not the proposed experiment')
         self._queue.pop(0)
+        if self.is_validation(record.experiment):
+            (self.validation_fell if record.fell else self.validation_records).append(record)
+            return
         if not record.fell:
             self.records.append(record)
             return
@@ -393,6 +418,15 @@ class PoseStrategy:
         self._queue.append(replace(replacement,
                                    label=f'{record.experiment.label} (replaced)'))
 
+    def is_validation(self, experiment: PoseExperiment) -> bool:
+        """
+        Tell whether an experiment is one of the plan's validation experiments.
+
+        :param experiment: The experiment.
+        :return: True if its record is predicted, not fitted.
+        """
+        return self.plan is not None and any(experiment is e for e in self.plan.validation)
+
     def result(self, progress: Optional[Callable[[int, float], None]] = None
                ) -> Identification:
         """
@@ -418,7 +452,30 @@ class PoseStrategy:
         fitted = fitted_traces(self.loop, self.records, fit, dt, self.settings.fit.still)
         return Identification(base=self.base, prior=self.x_prior[:nb].copy(), fit=fit,
                               consistency=consistency, plan=plan,
-                              records=tuple(self.records), fitted=fitted)
+                              records=tuple(self.records), fitted=fitted,
+                              validation=self.validated(
+                                  fit, self.base.of(consistency.theta), dt))
+
+    def validated(self, fit: FitResult, theta_b: np.ndarray, dt: float
+                  ) -> Optional[Validation]:
+        """
+        Predict the validation records with the identified model and with the prior.
+
+        :param fit: The fit (its frictions, delay and Coulomb width).
+        :param theta_b: The identified model's base parameters, as the controller gets them
+            (the physically consistent link set's).
+        :param dt: The loop's period [s].
+        :return: Both predictions, or None without validation records.
+        """
+        records = self.validation_records
+        if not records:
+            return None
+        nb, still = len(self.base.names), self.settings.fit.still
+        identified = predict(self.loop, records, theta_b, fit.drive, dt, fit.delay,
+                             fit.coulomb_width, still)
+        prior = predict(self.loop, records, self.x_prior[:nb], self.x_prior[nb:], dt,
+                        fit.delay, fit.coulomb_width, still)
+        return Validation(len(records), identified, prior)
 
 
 def slow_interface(settings: PlanSettings, dt: float, dof: int) -> PlanSettings:
@@ -476,7 +533,8 @@ def replan_for(arm: ArmDescription, settings: PoseSettings, plan: Plan,
 
 
 def identify_records(arm: ArmDescription, settings: PoseSettings, plan: Plan,
-                     records: Sequence[Record]) -> Identification:
+                     records: Sequence[Record], validation: Sequence[Record] = ()
+                     ) -> Identification:
     """
     Fit records of a plan (a function a worker process can run).
 
@@ -484,10 +542,12 @@ def identify_records(arm: ArmDescription, settings: PoseSettings, plan: Plan,
     :param settings: The strategy's settings.
     :param plan: The plan the records ran.
     :param records: The records that did not fall.
+    :param validation: The validation records that did not fall (predicted, not fitted).
     :return: The identification.
     :raises FitError: If the records are not reproduced.
     """
     strategy = PoseStrategy(arm, settings)
     strategy.adopt(plan)
     strategy.records = list(records)
+    strategy.validation_records = list(validation)
     return strategy.result()
