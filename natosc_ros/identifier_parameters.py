@@ -79,7 +79,7 @@ def declare(node: Node) -> None:
         "torque sensor's or a current-to-torque model's error), beside the friction; the "
         'controller subtracts it once loaded from the result [N.m]', False))
     d('poses_validation', 1, describe(
-        'poses: validation experiments, at poses of their own after the fitted ones: their '
+        'poses: validation experiments, at poses of their own among the fitted ones: their '
         'records are not fitted but predicted by the identified model and by the prior '
         '(identified.yaml validation); 0: none', False))
     d('poses_placement', 'move', describe(

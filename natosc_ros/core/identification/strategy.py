@@ -75,7 +75,7 @@ class PoseSettings:
     :ivar offsets: Identify each joint's torque offset, which the arm adds to every command
         (after the controller cancelled the arm file's ``torque_offset``); False: none.
     :ivar validation: Experiments whose records are not fitted but predicted, at poses of
-        their own after the fitted ones; 0: none.
+        their own; 0: none.
     """
 
     plan: PlanSettings = field(default_factory=PlanSettings)
@@ -304,15 +304,20 @@ class PoseStrategy:
         self.planned()
         if self.replan_due:
             self.adopt(self.replanned())
-        if not self._queue and self._validation:
-            # After every fitted experiment: a validation record that falls re-plans nothing.
-            self._queue = [self._validation.pop(0)]
+        if near is None:
+            if not self._queue and self._validation:
+                # In the plan's order the validation comes after every fitted experiment.
+                self._queue = [self._validation.pop(0)]
+        elif self._queue or self._validation:
+            # Greedy, nearest first: a real arm spends its time on the moves between poses.
+            # A validation pose is one more pose on the way (its fall re-plans nothing).
+            every = self._queue + self._validation
+            index = nearest([e.start for e in every], near, speed)
+            chosen = (self._queue.pop(index) if index < len(self._queue)
+                      else self._validation.pop(index - len(self._queue)))
+            self._queue.insert(0, chosen)
         if not self._queue:
             return None
-        if near is not None:
-            # Greedy, nearest first: a real arm spends its time on the moves between poses.
-            index = nearest([e.start for e in self._queue], near, speed)
-            self._queue.insert(0, self._queue.pop(index))
         return self._queue[0]
 
     def replanned(self) -> Plan:

@@ -10,11 +10,12 @@ dynamics along the measured motion, step by step,
 
 .. math::
 
-    \tau_k = A(\bar q) \frac{\dot q_k - \dot q_{k-1}}{\Delta t} + c(\bar q, \bar{\dot q})
-    + g(\bar q) + b \bar{\dot q} + c_C \tanh(\bar{\dot q} / w) - o,
+    \tau_k = A(\bar q) \bar{\ddot q} + c(\bar q, \bar{\dot q}) + g(\bar q)
+    + b \bar{\dot q} + c_C \tanh(\bar{\dot q} / w) - o,
 
-at the step's midpoint (``q_bar``, ``dq_bar``), against the effort the arm reported for
-that step (Gaz et al. report this torque prediction error).
+at the step's midpoint, the positions, their derivatives and the efforts smoothed alike,
+against the effort the arm reported for that step (Gaz et al. report this torque prediction
+error).
 """
 
 from dataclasses import dataclass
@@ -23,6 +24,7 @@ from typing import Optional, Sequence
 
 import numpy as np
 import pinocchio as pin
+from scipy.signal import savgol_filter
 
 from .experiments import Record
 from .fit import cut_pieces
@@ -118,34 +120,53 @@ def replayed(loop: ClosedLoop, records: Sequence[Record], theta_b: np.ndarray,
             for p, trajectory in zip(pieces, trajectories)]
 
 
+#: Span [s] and order of the Savitzky-Golay filter the torque comparison smooths and
+#: differentiates with. Measured on 1 kHz records of the 2-DOF arms, the true model against
+#: pybullet's arm: a cubic over 51 ms took 5 % off a 4 Hz swing's acceleration (0.047 N.m
+#: rms where the model is exact); a quintic over 81 ms left 0.003 N.m on a clean arm and
+#: 0.018 N.m under the real-arm preset (encoder, noise, Coulomb friction), a cubic 0.14.
+SMOOTHING = 0.081
+ORDER = 5
+
+
 def torque_residuals(loop: ClosedLoop, record: Record, theta_b: np.ndarray,
                      drive: np.ndarray, coulomb_width: float) -> Optional[np.ndarray]:
     """
     Compare a model's inverse dynamics along a record with the efforts the arm reported.
 
-    :param loop: The closed loop (its candidate arm is set to ``theta_b``).
+    Positions, their first two derivatives and the efforts go through one Savitzky-Golay
+    filter (:data:`SMOOTHING`): an acceleration differenced from encoder counts is noise.
+    The filter's span at each end is left out: the release steps the torque, which no
+    smooth fit follows.
+
+    :param loop: The closed loop.
     :param record: The record.
     :param theta_b: The model's base parameters.
     :param drive: Its frictions (and offsets).
     :param coulomb_width: Width of its Coulomb friction [rad/s].
-    :return: Reported minus predicted torque, one row per step [N.m]; None without efforts.
+    :return: Reported minus predicted torque, one row per step but those of the ends
+        [N.m]; None without efforts or with too few samples to filter.
     """
-    if record.effort is None or len(record.t) < 2:
+    dt = float(np.median(np.diff(record.t)))
+    window = int(round(SMOOTHING / dt)) | 1
+    if record.effort is None or window <= ORDER or len(record.t) <= 3 * window:
         return None
     n = loop.dof
     drive = np.asarray(drive, dtype=float)
     b, c = drive[:n], drive[n:2 * n]
     o = drive[2 * n:3 * n] if len(drive) > 2 * n else np.zeros(n)
     plant, data = loop.plant_of(theta_b)
-    step = np.diff(record.t)
-    q_mid = 0.5 * (record.q[1:] + record.q[:-1])
-    dq_mid = 0.5 * (record.dq[1:] + record.dq[:-1])
-    ddq = np.diff(record.dq, axis=0) / step[:, None]
-    predicted = np.array([pin.rnea(plant, data, q, dq, a) for q, dq, a
-                          in zip(q_mid, dq_mid, ddq)])
+    q, dq, ddq, effort = (savgol_filter(signal, window, ORDER, deriv=k, delta=dt, axis=0)
+                          [window:-window]
+                          for signal, k in ((record.q, 0), (record.q, 1), (record.q, 2),
+                                            (record.effort, 0)))
+    # A state's effort is the torque of the step that ended at it: the step's midpoint.
+    q_mid, dq_mid, ddq_mid = (0.5 * (x[1:] + x[:-1]) for x in (q, dq, ddq))
+    predicted = np.array([pin.rnea(plant, data, qk, dqk, ak) for qk, dqk, ak
+                          in zip(q_mid, dq_mid, ddq_mid)])
     # The drive's friction acts against the motion; its offset adds to what was applied.
     predicted += b * dq_mid + c * np.tanh(dq_mid / coulomb_width) - o
-    return record.effort[1:] - predicted
+    return effort[1:] - predicted
 
 
 def predict(loop: ClosedLoop, records: Sequence[Record], theta_b: np.ndarray,
