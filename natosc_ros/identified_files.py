@@ -21,7 +21,7 @@ from .core.identification.report import report_dict
 from .core.identification.strategy import Identification
 from .core.identification.urdf_export import identified_urdf
 from .core.results.files import identified_parameters, links_of, write_atomic, write_identified
-from .core.results.plots import plot_fit, plot_parameters, plot_sweep
+from .core.results.plots import plot_fit, plot_parameters, plot_sweep, plot_validation
 from .core.stages import FittedRecord, ParameterValues
 
 #: Relative gap between the identified ZZR and a uniform bar's that contradicts the bars [-].
@@ -113,7 +113,7 @@ def uniform_bars_warning(path: Path) -> Optional[str]:
 def write_plots(folder: Path, arm_name: str, joint_names: Tuple[str, ...], stage: str,
                 sweep: Sequence[Mapping], fitted: Sequence[Tuple[int, FittedRecord]],
                 parameters: Optional[ParameterValues], true: Optional[Sequence[float]] = None,
-                caption: str = '') -> None:
+                caption: str = '', validation: Sequence[Tuple[int, str, tuple]] = ()) -> None:
     """
     Write a stage's plots into ``<folder>/plots`` (a function a worker process can run).
 
@@ -126,6 +126,8 @@ def write_plots(folder: Path, arm_name: str, joint_names: Tuple[str, ...], stage
     :param parameters: The base parameters the stage ended with, or None.
     :param true: The true base parameters, where known (a simulation's script).
     :param caption: The parameter plot's caption; default: after which stage.
+    :param validation: (experiment number, label, (times [s], measured, identified and prior
+        positions [rad])) of the validation records; the first is plotted.
     """
     plots = Path(folder) / 'plots'
     plots.mkdir(exist_ok=True)
@@ -135,6 +137,10 @@ def write_plots(folder: Path, arm_name: str, joint_names: Tuple[str, ...], stage
         plot_fit(plots / f'experiment_{number:03d}_fit.png', record.t, record.q,
                  record.fitted_t, record.fitted_q, joint_names,
                  f'{arm_name}, experiment {number} ({record.label}): measured and fitted')
+    for number, label, (t, q, identified, prior) in validation[:1]:
+        plot_validation(plots / f'experiment_{number:03d}_validation.png', t, q, identified,
+                        prior, joint_names, f'{arm_name}, experiment {number} ({label}): '
+                        'not fitted; predicted by the identified model and the prior')
     if parameters is not None:
         plot_parameters(plots / 'parameters.png', parameters.names, parameters.units,
                         parameters.prior, parameters.identified,

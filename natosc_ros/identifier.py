@@ -740,8 +740,11 @@ class IdentifierNode(Node):
         self._numbers.update({entry['label']: entry['experiment'] for entry in entries})
         fitted = [(self._numbers.get(r.label, 0), r) for r in await self._in_thread(
             stage.fitted_records)]
+        validation = tuple((self._numbers.get(label, 0), label, replay) for label, replay
+                           in getattr(stage, 'validation_replays', tuple)())
         job = (write_plots, self._run_dir, self.arm.name, tuple(self.arm.joint_names),
-               stage.name, entries if stage.plots else [], fitted, stage.parameter_values())
+               stage.name, entries if stage.plots else [], fitted, stage.parameter_values(),
+               None, '', validation)
         try:
             # Drawing takes seconds on 7 joints: in the worker where the strategy has one
             # (beside a 1 kHz state loop); a planar arm's few panels take a thread less time

@@ -12,7 +12,8 @@ same ``identified.yaml``. Parameters given after ``--ros-args`` (``-p``, ``--par
 change the fit's settings. A bag recorded elsewhere needs the arm file and the experiments:
 a YAML list of the identifier's log entries (``label``, ``q0``, ``start``, ``kp``,
 ``duration``, and ``kv`` or ``coulomb_compensation`` if the law had them), each with its
-``release`` and ``end`` stamps [s].
+``release`` and ``end`` stamps [s]; or a mapping ``{arm: ..., experiments: [...]}``, which
+may sit in the bag's folder or beside it as ``experiments.yaml`` (``<bag>.experiments.yaml``).
 
 The result goes to a new folder (``--out``, or ``offline-<UTC time>`` in ``results_dir``),
 never into the input; nothing is written if the refit fails.
@@ -22,7 +23,7 @@ import argparse
 import dataclasses
 from pathlib import Path
 import sys
-from typing import List, Optional, Sequence
+from typing import List, Optional, Sequence, Tuple
 
 import rclpy
 from rclpy.exceptions import ParameterException
@@ -42,6 +43,9 @@ from .core.stages import StageFailed
 from .identified_files import write_pose_results
 from .node_tools import RCLError
 
+#: The experiments of a bag recorded elsewhere, in the bag's folder or beside it.
+EXPERIMENTS = 'experiments.yaml'
+
 
 def parse(argv: Sequence[str]) -> argparse.Namespace:
     """
@@ -60,7 +64,8 @@ def parse(argv: Sequence[str]) -> argparse.Namespace:
     parser.add_argument('--arm', help="the arm file (default: the run's); a bag recorded "
                         'elsewhere needs it')
     parser.add_argument('--experiments', help='YAML list of the experiments of a bag recorded '
-                        'elsewhere, each with its release and end stamps [s]')
+                        'elsewhere, each with its release and end stamps [s] (default: '
+                        f'{EXPERIMENTS} in or beside the bag)')
     parser.add_argument('--states-topic', default=STATES_TOPIC,
                         help=f'the joint states topic of the bag (default {STATES_TOPIC})')
     return parser.parse_args(list(argv))
@@ -77,17 +82,29 @@ class Inputs:
     arm_file: Path
 
 
-def _read_experiments(path: str) -> list:
+def _read_experiments(path: Path) -> Tuple[list, Optional[str]]:
     try:
-        entries = yaml.safe_load(Path(path).read_text(encoding='utf-8'))
+        data = yaml.safe_load(Path(path).read_text(encoding='utf-8'))
     except (OSError, yaml.YAMLError) as err:
         raise NatoscError(f'{path}: cannot read the experiments: {err}') from None
-    if isinstance(entries, dict):
-        entries = entries.get('experiments')
+    entries, arm = data, None
+    if isinstance(data, dict):
+        entries, arm = data.get('experiments'), data.get('arm')
     if not isinstance(entries, list) or not all(isinstance(e, dict) for e in entries):
         raise NatoscError(f'{path}: the experiments must be a list of mappings, each with '
                           'label, q0, start, kp, duration, release and end')
-    return entries
+    if arm is not None:
+        # A relative path is relative to the file that names it, if it is there.
+        here = Path(path).parent / str(arm)
+        arm = str(here) if here.exists() else str(arm)
+    return entries, arm
+
+
+def _beside(bag: Path) -> Optional[Path]:
+    for candidate in (bag / EXPERIMENTS, bag.parent / f'{bag.name}.{EXPERIMENTS}'):
+        if candidate.is_file():
+            return candidate
+    return None
 
 
 def inputs_of(options: argparse.Namespace) -> Inputs:
@@ -100,7 +117,9 @@ def inputs_of(options: argparse.Namespace) -> Inputs:
         bag recorded elsewhere comes without its arm file or experiments.
     """
     source = Path(options.input).expanduser()
-    experiments = _read_experiments(options.experiments) if options.experiments else None
+    experiments, named_arm = None, None
+    if options.experiments:
+        experiments, named_arm = _read_experiments(Path(options.experiments))
     if (source / BAG / 'metadata.yaml').is_file():
         run = read_run(source)
         if run.strategy != 'poses':
@@ -109,9 +128,14 @@ def inputs_of(options: argparse.Namespace) -> Inputs:
         arm_file = Path(options.arm) if options.arm else Path(run.arm_file)
         return Inputs(source / BAG, run, source / PARAMETERS, experiments, arm_file)
     if (source / 'metadata.yaml').is_file():
-        if not options.arm:
-            raise NatoscError(f'{source} is a bag without a run: give its arm file (--arm)')
-        return Inputs(source, None, None, experiments, Path(options.arm))
+        beside = _beside(source) if experiments is None else None
+        if beside is not None:
+            experiments, named_arm = _read_experiments(beside)
+        arm = options.arm or named_arm
+        if not arm:
+            raise NatoscError(f'{source} is a bag without a run: give its arm file (--arm, or '
+                              f'arm: in its {EXPERIMENTS})')
+        return Inputs(source, None, None, experiments, Path(arm))
     raise NatoscError(f'{source} is neither a results folder with records ({BAG}/) nor a '
                       'rosbag2 bag (metadata.yaml)')
 

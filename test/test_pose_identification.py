@@ -363,6 +363,42 @@ def test_a_fall_is_replaced_by_the_next_admissible_pose():
     np.testing.assert_array_equal(replacement.q0, reserve.q0)
 
 
+def test_the_validation_pose_is_a_candidate_the_plan_did_not_choose():
+    """The validation experiment is an admissible candidate of its own, not in the plan."""
+    prior = load_arm(find_config('arm_2dof_offaxis_prior.yaml'))
+    plan = PoseStrategy(prior, PoseSettings(plan=PlanSettings(experiments=2))).planned()
+    assert [e.label for e in plan.validation] == ['validation 1']
+    chosen = plan.validation[0]
+    assert not any(np.allclose(chosen.q0, e.q0) for e in plan.experiments + plan.reserve)
+
+
+def test_a_plan_that_leaves_no_candidate_validates_a_mirrored_release():
+    """With every candidate planned, the validation releases a planned pose the other way."""
+    prior = load_arm(find_config('arm_2dof_offaxis_prior.yaml'))
+    plan = PoseStrategy(prior, PoseSettings(plan=PlanSettings(experiments=2, candidates=2))
+                        ).planned()
+    assert plan.reserve == () and len(plan.validation) == 1
+    chosen = plan.validation[0]
+    mirrored_of = [e for e in plan.experiments if np.allclose(e.q0, chosen.q0)]
+    assert mirrored_of and np.allclose(chosen.start - chosen.q0,
+                                       mirrored_of[0].q0 - mirrored_of[0].start)
+
+
+def test_a_validation_record_is_kept_apart_from_the_fitted_ones():
+    """Told a validation record, the strategy keeps it for the prediction, not the fit."""
+    prior = load_arm(find_config('arm_2dof_offaxis_prior.yaml'))
+    strategy = PoseStrategy(prior, PoseSettings(plan=PlanSettings(experiments=2)))
+    t = np.arange(3) * prior.time_step
+    labels = []
+    while (experiment := strategy.propose(np.zeros(2))) is not None:
+        labels.append(experiment.label)
+        strategy.tell(Record(experiment, t, np.tile(experiment.start, (3, 1)),
+                             np.zeros((3, 2))))
+    assert sorted(labels) == ['pose 1', 'pose 2', 'validation 1']
+    assert [r.experiment.label for r in strategy.validation_records] == ['validation 1']
+    assert sorted(r.experiment.label for r in strategy.records) == ['pose 1', 'pose 2']
+
+
 def test_a_plan_keeps_every_predicted_swing_within_the_stated_velocity_limits():
     """Limits of 0.8 rad/s on the unequal 2-DOF arm at 1 kHz: every swing under 80 %."""
     prior = dataclasses.replace(load_arm(find_config('arm_2dof_unequal_prior.yaml')),

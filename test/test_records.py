@@ -2,6 +2,7 @@
 
 import json
 import os
+import shutil
 import subprocess
 import sys
 
@@ -164,6 +165,13 @@ def test_the_validation_record_is_predicted_far_better_by_the_estimate(run_folde
         assert 10.0 * validation['identified'][figure] < validation['prior'][figure], figure
 
 
+def test_the_validation_record_is_plotted_with_both_predictions(run_folder):
+    """plots/ has the validation record with the estimate's and the prior's replays."""
+    plot = run_folder / 'plots' / 'experiment_004_validation.png'
+    # An axes with lines on it is tens of kB; an empty one a few.
+    assert plot.is_file() and plot.stat().st_size > 15000
+
+
 def test_a_bag_from_elsewhere_is_refitted_from_its_experiments_file(run_folder, tmp_path):
     """A bag with the arm file and a YAML of its experiments gives the run's result."""
     entries = [json.loads(json.dumps(r.entry)) for r in read_records(run_folder / 'records',
@@ -177,6 +185,19 @@ def test_a_bag_from_elsewhere_is_refitted_from_its_experiments_file(run_folder, 
     offline = yaml.safe_load((tmp_path / 'refit' / 'identified.yaml').read_text())
     for name, value in online['base_parameters'].items():
         assert offline['base_parameters'][name] == pytest.approx(value, rel=1e-6, abs=1e-12)
+
+
+def test_a_foreign_bag_finds_its_arm_and_experiments_in_the_yaml_beside_it(run_folder,
+                                                                           tmp_path):
+    """experiments.yaml in the bag's folder, naming the arm, is all a foreign bag needs."""
+    bag = tmp_path / 'bag'
+    shutil.copytree(run_folder / 'records', bag)
+    entries = [r.entry for r in read_records(bag, NAMES)]
+    arm = yaml.safe_load((run_folder / 'run.yaml').read_text())['arm_file']
+    (bag / 'experiments.yaml').write_text(yaml.safe_dump({'arm': arm, 'experiments': entries}))
+    done = identify_offline(bag, '--out', tmp_path / 'refit')
+    assert done.returncode == 0, done.stderr
+    assert (tmp_path / 'refit' / 'identified.yaml').is_file()
 
 
 def test_a_refit_with_another_arm_is_refused_and_writes_nothing(run_folder, tmp_path):

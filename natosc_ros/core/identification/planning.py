@@ -499,6 +499,33 @@ def _swing_check(loop: ClosedLoop, experiment: PoseExperiment, settings: PlanSet
     return None, Record(experiment, t, trajectory.q, trajectory.dq)
 
 
+def perturbed_arms(loop: ClosedLoop, x_prior: np.ndarray, settings: PlanSettings,
+                   rng: np.random.Generator) -> List[np.ndarray]:
+    """
+    Draw the arms the prior may be wrong about, about ``x_prior``, that candidates must hold.
+
+    :param loop: The closed loop (its prior and scales).
+    :param x_prior: Base parameters (a re-plan's: what the records taught), then frictions.
+    :param settings: The plan settings (``robustness`` arms, ``prior_uncertainty``).
+    :param rng: The draws' generator.
+    :return: Per arm, its base parameters then zero frictions.
+    """
+    n, nb = loop.dof, len(loop.base.names)
+    shift = x_prior[:nb] - loop.base.of(loop.prior)
+    perturbed = []
+    for _ in range(settings.robustness):
+        # Each link scaled, and its centre of mass moved by up to prior_uncertainty of the
+        # link's reach, in a random direction.
+        factors = 1.0 + settings.prior_uncertainty * rng.uniform(-1.0, 1.0, n)
+        theta = loop.prior * np.concatenate([np.repeat(factors, 10), factors])
+        for j in range(n):
+            direction = rng.standard_normal(3)
+            shift = 0.5 * settings.prior_uncertainty * loop.scales[10 * j + 1]
+            theta[10 * j + 1:10 * j + 4] += shift * direction / np.linalg.norm(direction)
+        perturbed.append(np.concatenate([loop.base.of(theta) + shift, np.zeros(n)]))
+    return perturbed
+
+
 def plan_experiments(loop: ClosedLoop, x_prior: np.ndarray, prior_std: np.ndarray,
                      names: Sequence[str], dt: float,
                      settings: PlanSettings = PlanSettings(),
@@ -542,19 +569,7 @@ def plan_experiments(loop: ClosedLoop, x_prior: np.ndarray, prior_std: np.ndarra
     sigma2 = settings.expected_noise ** 2
     prior_information = np.diag(1.0 / np.asarray(prior_std) ** 2)
     n = len(lower)
-    # Arms the prior may be wrong about, about x_prior: a re-plan's is what records taught.
-    shift = x_prior[:nb] - loop.base.of(loop.prior)
-    perturbed = []
-    for _ in range(settings.robustness):
-        # Each link scaled, and its centre of mass moved by up to prior_uncertainty of the
-        # link's reach, in a random direction.
-        factors = 1.0 + settings.prior_uncertainty * rng.uniform(-1.0, 1.0, n)
-        theta = loop.prior * np.concatenate([np.repeat(factors, 10), factors])
-        for j in range(n):
-            direction = rng.standard_normal(3)
-            shift = 0.5 * settings.prior_uncertainty * loop.scales[10 * j + 1]
-            theta[10 * j + 1:10 * j + 4] += shift * direction / np.linalg.norm(direction)
-        perturbed.append(np.concatenate([loop.base.of(theta) + shift, np.zeros(n)]))
+    perturbed = perturbed_arms(loop, x_prior, settings, rng)
     compensated = settings.coulomb if settings.compensate else 0.0
     ratio = settings.compensated_ratio if compensated > 0.0 else settings.friction_ratio
     context = _Candidates(settings, tuple(perturbed), x_prior, tuple(names), dt, kp, ratio,

@@ -191,6 +191,20 @@ class PoseStage(Stage):
         return tuple(FittedRecord(r.experiment.label, r.t, r.q, t, q) for r, (t, q)
                      in zip(self.identification.records, self.identification.fitted))
 
+    def validation_replays(self) -> Tuple[Tuple[str, tuple], ...]:
+        """
+        Give each validation record with the identified model's and the prior's replays.
+
+        :return: (label, (times [s], measured, identified and prior positions [rad])) per
+            validation record; none before the fit or without validation.
+        """
+        validation = self.identification.validation if self.identification else None
+        if validation is None:
+            return ()
+        return tuple((label, (t, q, mine, prior)) for label, (t, q), mine, prior in zip(
+            validation.labels, validation.measured, validation.identified.replays,
+            validation.prior.replays))
+
     def parameter_values(self) -> Optional[ParameterValues]:
         """
         Give the report's base parameters with their standard deviations.

@@ -29,10 +29,11 @@ from .consistency import ConsistencyReport, physically_consistent
 from .experiments import PoseExperiment, Record
 from .fit import (fit_records, FitError, FitResult, FitSettings, fitted_traces, information,
                   parameter_scales)
-from .planning import Plan, plan_experiments, PlanningError, PlanSettings
+from .planning import (admissible, perturbed_arms, Plan, plan_experiments, PlanningError,
+                       PlanSettings)
 from .replay import ClosedLoop
 from .timing import estimate_delay, sample_interval
-from .validation import predict, Validation
+from .validation import Validation, validation_of
 from ..dynamics.arm import ArmDescription
 from ..dynamics.base import base_parameters, BaseParameters, link_scales
 from ..dynamics.model import ArmModel
@@ -249,10 +250,38 @@ class PoseStrategy:
             # Validation poses are admissible candidates the plan did not choose: poses of
             # their own, planned not to fall like the others.
             count = min(self.settings.validation, len(plan.reserve))
+            chosen = list(plan.reserve[:count]) + self._mirrored(
+                plan, self.settings.validation - count)
             validation = tuple(replace(e, label=f'validation {k + 1}')
-                               for k, e in enumerate(plan.reserve[:count]))
+                               for k, e in enumerate(chosen))
             self.adopt(replace(plan, reserve=plan.reserve[count:], validation=validation))
         return self.plan
+
+    def _mirrored(self, plan: Plan, count: int) -> List[PoseExperiment]:
+        """
+        Give validation experiments where no candidate is left: planned poses, mirrored.
+
+        An arm with few admissible poses leaves no candidate unchosen; the record of a
+        release mirrored about a planned pose (``2 q0 - start``) was still never fitted. Each
+        is checked as the plan checked its candidates, on the prior and on arms within the
+        prior's uncertainty.
+
+        :param plan: The plan.
+        :param count: How many are wanted.
+        :return: Up to ``count`` admissible ones, from the plan's first experiments on.
+        """
+        if count <= 0:
+            return []
+        settings = plan.settings or self.settings.plan
+        nb = len(self.base.names)
+        self.loop.set_candidate(self.x_prior[:nb])
+        arms = perturbed_arms(self.loop, self.x_prior, settings,
+                              np.random.default_rng(settings.seed + 1))
+        plants = [self.loop.plant_of(x[:nb]) for x in arms]
+        mirrored = [replace(e, start=2.0 * e.q0 - e.start) for e in plan.experiments]
+        answers = admissible(self.loop, mirrored, settings, self.arm.joint_names,
+                             self.arm.time_step, plants)
+        return [e for e, (reason, _) in zip(mirrored, answers) if reason is None][:count]
 
     def _first_plan(self, attempts: Sequence[PlanSettings], fewest: int,
                     x: Optional[np.ndarray] = None, known: Optional[np.ndarray] = None
@@ -475,12 +504,10 @@ class PoseStrategy:
         records = self.validation_records
         if not records:
             return None
-        nb, still = len(self.base.names), self.settings.fit.still
-        identified = predict(self.loop, records, theta_b, fit.drive, dt, fit.delay,
-                             fit.coulomb_width, still)
-        prior = predict(self.loop, records, self.x_prior[:nb], self.x_prior[nb:], dt,
-                        fit.delay, fit.coulomb_width, still)
-        return Validation(len(records), identified, prior)
+        nb = len(self.base.names)
+        return validation_of(self.loop, records, (theta_b, fit.drive),
+                             (self.x_prior[:nb], self.x_prior[nb:]), dt, fit.delay,
+                             fit.coulomb_width, self.settings.fit.still)
 
 
 def slow_interface(settings: PlanSettings, dt: float, dof: int) -> PlanSettings:

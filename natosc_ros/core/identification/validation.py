@@ -18,9 +18,9 @@ against the effort the arm reported for that step (Gaz et al. report this torque
 error).
 """
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 import math
-from typing import Optional, Sequence
+from typing import List, Optional, Sequence, Tuple
 
 import numpy as np
 import pinocchio as pin
@@ -40,10 +40,13 @@ class Prediction:
         [rad].
     :ivar torque_rms: Inverse dynamics against the reported efforts [N.m]; NaN if the arm
         reports none.
+    :ivar replays: Per record, the model's replayed positions at its samples (to where the
+        arm stood still) [rad].
     """
 
     position_rms: float
     torque_rms: float
+    replays: Tuple[np.ndarray, ...] = field(default=(), repr=False, compare=False)
 
     def to_dict(self) -> dict:
         """
@@ -63,11 +66,16 @@ class Validation:
     :ivar records: Validation records replayed.
     :ivar identified: The identified model's prediction.
     :ivar prior: The prior's.
+    :ivar labels: The records' experiment labels.
+    :ivar measured: Per record, (times [s], measured positions [rad]) over its replay.
     """
 
     records: int
     identified: Prediction
     prior: Prediction
+    labels: Tuple[str, ...] = ()
+    measured: Tuple[Tuple[np.ndarray, np.ndarray], ...] = field(default=(), repr=False,
+                                                                compare=False)
 
     def to_dict(self) -> dict:
         """
@@ -183,7 +191,7 @@ def predict(loop: ClosedLoop, records: Sequence[Record], theta_b: np.ndarray,
     :param delay: The loop's delay [steps].
     :param coulomb_width: Width of its Coulomb friction [rad/s].
     :param still: Records end where the arm stands still [rad].
-    :return: Position and torque RMS.
+    :return: Position and torque RMS, and the replays.
     """
     with loop.coulomb_width_of(coulomb_width):
         replays = replayed(loop, records, theta_b, drive, dt, delay, still)
@@ -192,4 +200,31 @@ def predict(loop: ClosedLoop, records: Sequence[Record], theta_b: np.ndarray,
     torques = [torque_residuals(loop, r, theta_b, drive, coulomb_width) for r in records]
     torque = (math.nan if any(t is None for t in torques) else
               float(np.sqrt(np.mean(np.concatenate([t.ravel() for t in torques]) ** 2))))
-    return Prediction(position, torque)
+    return Prediction(position, torque, tuple(q for _, q in replays))
+
+
+def validation_of(loop: ClosedLoop, records: Sequence[Record], identified: Tuple,
+                  prior: Tuple, dt: float, delay: int, coulomb_width: float,
+                  still: float = 0.0) -> Validation:
+    """
+    Predict validation records with the identified model and with the prior.
+
+    :param loop: The closed loop.
+    :param records: The validation records.
+    :param identified: The identified model: (base parameters, frictions and offsets).
+    :param prior: The prior: (base parameters, frictions and offsets).
+    :param dt: Time step [s].
+    :param delay: The loop's delay [steps].
+    :param coulomb_width: Width of the Coulomb friction [rad/s].
+    :param still: Records end where the arm stands still [rad].
+    :return: Both predictions, with the measured positions they are compared with.
+    """
+    mine = predict(loop, records, *identified, dt, delay, coulomb_width, still)
+    theirs = predict(loop, records, *prior, dt, delay, coulomb_width, still)
+    measured: List[Tuple[np.ndarray, np.ndarray]] = []
+    for record, replay in zip(records, mine.replays):
+        span = len(replay)
+        measured.append((record.t[:span], record.q[:span]))
+    return Validation(len(records), mine, theirs,
+                      tuple(str(getattr(r.experiment, 'label', '')) for r in records),
+                      tuple(measured))

@@ -1,5 +1,8 @@
 """
-The plots of a run: each experiment's record with the fitted model over it, the parameters.
+The plots of a run: records with the fit, a validation record, the parameters.
+
+Each record is drawn with the fitted model over it, a validation record with the identified
+model's and the prior's predictions over it.
 
 Every plot is drawn on a :class:`matplotlib.figure.Figure` without pyplot (no GUI backend, no
 global state, safe in a node), with its legend outside the axes so that it covers no data,
@@ -48,6 +51,44 @@ def plot_fit(path: str | Path, t: np.ndarray, q: np.ndarray, fitted_t: np.ndarra
     axes[-1].set_xlabel('t since the release [s]')
     handles, labels = axes[0].get_legend_handles_labels()
     figure.legend(handles, labels, loc='outside lower center', ncols=2, fontsize=8)
+    figure.suptitle(title, fontsize=9, x=0.02, ha='left')
+    _save(figure, path)
+    return True
+
+
+def plot_validation(path: str | Path, t: np.ndarray, q: np.ndarray, identified: np.ndarray,
+                    prior: np.ndarray, names: Sequence[str], title: str) -> bool:
+    """
+    Plot a validation record with the identified model's and the prior's replays over it.
+
+    :param path: PNG file to write.
+    :param t: Sample times [s].
+    :param q: Measured positions, one row per sample [rad].
+    :param identified: The identified model's replay from the first sample, at the samples
+        [rad].
+    :param prior: The prior's replay, likewise [rad].
+    :param names: Joint names.
+    :param title: Plot title.
+    :return: Whether a plot was written (not for an empty record).
+    """
+    q = np.atleast_2d(q)
+    if len(t) < 2:
+        return False
+    n = q.shape[1]
+    figure = _figure(figsize=(6.4, 1.0 + 1.2 * n), layout='constrained')
+    axes = np.atleast_1d(figure.subplots(n, 1, sharex=True))
+    since = t - t[0]
+    for j, (ax, name) in enumerate(zip(axes, names)):
+        ax.plot(since, q[:, j], color='C0', lw=1.6, label='measured (not fitted)')
+        ax.plot(since, identified[:, j], color='C1', lw=1.0, ls='--',
+                label='identified model')
+        ax.plot(since, prior[:, j], color='C2', lw=1.0, ls=':', label='prior')
+        ax.set_ylabel(f'{name}\n[rad]', fontsize=8)
+        ax.tick_params(labelsize=7)
+        ax.grid(True, alpha=0.3)
+    axes[-1].set_xlabel('t since the release [s]')
+    handles, labels = axes[0].get_legend_handles_labels()
+    figure.legend(handles, labels, loc='outside lower center', ncols=3, fontsize=8)
     figure.suptitle(title, fontsize=9, x=0.02, ha='left')
     _save(figure, path)
     return True
