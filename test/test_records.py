@@ -7,6 +7,8 @@ import subprocess
 import sys
 
 from conftest import RosHarness
+from mcap.reader import make_reader
+from mcap_ros2.decoder import DecoderFactory
 from natosc_ros.core import NatoscError
 from natosc_ros.core.results.bag import BagRecord, read_records, write_records
 from natosc_ros.core.results.files import read_jsonl
@@ -80,6 +82,21 @@ def test_records_come_back_from_the_bag_bit_for_bit(tmp_path):
         np.testing.assert_array_equal(read.commands, wrote.commands)
     np.testing.assert_array_equal(back[0].effort, records[0].effort[:, ::-1])
     assert back[1].effort is None
+
+
+def test_the_reference_mcap_reader_decodes_the_bag(tmp_path):
+    """Foxglove's MCAP reader decodes every topic with its standard ROS 2 message type."""
+    write_records(tmp_path / 'bag', NAMES, [a_record('pose 1', stamps(0, 10))])
+    with open(next((tmp_path / 'bag').glob('*.mcap')), 'rb') as handle:
+        reader = make_reader(handle, decoder_factories=[DecoderFactory()])
+        types = {channel.topic: reader.get_summary().schemas[channel.schema_id].name
+                 for channel in reader.get_summary().channels.values()}
+        states = [m.decoded_message for m in reader.iter_decoded_messages(
+            topics=['/joint_states'])]
+    assert types == {'/joint_states': 'sensor_msgs/msg/JointState',
+                     '/effort_controller/commands': 'std_msgs/msg/Float64MultiArray',
+                     '/identifier/experiments': 'std_msgs/msg/String'}
+    assert len(states) == 10 and list(states[0].name) == list(NAMES)
 
 
 def test_a_bag_is_never_written_over(tmp_path):

@@ -6,7 +6,7 @@ stamped with the arm's own stamps), the controller's effort commands
 (``std_msgs/Float64MultiArray``) and one ``std_msgs/String`` per experiment on
 ``/identifier/experiments``: the experiment's log entry as JSON, with its ``release`` and
 ``end`` stamps [s], which say which states are its record. The storage and the message types
-are the standard ones, so ``ros2 bag info`` and Foxglove open it; :mod:`rosbags` (pure Python)
+are the standard ones (Foxglove's MCAP reader decodes them); :mod:`rosbags` (pure Python)
 writes and reads it.
 
 A bag recorded elsewhere (``ros2 bag record /joint_states``) has no experiments topic: the
