@@ -17,6 +17,8 @@ import numpy as np
 import pytest
 import rclpy
 from rclpy.context import Context
+from rosbags.rosbag2 import Writer
+from rosbags.typesys import get_typestore, Stores
 from test_identifier import FINE_PHYSICS, results_dir, Rig
 from test_identifier_runs import POSES
 import yaml
@@ -189,19 +191,36 @@ def test_the_validation_record_is_plotted_with_both_predictions(run_folder):
     assert plot.is_file() and plot.stat().st_size > 15000
 
 
+def record_states_only(path, records):
+    """Write a bag as `ros2 bag record /joint_states` would: the states alone, SQLite 3."""
+    types = get_typestore(Stores.ROS2_JAZZY)
+    state, header = types.types['sensor_msgs/msg/JointState'], types.types['std_msgs/msg/Header']
+    stamp = types.types['builtin_interfaces/msg/Time']
+    with Writer(path, version=8) as writer:
+        connection = writer.add_connection('/joint_states', state.__msgtype__, typestore=types)
+        for record in records:
+            for t, q, dq, effort in zip(record.t, record.q, record.dq, record.effort):
+                ns = round(t * 1e9)
+                message = state(header=header(stamp=stamp(sec=ns // 10 ** 9,
+                                                          nanosec=ns % 10 ** 9), frame_id=''),
+                                name=list(NAMES), position=q, velocity=dq, effort=effort)
+                writer.write(connection, ns, types.serialize_cdr(message, state.__msgtype__))
+
+
 def test_a_bag_from_elsewhere_is_refitted_from_its_experiments_file(run_folder, tmp_path):
-    """A bag with the arm file and a YAML of its experiments gives the run's result."""
-    entries = [json.loads(json.dumps(r.entry)) for r in read_records(run_folder / 'records',
-                                                                     NAMES)]
-    (tmp_path / 'experiments.yaml').write_text(yaml.safe_dump(entries))
+    """The states alone, in a bag of ros2 bag record's layout, refit to the run's result."""
+    records = read_records(run_folder / 'records', NAMES)
+    record_states_only(tmp_path / 'recorded', records)
+    (tmp_path / 'experiments.yaml').write_text(yaml.safe_dump(
+        [json.loads(json.dumps(r.entry)) for r in records]))
     arm = yaml.safe_load((run_folder / 'run.yaml').read_text())['arm_file']
-    done = identify_offline(run_folder / 'records', '--arm', arm, '--experiments',
+    done = identify_offline(tmp_path / 'recorded', '--arm', arm, '--experiments',
                             tmp_path / 'experiments.yaml', '--out', tmp_path / 'refit')
     assert done.returncode == 0, done.stderr
     online = yaml.safe_load((run_folder / 'identified.yaml').read_text())
     offline = yaml.safe_load((tmp_path / 'refit' / 'identified.yaml').read_text())
     for name, value in online['base_parameters'].items():
-        assert offline['base_parameters'][name] == pytest.approx(value, rel=1e-6, abs=1e-12)
+        assert offline['base_parameters'][name] == pytest.approx(value, rel=1e-9, abs=1e-15)
 
 
 def test_a_foreign_bag_finds_its_arm_and_experiments_in_the_yaml_beside_it(run_folder,

@@ -189,6 +189,9 @@ def _states(reader: Reader, topic: str, joint_names: Sequence[str]
 
 def _commands(reader: Reader, topic: str) -> Tuple[np.ndarray, np.ndarray]:
     connections = [c for c in reader.connections if c.topic == topic and c.msgtype == COMMAND]
+    if not connections:
+        # Not reader.messages(connections=[]): no connections reads every topic.
+        return np.zeros(0), np.zeros((0, 0))
     t, values = [], []
     for connection, stamp, raw in reader.messages(connections=connections):
         message = _TYPES.deserialize_cdr(raw, connection.msgtype)
