@@ -22,7 +22,7 @@ from pathlib import Path
 import sys
 import tempfile
 
-from bench_no_reset import identify_summary, write_table
+from bench_no_reset import identify_summary, validation_cell, write_table
 import yaml
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -70,7 +70,7 @@ def row_line(arm: str, drive: dict, armature: bool, figures: dict) -> str:
     keys = ', '.join(f'{k} {v}' for k, v in drive.items())
     label = 'identified' if armature else 'left out'
     if 'failed' in figures:
-        return f'| {arm} | {keys} | {label} | FAILED: {figures["failed"][:120]} |' + ' |' * 8
+        return f'| {arm} | {keys} | {label} | FAILED: {figures["failed"][:120]} |' + ' |' * 9
     worst = figures['max_error']
 
     def figure(value):
@@ -80,7 +80,8 @@ def row_line(arm: str, drive: dict, armature: bool, figures: dict) -> str:
     return (f'| {arm} | {keys} | {label} | {first} | {second} | '
             f'{figure(worst.get("armature"))} | {figure(worst.get("offset"))} | '
             f'{figures["gravity_rms"]:.1e} | '
-            f'{figures["mass_matrix_rms"]:.1e} | {figures.get("fit_rms", 0.0):.1e} | '
+            f'{figures["mass_matrix_rms"]:.1e} | {validation_cell(figures)} | '
+            f'{figures.get("fit_rms", 0.0):.1e} | '
             f'{figures["experiments"]} | {figures["wall_seconds"]:.0f} |')
 
 
@@ -95,7 +96,8 @@ def main() -> int:
     lines = ["| arm | truth's drive |"
              ' armatures | first moments | second moments '
              '| armatures (worst) | offsets (worst) [N.m] | gravity torque | mass matrix '
-             '| fit [rad rms] | experiments | wall [s] |', '|' + '---|' * 12]
+             '| validation: identified / prior [rad] | fit [rad rms] | experiments | wall [s] |',
+             '|' + '---|' * 13]
     chosen = {int(r) for r in args.rows.split(',') if r}
     for number, (arm, start, drive) in enumerate(ROWS, start=1):
         if (args.only and arm != args.only) or (chosen and number not in chosen):
@@ -113,7 +115,9 @@ def main() -> int:
         'delay), from a far start, no reset. Relative errors: the largest over the first '
         '(kg.m) and second (kg.m^2) moments and over the identified armatures; gravity '
         'torque and mass matrix (the armatures on its diagonal) rms over 200 poses within '
-        'the limits, relative to the truth; offsets: the largest absolute error.', lines)
+        'the limits, relative to the truth; offsets: the largest absolute error. '
+        'Validation: the position rms of the record the fit never saw, replayed by the '
+        'identified model and by the prior.', lines)
 
 
 if __name__ == '__main__':

@@ -179,6 +179,11 @@ def any_arm_rows(truth_name: str, prior_name: str, condition: str, values: dict)
                 f'{relative[determined].max():.1e}; rank {identification.plan.rank}, cond '
                 f'{identification.plan.condition:.1e}; {identification.consistency.status}; '
                 f'wall: plan {result["plan_seconds"]:.0f} s, fit {result["fit_seconds"]:.0f} s')
+        validation = identification.validation
+        if validation is not None:
+            # The figure a real arm can show, beside the truth's errors of this row.
+            note += (f'; validation {validation.identified.position_rms:.1e} rad rms, prior '
+                     f'{validation.prior.position_rms:.1e}')
         rows.append(row('poses', identification.theta, fit.theta_b,
                         f'{result["experiments"]} | {seconds:.1f} | '
                         f'{result["wall_seconds"]:.0f}', note))

@@ -623,13 +623,13 @@ class IdentifierNode(Node):
             return
         plan = getattr(stage, 'plan', None)
         arm_file = Path(find_config(self.get_parameter('arm').value)).resolve()
-        info = RunInfo(arm=self.arm.name, arm_file=str(arm_file),
-                       arm_sha256=file_digest(arm_file), joint_names=self.arm.joint_names,
-                       strategy=self.get_parameter('strategy').value,
-                       time_step=getattr(stage, 'arm', self.arm).time_step,
-                       rank=plan.rank if plan is not None else 0,
-                       condition=plan.condition if plan is not None else math.nan)
         try:
+            info = RunInfo(arm=self.arm.name, arm_file=str(arm_file),
+                           arm_sha256=file_digest(arm_file), joint_names=self.arm.joint_names,
+                           strategy=self.get_parameter('strategy').value,
+                           time_step=getattr(stage, 'arm', self.arm).time_step,
+                           rank=plan.rank if plan is not None else 0,
+                           condition=plan.condition if plan is not None else math.nan)
             bag = await self._in_thread(records.write, info, self._parameter_values())
         except (OSError, NatoscError, TypeError, ValueError) as err:
             # The run's result does not depend on its bag: say why there is none.
