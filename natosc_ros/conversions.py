@@ -5,7 +5,6 @@ Joint states are matched by name, never by position in the message: a real drive
 publish its joints in any order, or more joints than the arm description has.
 """
 
-import math
 from typing import Dict, Optional, Sequence, Tuple
 
 from builtin_interfaces.msg import Time
@@ -17,6 +16,7 @@ from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 
 from .core.checks import all_finite
 from .core.exceptions import CommandError
+from .core.stamps import nanoseconds, seconds as stamp_seconds
 
 
 def to_time(seconds: float) -> Time:
@@ -37,7 +37,7 @@ def from_time(stamp: Time) -> float:
     :param stamp: The stamp.
     :return: Time [s].
     """
-    return stamp.sec + stamp.nanosec * 1e-9
+    return stamp_seconds(stamp.sec, stamp.nanosec)
 
 
 def clock_message(seconds: float) -> Clock:
@@ -120,11 +120,7 @@ def stamp_key(seconds: float) -> Tuple[int, int]:
     :param seconds: Time [s].
     :return: The stamp as integers.
     """
-    sec = math.floor(seconds)
-    nanosec = int(round((seconds - sec) * 1e9))
-    if nanosec >= 1_000_000_000:
-        sec, nanosec = sec + 1, nanosec - 1_000_000_000
-    return int(sec), nanosec
+    return divmod(nanoseconds(seconds), 1_000_000_000)
 
 
 class JointStateReader:

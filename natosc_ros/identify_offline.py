@@ -35,7 +35,8 @@ from . import identifier_parameters
 from .core import find_config, load_arm, NatoscError
 from .core.identification.refit import refit
 from .core.identification.report import summary_table
-from .core.identification.stage import PoseStage
+from .core.identification.stage import summary_line
+from .core.identification.timing import sample_interval
 from .core.results.bag import read_records, STATES_TOPIC
 from .core.results.files import new_run_directory
 from .core.results.run_records import BAG, file_digest, PARAMETERS, read_run, RunInfo
@@ -204,33 +205,30 @@ def identify(argv: Sequence[str], say=print) -> Path:
             node.destroy_node()
     finally:
         rclpy.try_shutdown()
-    arm = load_arm(find_config(str(inputs.arm_file)))
+    arm_path = find_config(str(inputs.arm_file))
+    file_arm = load_arm(arm_path)
     run = inputs.run
     if run is not None:
-        if tuple(arm.joint_names) != tuple(run.joint_names):
+        if tuple(file_arm.joint_names) != tuple(run.joint_names):
             raise NatoscError(f'the records are of arm {run.arm!r} with joints '
                               f'{list(run.joint_names)}; {inputs.arm_file} has '
-                              f'{list(arm.joint_names)}')
-        if file_digest(find_config(str(inputs.arm_file))) != run.arm_sha256:
+                              f'{list(file_arm.joint_names)}')
+        if file_digest(arm_path) != run.arm_sha256:
             say(f'note: {inputs.arm_file} is not the arm file the run had: the prior differs')
-        arm = dataclasses.replace(arm, time_step=run.time_step)
-    records = read_records(inputs.bag, arm.joint_names, inputs.experiments,
+    records = read_records(inputs.bag, file_arm.joint_names, inputs.experiments,
                            states_topic=options.states_topic)
-    if run is None:
-        # The interface's period is the states' own.
-        steps = [r.t[-1] - r.t[0] for r in records]
-        counts = [len(r.t) - 1 for r in records]
-        arm = dataclasses.replace(arm, time_step=sum(steps) / sum(counts))
+    # The interface period the run planned for; a foreign bag's is its states' own.
+    arm = dataclasses.replace(file_arm, time_step=run.time_step if run is not None
+                              else sample_interval(records))
     identification = refit(arm, settings, records,
                            run.rank if run is not None else 0,
                            run.condition if run is not None else float('nan'))
-    stage = PoseStage(arm, settings)
     try:
-        line = stage.finished(identification)
+        line = summary_line(identification)
     except StageFailed as err:
         raise NatoscError(str(err)) from None
     folder = output_folder(options.out, results_dir, Path(options.input))
-    write_pose_results(folder, load_arm(find_config(str(inputs.arm_file))), identification,
+    write_pose_results(folder, file_arm, identification,
                        [line, f'refit offline of {Path(options.input).resolve()}'])
     say(summary_table(identification))
     say(f'{line}; results in {folder}')

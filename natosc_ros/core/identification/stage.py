@@ -17,6 +17,27 @@ from ..stages import FittedRecord, Job, ParameterValues, Run, Stage, StageFailed
 KEPT_AFTER_GUARD = 0.5
 
 
+def summary_line(value: Identification) -> str:
+    """
+    Say what an identification found, in the line a run's summary gives.
+
+    :param value: The fit's result.
+    :return: How many base parameters the records determined, the fit's residual, and the
+        validation if there was one.
+    :raises StageFailed: If no physically consistent link set was found: a controller
+        could not run on the estimate (the records stay for a refit).
+    """
+    if value.consistency.status == 'failed':
+        raise StageFailed(f'the estimate has no physical link set: '
+                          f'{value.consistency.message}')
+    fit = value.fit
+    nb = len(value.base.names)
+    line = (f'poses: {int(fit.determined[:nb].sum())} of {nb} base parameters determined,'
+            f' fit {fit.rms:.2g} rad rms ({len(value.records)} experiments, '
+            f'{value.simulated_seconds:.1f} s simulated)')
+    return line + (f'; {value.validation.summary()}' if value.validation else '')
+
+
 class PoseStage(Stage):
     """The pose strategy: every base parameter of any arm, in one stage."""
 
@@ -150,16 +171,9 @@ class PoseStage(Stage):
         :raises StageFailed: If no physically consistent link set was found: a controller
             could not run on the estimate (the records stay for a refit).
         """
-        if value.consistency.status == 'failed':
-            raise StageFailed(f'the estimate has no physical link set: '
-                              f'{value.consistency.message}')
+        line = summary_line(value)
         self.identification = value
-        fit = value.fit
-        nb = len(value.base.names)
-        line = (f'poses: {int(fit.determined[:nb].sum())} of {nb} base parameters determined,'
-                f' fit {fit.rms:.2g} rad rms ({len(value.records)} experiments, '
-                f'{value.simulated_seconds:.1f} s simulated)')
-        return line + (f'; {value.validation.summary()}' if value.validation else '')
+        return line
 
     def table(self) -> str:
         """

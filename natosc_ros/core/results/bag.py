@@ -16,7 +16,6 @@ experiments, with their release and end stamps, then come from a list of the sam
 
 from dataclasses import dataclass, field
 import json
-import math
 from pathlib import Path
 from typing import List, Mapping, Optional, Sequence, Tuple
 
@@ -26,6 +25,7 @@ from rosbags.typesys import get_typestore, Stores
 
 from .files import to_json
 from ..exceptions import NatoscError
+from ..stamps import nanoseconds, seconds
 
 #: The topics a run's bag holds.
 STATES_TOPIC = '/joint_states'
@@ -67,26 +67,10 @@ class BagRecord:
     commands: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))
 
 
-def nanoseconds(seconds: float) -> int:
-    """
-    Give a stamp in integer nanoseconds, as ROS stamps and bags count time.
-
-    :param seconds: Time [s].
-    :return: Nanoseconds [ns].
-    """
-    sec = math.floor(seconds)
-    return int(sec) * 1_000_000_000 + int(round((seconds - sec) * 1e9))
-
-
-def _stamp(seconds: float):
-    ns = nanoseconds(seconds)
+def _stamp(t: float):
+    ns = nanoseconds(t)
     return _TYPES.types['builtin_interfaces/msg/Time'](sec=ns // 1_000_000_000,
                                                        nanosec=ns % 1_000_000_000)
-
-
-def _seconds(stamp) -> float:
-    # As the recorder reads a stamp (conversions.from_time): the same floats back.
-    return stamp.sec + stamp.nanosec * 1e-9
 
 
 def write_records(path: str | Path, joint_names: Sequence[str],
@@ -171,9 +155,10 @@ def _states(reader: Reader, topic: str, joint_names: Sequence[str]
         order = orders[names]
         if len(message.position) != len(message.name) or \
                 len(message.velocity) != len(message.name):
-            raise NatoscError(f'a state on {topic} at {_seconds(message.header.stamp):.6f} s '
+            stamp = seconds(message.header.stamp.sec, message.header.stamp.nanosec)
+            raise NatoscError(f'a state on {topic} at {stamp:.6f} s '
                               'has no position or velocity for every joint')
-        t.append(_seconds(message.header.stamp))
+        t.append(seconds(message.header.stamp.sec, message.header.stamp.nanosec))
         q.append(message.position[order])
         dq.append(message.velocity[order])
         effort.append(message.effort[order] if len(message.effort) == len(message.name)
@@ -195,7 +180,7 @@ def _commands(reader: Reader, topic: str) -> Tuple[np.ndarray, np.ndarray]:
     t, values = [], []
     for connection, stamp, raw in reader.messages(connections=connections):
         message = _TYPES.deserialize_cdr(raw, connection.msgtype)
-        t.append(stamp // 1_000_000_000 + (stamp % 1_000_000_000) * 1e-9)
+        t.append(seconds(*divmod(stamp, 1_000_000_000)))
         values.append(np.array(message.data, dtype=float))
     if not t or len({len(v) for v in values}) != 1:
         return np.zeros(0), np.zeros((0, 0))

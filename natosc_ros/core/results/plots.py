@@ -19,6 +19,25 @@ if TYPE_CHECKING:
     from matplotlib.figure import Figure
 
 
+def _plot_joints(path: str | Path, t0: float, q_lines: Sequence[tuple], names: Sequence[str],
+                 title: str) -> None:
+    """Draw one panel per joint, each line (times, positions, style) from ``t0``, and save."""
+    n = len(names)
+    figure = _figure(figsize=(6.4, 1.0 + 1.2 * n), layout='constrained')
+    axes = np.atleast_1d(figure.subplots(n, 1, sharex=True))
+    for j, (ax, name) in enumerate(zip(axes, names)):
+        for t, q, style in q_lines:
+            ax.plot(t - t0, q[:, j], **style)
+        ax.set_ylabel(f'{name}\n[rad]', fontsize=8)
+        ax.tick_params(labelsize=7)
+        ax.grid(True, alpha=0.3)
+    axes[-1].set_xlabel('t since the release [s]')
+    handles, labels = axes[0].get_legend_handles_labels()
+    figure.legend(handles, labels, loc='outside lower center', ncols=len(q_lines), fontsize=8)
+    figure.suptitle(title, fontsize=9, x=0.02, ha='left')
+    _save(figure, path)
+
+
 def plot_fit(path: str | Path, t: np.ndarray, q: np.ndarray, fitted_t: np.ndarray,
              fitted_q: np.ndarray, names: Sequence[str], title: str) -> bool:
     """
@@ -33,26 +52,13 @@ def plot_fit(path: str | Path, t: np.ndarray, q: np.ndarray, fitted_t: np.ndarra
     :param title: Plot title.
     :return: Whether a plot was written (not for an empty record).
     """
-    q, fitted_q = np.atleast_2d(q), np.atleast_2d(fitted_q)
     if len(t) < 2:
         return False
-    n = q.shape[1]
-    figure = _figure(figsize=(6.4, 1.0 + 1.2 * n), layout='constrained')
-    axes = np.atleast_1d(figure.subplots(n, 1, sharex=True))
     # Relative to the first sample: the swing, not the pose, is what the fit reproduces.
-    t0 = t[0]
-    for j, (ax, name) in enumerate(zip(axes, names)):
-        ax.plot(t - t0, q[:, j], color='C0', lw=1.6, label='measured')
-        ax.plot(fitted_t - t0, fitted_q[:, j], color='C1', lw=1.0, ls='--',
-                label='fitted model')
-        ax.set_ylabel(f'{name}\n[rad]', fontsize=8)
-        ax.tick_params(labelsize=7)
-        ax.grid(True, alpha=0.3)
-    axes[-1].set_xlabel('t since the release [s]')
-    handles, labels = axes[0].get_legend_handles_labels()
-    figure.legend(handles, labels, loc='outside lower center', ncols=2, fontsize=8)
-    figure.suptitle(title, fontsize=9, x=0.02, ha='left')
-    _save(figure, path)
+    _plot_joints(path, t[0], [
+        (t, np.atleast_2d(q), {'color': 'C0', 'lw': 1.6, 'label': 'measured'}),
+        (fitted_t, np.atleast_2d(fitted_q),
+         {'color': 'C1', 'lw': 1.0, 'ls': '--', 'label': 'fitted model'})], names, title)
     return True
 
 
@@ -71,26 +77,12 @@ def plot_validation(path: str | Path, t: np.ndarray, q: np.ndarray, identified: 
     :param title: Plot title.
     :return: Whether a plot was written (not for an empty record).
     """
-    q = np.atleast_2d(q)
     if len(t) < 2:
         return False
-    n = q.shape[1]
-    figure = _figure(figsize=(6.4, 1.0 + 1.2 * n), layout='constrained')
-    axes = np.atleast_1d(figure.subplots(n, 1, sharex=True))
-    since = t - t[0]
-    for j, (ax, name) in enumerate(zip(axes, names)):
-        ax.plot(since, q[:, j], color='C0', lw=1.6, label='measured (not fitted)')
-        ax.plot(since, identified[:, j], color='C1', lw=1.0, ls='--',
-                label='identified model')
-        ax.plot(since, prior[:, j], color='C2', lw=1.0, ls=':', label='prior')
-        ax.set_ylabel(f'{name}\n[rad]', fontsize=8)
-        ax.tick_params(labelsize=7)
-        ax.grid(True, alpha=0.3)
-    axes[-1].set_xlabel('t since the release [s]')
-    handles, labels = axes[0].get_legend_handles_labels()
-    figure.legend(handles, labels, loc='outside lower center', ncols=3, fontsize=8)
-    figure.suptitle(title, fontsize=9, x=0.02, ha='left')
-    _save(figure, path)
+    _plot_joints(path, t[0], [
+        (t, np.atleast_2d(q), {'color': 'C0', 'lw': 1.6, 'label': 'measured (not fitted)'}),
+        (t, identified, {'color': 'C1', 'lw': 1.0, 'ls': '--', 'label': 'identified model'}),
+        (t, prior, {'color': 'C2', 'lw': 1.0, 'ls': ':', 'label': 'prior'})], names, title)
     return True
 
 
