@@ -8,7 +8,11 @@ pose, and the identifier moves it to each release on planned moves and parks it,
 real arm. ``lockstep`` is config/real_arm.yaml in lockstep with one step of delay (the main
 job); ``1 kHz`` is the same preset on the wall clock with the controller in the arm's cycle
 (``--realtime``); ``reset`` rows place every release by sim_node's reset instead, the
-shortcut only a simulator has, for comparison. Each row reports the largest relative error of
+shortcut only a simulator has, for comparison. ``franka_like``, ``kuka_like`` and
+``ur_like`` run the vendors' presets in lockstep with one step of delay: the robot adds its
+own gravity model (the prior, as a nominal URDF is) to every command, at the preset's rate
+(1 kHz, 500 Hz, 500 Hz), and reports measured torques (Franka, KUKA) or the commands (UR). Each
+row reports the largest relative error of
 the first and second moments (planar arms), the records' simulated seconds and the arm's
 steps per wall second while recording, the gravity-torque and mass-matrix errors over
 200 poses within the joint limits, falls, the measured peak velocity and acceleration as a
@@ -38,9 +42,16 @@ ROWS = [
     ('panda', '0,-0.785,0,-2.356,0,1.571,0.785', 'reset'),
     ('arm_2dof_unequal', '1.0,-1.3', '1 kHz'),
     ('arm_3dof_unequal', '0.9,-1.2,1.1', '1 kHz'),
+    # The vendors' interfaces: the robot adds its own gravity model (the prior) to every
+    # command; each against the lockstep row of its arm above.
+    ('panda', '0,-0.785,0,-2.356,0,1.571,0.785', 'franka_like'),
+    ('iiwa', '0,0.5,0,-1.2,0,0.8,0', 'kuka_like'),
+    ('arm_2dof_unequal', '1.0,-1.3', 'ur_like'),
 ]
 
-ROUTE_ARGS = {'lockstep': [], 'reset': ['--reset'], '1 kHz': ['--realtime']}
+ROUTE_ARGS = {'lockstep': [], 'reset': ['--reset'], '1 kHz': ['--realtime'],
+              'franka_like': ['--preset', 'franka_like'],
+              'kuka_like': ['--preset', 'kuka_like'], 'ur_like': ['--preset', 'ur_like']}
 
 
 def identify_summary(arguments: Sequence[str]) -> dict:
@@ -136,6 +147,7 @@ def main() -> int:
     """Run the rows; print and write the table."""
     parser = argparse.ArgumentParser(description=__doc__.split('\n\n')[1])
     parser.add_argument('--only', default='', help='run only the rows of this arm')
+    parser.add_argument('--route', default='', help='run only the rows of this route')
     parser.add_argument('--out', default=str(ROOT / 'results' / 'bench_no_reset.md'))
     args = parser.parse_args()
     results = Path(tempfile.mkdtemp(prefix='bench_no_reset_'))
@@ -146,7 +158,7 @@ def main() -> int:
              '| records: fastest swing | wall [s] | plan / moves / records / fit [s] |',
              '|' + '---|' * 15]
     for arm, start, route in ROWS:
-        if args.only and arm != args.only:
+        if (args.only and arm != args.only) or (args.route and route != args.route):
             continue
         figures = run_row(arm, start, route, results)
         lines.append(row_line(arm, route, figures))
@@ -161,7 +173,9 @@ def main() -> int:
         '/joint_states, as a share of the '
         'velocity and acceleration limits; moves are planned at move_speed of them. '
         "The records' fastest swing: as a share of the velocity limits the arm states, "
-        'or in rad/s where it states none (the planar arms).', lines)
+        'or in rad/s where it states none (the planar arms). The vendor routes '
+        "(franka_like, kuka_like, ur_like): the robot adds the prior's gravity to every "
+        "command; the identified parameters are the arm's own.", lines)
 
 
 if __name__ == '__main__':

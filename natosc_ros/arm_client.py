@@ -12,9 +12,9 @@ import time
 from typing import Callable, List, Optional, Sequence
 
 import numpy as np
-from rcl_interfaces.srv import SetParameters, SetParametersAtomically
+from rcl_interfaces.srv import GetParameters, SetParameters, SetParametersAtomically
 from rclpy.node import Node
-from rclpy.parameter import Parameter
+from rclpy.parameter import Parameter, parameter_value_to_python
 from rclpy.task import Future
 from std_srvs.srv import Trigger
 
@@ -54,6 +54,10 @@ class ArmClient:
             callback_group=group)
         self.sim_parameters = (node.create_client(
             SetParameters, f'/{sim}/set_parameters', callback_group=group) if sim else None)
+        self.controller_values = node.create_client(
+            GetParameters, f'/{controller}/get_parameters', callback_group=group)
+        self.sim_values = (node.create_client(
+            GetParameters, f'/{sim}/get_parameters', callback_group=group) if sim else None)
         self.reset = (node.create_client(Trigger, f'/{sim}/reset', callback_group=group)
                       if sim else None)
         self._deadlines: List[tuple] = []
@@ -172,6 +176,24 @@ class ArmClient:
         request = SetParameters.Request(parameters=[Parameter(
             'lockstep_rate', value=float(rate)).to_parameter_msg()])
         await self.call(self.sim_parameters, request, 'the simulator')
+
+    async def parameters_of(self, client, names: Sequence[str]) -> Optional[dict]:
+        """
+        Read another node's parameters.
+
+        :param client: Its ``get_parameters`` client (:attr:`controller_values`,
+            :attr:`sim_values`).
+        :param names: The parameters.
+        :return: Name to value (None for one it does not declare), or None if the client is
+            the simulator's and no simulator is there.
+        :raises StageError: If the node does not answer.
+        """
+        if client is None or (client is self.sim_values and not client.service_is_ready()):
+            return None
+        response = await self.call(client, GetParameters.Request(names=list(names)),
+                                   'the parameters')
+        return {name: parameter_value_to_python(value)
+                for name, value in zip(names, response.values)}
 
     async def reset_arm(self) -> Optional[float]:
         """

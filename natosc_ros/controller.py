@@ -34,6 +34,7 @@ from .conversions import EffortCommandWriter, JointStateReader
 from .core import find_config, load_arm, NatoscError
 from .core.dynamics.control import (control_torque, ControlConfig, coulomb_compensation,
                                     fallen_joint, MODES, overspeed_joint)
+from .core.dynamics.interface import load_interface
 from .core.dynamics.model import ArmModel, Factors, load_estimates, load_offsets
 from .core.dynamics.moves import (Move, move_limits, MoveRefused, plan_move,
                                   stated_velocity_limits)
@@ -84,6 +85,17 @@ class ControllerNode(Node):
             'Arm description: a YAML path, or a file name in the package config/'))
         self.arm = load_arm(find_config(self.get_parameter('arm').value))
         n = self.arm.dof
+        self.declare_parameter('command_interface', 'full', describe(
+            "What the arm adds to a command (sim_node's, the robot's): full, nothing; "
+            "gravity_compensated, vendor_model's gravity torque, which the law's torque is "
+            'sent without'))
+        self.declare_parameter('vendor_model', '', describe(
+            'gravity_compensated: the arm file of the model the robot compensates gravity '
+            "with (its joints the arm's); a YAML path, or a file name in the package config/"))
+        #: What the arm adds to every command: the law's torque is sent without it.
+        self.interface = load_interface(self.get_parameter('command_interface').value,
+                                        self.get_parameter('vendor_model').value, self.arm,
+                                        find=find_config)
         self._declare_dynamic(n)
         self.limits = np.array(self.arm.effort_limits)
         self.model = ArmModel(self.arm)
@@ -142,7 +154,8 @@ class ControllerNode(Node):
         warn_unknown_parameters(self)
         self.get_logger().info(
             f'arm {self.arm.name!r} ({n} joints), mode {self.config.mode}, '
-            f'effort limits {self.limits.tolist()} N.m')
+            f'effort limits {self.limits.tolist()} N.m, command interface '
+            f'{self.interface.describe()}')
 
     def _declare_dynamic(self, n: int) -> None:
         self.declare_parameter('mode', 'off', describe(
@@ -372,7 +385,8 @@ class ControllerNode(Node):
         :param stamp: The state's stamp [s].
         :param q: Joint positions [rad].
         :param dq: Joint velocities [rad/s].
-        :return: The joint torques, within the effort limits [N.m].
+        :return: The command: the joint torques, within the effort limits, less what the
+            arm adds to them (``command_interface``) [N.m].
         """
         now = time.monotonic()
         if not self._stale and self._last_state_wall is not None:
@@ -422,7 +436,7 @@ class ControllerNode(Node):
                              compensation=compensation, reference=reference)
         self._answered = stamp
         self._history.append((stamp, q, dq, tau))
-        return tau
+        return self.interface.command(tau, q)
 
     def answer_in_process(self, lock) -> Callable[[float, np.ndarray, np.ndarray],
                                                   np.ndarray]:

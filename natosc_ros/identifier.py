@@ -88,6 +88,8 @@ class IdentifierNode(Node):
         identifier_parameters.declare(self)
         p = self.get_parameter
         self.arm = load_arm(find_config(p('arm').value))
+        #: What the arm adds to every command; the controller's and the simulator's must agree.
+        self.interface = identifier_parameters.torque_interface(self, self.arm)
         n = self.arm.dof
         self.displacement = self._vector('displacement', default_initial_positions(n))
         self.center = self._vector('center', np.zeros(n))
@@ -507,7 +509,8 @@ class IdentifierNode(Node):
             return [self._paper_stage(stage, identifier_parameters.array(self, 'sweep_factors'),
                                       name=f'sweep_{stage}')]
         if strategy == 'poses':
-            return [PoseStage(self._interface_arm(), identifier_parameters.pose_settings(self))]
+            return [PoseStage(self._interface_arm(), identifier_parameters.pose_settings(
+                self, interface=self.interface))]
         wanted = {'identify_gravity': ['gravity'], 'identify_inertia': ['inertia'],
                   'identify': ['gravity', 'inertia']}[name]
         return [self._paper_stage(stage) for stage in wanted]
@@ -555,6 +558,7 @@ class IdentifierNode(Node):
                     self.recorder.period() is None:
                 # The plan is for the period the arm's states come at: wait for a few.
                 await self._wait_states(21)
+            await self._check_interface()
             stages = self._stages(name)
             self._progress.stages = len(stages)
             self._park = None
@@ -615,6 +619,27 @@ class IdentifierNode(Node):
         finally:
             self.stage = None
         return response
+
+    async def _check_interface(self) -> None:
+        """Refuse, before the arm moves, a controller or simulator that adds other torques."""
+        mine = _interface_key(self.get_parameter('command_interface').value,
+                              self.get_parameter('vendor_model').value)
+        names = ('command_interface', 'vendor_model')
+        for node, client in ((self.get_parameter('controller').value,
+                              self.client.controller_values),
+                             (self.get_parameter('sim_node').value, self.client.sim_values)):
+            values = await self.client.parameters_of(client, names)
+            if values is None or values['command_interface'] is None:
+                # No simulator, or a driver of its own that does not say.
+                continue
+            theirs = _interface_key(values['command_interface'], values['vendor_model'] or '')
+            if theirs[:2] != mine[:2]:
+                raise StageError(
+                    f'the command interface differs: the identifier has command_interface '
+                    f'{mine[0]!r}, vendor_model {mine[2]!r}; /{node} has {theirs[0]!r}, '
+                    f'{theirs[2]!r}. The law would be sent with the wrong torque added: set '
+                    'the same on every node (the presets config/franka_like.yaml, '
+                    'kuka_like.yaml and ur_like.yaml do)')
 
     async def _keep_records(self) -> None:
         """Write the call's records as the run's bag, with what a refit needs beside it."""
@@ -808,6 +833,16 @@ class IdentifierNode(Node):
         response.success = True
         response.message = f'aborting {self.stage} after {self.experiments_done} experiments'
         return response
+
+
+def _interface_key(kind: str, vendor_model: str) -> tuple:
+    """Give what identifies an interface: its kind and its vendor file's content."""
+    if not vendor_model:
+        return kind, '', ''
+    path = Path(find_config(vendor_model))
+    # Nodes may name one file by other paths (each from its own working directory).
+    content = file_digest(path) if path.is_file() else str(path)
+    return kind, content, vendor_model
 
 
 def _ignore_interrupts() -> None:

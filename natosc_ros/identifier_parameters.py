@@ -12,7 +12,8 @@ from typing import Any, Callable, Mapping, Optional
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 
-from .core import NatoscError
+from .core import ArmDescription, find_config, NatoscError
+from .core.dynamics.interface import load_interface, TorqueInterface
 from .core.identification.fit import FitSettings
 from .core.identification.planning import PlanSettings
 from .core.identification.strategy import PoseSettings
@@ -93,6 +94,13 @@ def declare(node: Node) -> None:
     d('settle_timeout', 5.0, describe(
         'poses: a move whose arm has not settled at the release this long after the move '
         "ended fails the call, naming the joint [s of the arm's time]", False, 0.1, 600.0))
+    d('command_interface', 'full', describe(
+        "What the arm adds to a command, as the controller's and sim_node's parameter of the "
+        'name (checked before the arm moves): full, nothing; gravity_compensated, '
+        "vendor_model's gravity torque"))
+    d('vendor_model', '', describe(
+        'gravity_compensated: the arm file of the model the robot compensates gravity with '
+        "(its joints the arm's); the identification is of the arm itself"))
     d('controller', 'controller', describe('Name of the controller node'))
     d('sim_node', 'sim', describe(
         'Name of the simulator node (its ~/reset places the arm exactly); empty on a '
@@ -152,12 +160,30 @@ def _reader(node: Node, overrides: Optional[Mapping[str, Any]]) -> Callable[[str
     return value
 
 
-def pose_settings(node: Node, overrides: Optional[Mapping[str, Any]] = None) -> PoseSettings:
+def torque_interface(node: Node, arm: ArmDescription) -> TorqueInterface:
+    """
+    Build the arm's torque interface from ``command_interface`` and ``vendor_model``.
+
+    :param node: The identifier node (or one with its declarations).
+    :param arm: The arm the interface drives.
+    :return: The interface.
+    :raises NatoscError: If the vendor model is unreadable, of other joints, or does not
+        fit the interface.
+    """
+    p = node.get_parameter
+    return load_interface(p('command_interface').value, p('vendor_model').value, arm,
+                          find=find_config)
+
+
+def pose_settings(node: Node, overrides: Optional[Mapping[str, Any]] = None,
+                  interface: Optional[TorqueInterface] = None) -> PoseSettings:
     """
     Build the pose strategy's settings from the node's parameters.
 
     :param node: The identifier node.
     :param overrides: Values about to be set, which win over the node's.
+    :param interface: What the arm adds to every command (:func:`torque_interface`);
+        None: nothing.
     :return: The settings (not yet validated).
     """
     p = _reader(node, overrides)
@@ -171,7 +197,7 @@ def pose_settings(node: Node, overrides: Optional[Mapping[str, Any]] = None) -> 
         lag_damping=p('poses_lag_damping'))
     return PoseSettings(plan=plan, fit=FitSettings(
         prior_uncertainty=p('poses_prior_uncertainty')), armature=p('poses_armature'),
-        offsets=p('poses_offsets'), validation=p('poses_validation'))
+        offsets=p('poses_offsets'), validation=p('poses_validation'), interface=interface)
 
 
 def validate(node: Node, overrides: Optional[Mapping[str, Any]] = None) -> None:

@@ -199,6 +199,9 @@ def identify(argv: Sequence[str], say=print) -> Path:
             identifier_parameters.validate(node)
             settings = identifier_parameters.pose_settings(node)
             results_dir = node.get_parameter('results_dir').value
+            # What the arm added to its commands: the run's, from its parameters file.
+            interface = identifier_parameters.torque_interface(
+                node, load_arm(find_config(str(inputs.arm_file))))
         except ParameterException as err:
             raise NatoscError(str(err)) from None
         finally:
@@ -220,7 +223,7 @@ def identify(argv: Sequence[str], say=print) -> Path:
     # The interface period the run planned for; a foreign bag's is its states' own.
     arm = dataclasses.replace(file_arm, time_step=run.time_step if run is not None
                               else sample_interval(records))
-    identification = refit(arm, settings, records,
+    identification = refit(arm, dataclasses.replace(settings, interface=interface), records,
                            run.rank if run is not None else 0,
                            run.condition if run is not None else float('nan'))
     try:

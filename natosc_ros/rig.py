@@ -86,7 +86,8 @@ class Rig:
     """sim_node, controller and identifier processes, and a client node in this one."""
 
     def __init__(self, arm: str, identifier_args: List[str], log_level: str = 'info',
-                 truth: str = '', sim_args: Sequence[str] = (), combined: bool = False):
+                 truth: str = '', sim_args: Sequence[str] = (), combined: bool = False,
+                 controller_args: Sequence[str] = ()):
         """
         Start the processes.
 
@@ -98,6 +99,7 @@ class Rig:
             ``--params-file``).
         :param combined: sim_node and the controller as one process (``sim_with_controller``:
             in ``realtime`` the controller answers in the arm's own cycle).
+        :param controller_args: Extra ROS arguments of the controller.
         :raises NatoscError: If the domain in ``ROS_DOMAIN_ID`` is another run's, or has
             nodes of a run's names on it.
         """
@@ -120,7 +122,7 @@ class Rig:
             self._refuse_other_runs()
         prior = ['-p', f'arm:={arm}']
         sim = [*sim_args, '-p', f'arm:={truth or arm}']
-        controller = prior + ['-p', 'mode:=hold']
+        controller = [*controller_args, *prior, '-p', 'mode:=hold']
         if combined:
             # One process, two nodes: each -p names its node.
             arm_side = [('sim_with_controller', [*_for_node('sim', sim),

@@ -86,9 +86,18 @@ def main() -> int:
                         help='with --realtime: simulated seconds per wall second (sim_node '
                              "real_time_factor; the controller is in the arm's cycle, so the "
                              'dynamics do not depend on it); default 1')
-    parser.add_argument('--rate', type=float, default=1000.0,
+    parser.add_argument('--rate', type=float, default=0.0,
                         help="the interface's rate [Hz] (joint states and commands), physics "
-                             'at 0.1 ms under it; default 1000')
+                             "at 0.1 ms under it; default the preset's (1000; 500 for "
+                             'kuka_like and ur_like)')
+    parser.add_argument('--preset', default='real_arm',
+                        help='the real-arm preset in config/ sim_node, controller and '
+                             'identifier run with: real_arm (a full torque interface), or a '
+                             "vendor's, whose robot adds its own gravity model to every "
+                             'command: franka_like, kuka_like, ur_like')
+    parser.add_argument('--vendor', default='',
+                        help="with a vendor's preset: the arm file of the robot's own gravity "
+                             'model (vendor_model); default the prior (--arm)')
     parser.add_argument('--start', default='',
                         help='where sim_node starts the arm, comma-separated [rad]; default '
                              "the arm file's park, else +-15 deg alternating")
@@ -108,6 +117,19 @@ def main() -> int:
         print('--speed needs --realtime (in lockstep the loop runs as fast as it can)',
               file=sys.stderr)
         return 2
+    preset = str(find_config(args.preset if args.preset.endswith('.yaml')
+                             else f'{args.preset}.yaml'))
+    try:
+        sections = yaml.safe_load(Path(preset).read_text()) or {}
+    except (OSError, yaml.YAMLError) as err:
+        print(f'--preset {args.preset}: {err}', file=sys.stderr)
+        return 2
+    preset_sim = (sections.get('sim') or {}).get('ros__parameters') or {}
+    if args.ideal and args.preset != 'real_arm':
+        print('--ideal runs sim_node without a preset: leave --preset out', file=sys.stderr)
+        return 2
+    if not args.rate:
+        args.rate = 1.0 / float(preset_sim.get('time_step', 0.001))
     substeps = round(1e4 / args.rate)
     if not 1 <= substeps <= 1000 or abs(substeps - 1e4 / args.rate) > 1e-6 * substeps:
         print(f'--rate {args.rate:g}: must divide 10 kHz into 1 to 1,000 physics steps of '
@@ -137,7 +159,17 @@ def main() -> int:
     identifier_args = ['--params-file', params, '-p', f'results_dir:={args.results}']
     if args.reset:
         identifier_args += ['-p', 'poses_placement:=reset']
-    preset = str(find_config('real_arm.yaml'))
+    controller_args = ['--params-file', preset]
+    vendor_args = []
+    if preset_sim.get('command_interface', 'full') != 'full':
+        # Every node adds (or expects) the same robot model: the nominal arm, not the truth.
+        vendor_args = ['-p', f'vendor_model:={args.vendor or prior_file}']
+        controller_args += vendor_args
+        identifier_args += vendor_args
+    elif args.vendor:
+        print(f'--vendor needs a gravity compensated preset; {args.preset} is a full torque '
+              'interface', file=sys.stderr)
+        return 2
     if args.ideal:
         # The pose strategy replays the continuous arm: the truth is finer than its model
         # even here, the interface on 0.1 ms physics.
@@ -153,6 +185,7 @@ def main() -> int:
         # The preset as it is, realtime: the loop's own latency is the delay.
         sim_args = ['--params-file', preset, '-p',
                     f'real_time_factor:={float(args.speed)!r}'] + rate_args
+    sim_args += vendor_args
     for value in args.sim_param:
         if ':=' not in value:
             print(f'--sim-param {value}: NAME:=VALUE, e.g. position_noise:=0.0', file=sys.stderr)
@@ -163,7 +196,7 @@ def main() -> int:
     # experiment is in experiments.jsonl); warnings and errors still show.
     try:
         rig = Rig(prior_file, identifier_args, truth=truth_file, sim_args=sim_args,
-                  log_level='warn', combined=args.realtime)
+                  log_level='warn', combined=args.realtime, controller_args=controller_args)
     except NatoscError as err:
         print(f'not started: {err}', file=sys.stderr)
         return 2

@@ -18,9 +18,14 @@ from typing import Optional, Sequence, Tuple
 
 from natosc_ros.core import (all_finite, ArmDescription, CommandError,
                              default_initial_positions)
+from natosc_ros.core.dynamics.interface import TorqueInterface
 import numpy as np
 
 VELOCITY_SOURCES = ('exact', 'difference')
+
+#: What ``joint_states.effort`` reports: the command the driver applied, or the joint torque
+#: a torque sensor measures (the motors' torque with all the robot adds).
+EFFORT_STATES = ('command', 'measured')
 
 
 @dataclass(frozen=True)
@@ -44,6 +49,10 @@ class WorldOptions:
     :ivar effort_noise: Standard deviation of the torque ripple added to the applied torque
         [N.m] (0: none).
     :ivar command_delay: Steps between a command and the step it acts in (0: the next step).
+    :ivar interface: What the robot adds to every command (its vendor model's gravity, at
+        every substep); None: nothing (a full torque interface).
+    :ivar effort_state: ``command`` (the clamped command) or ``measured`` (the motors' torque,
+        what the robot adds, the ripple and the offset included, averaged over the step).
     """
 
     position_noise: float = 0.0
@@ -57,6 +66,8 @@ class WorldOptions:
     encoder_resolution: float = 0.0
     effort_noise: float = 0.0
     command_delay: int = 0
+    interface: Optional[TorqueInterface] = None
+    effort_state: str = 'command'
 
 
 @dataclass(frozen=True)
@@ -68,8 +79,9 @@ class ArmState:
     :ivar position: Measured joint positions (quantised and noisy, if so configured) [rad].
     :ivar velocity: Joint velocities, exact or differenced from the measured positions
         [rad/s].
-    :ivar effort: Motor torque applied during the last step (the clamped command, without
-        the ripple and the offset) [N.m].
+    :ivar effort: The last step's clamped command (``effort_state`` ``command``: without
+        the ripple, the offset or what the robot adds), or its measured joint torque
+        (``measured``) [N.m].
     :ivar steps: Physics steps since the world was created.
     """
 
@@ -129,6 +141,18 @@ class DriverWorld(ABC):
             raise CommandError(f'velocity_source must be one of {VELOCITY_SOURCES}, '
                                f'got {options.velocity_source!r}')
         self._differenced = options.velocity_source == 'difference'
+        if options.effort_state not in EFFORT_STATES:
+            raise CommandError(f'effort_state must be one of {EFFORT_STATES}, got '
+                               f'{options.effort_state!r}')
+        self._measures = options.effort_state == 'measured'
+        interface = options.interface
+        if interface is not None and interface.vendor is not None and \
+                interface.vendor.joint_names != arm.joint_names:
+            raise CommandError(f'vendor_model {interface.vendor.source}: its joints '
+                               f"{list(interface.vendor.joint_names)} are not the arm's "
+                               f'{list(arm.joint_names)}')
+        #: The robot's own gravity model, added at every substep; None: a full interface.
+        self._vendor = interface if interface is not None and interface.compensates else None
         # The matched-pole (impulse invariant) discretisation of 1 / (1 + s / (2 pi fc)):
         # its pole exp(-2 pi fc dt) is the continuous filter's, at any cutoff and step.
         self._smoothing = (1.0 - math.exp(-2.0 * math.pi * cutoff * self.time_step)
@@ -230,11 +254,16 @@ class DriverWorld(ABC):
         """
         Clamp a torque command to the effort limits.
 
+        A gravity compensated robot limits the sum it applies (:meth:`_motor_torque`), not
+        the command alone: there the command is only checked.
+
         :param effort: Commanded joint torques [N.m].
         :return: The torques the motors can apply [N.m].
         :raises CommandError: If the vector has the wrong length or non-finite entries.
         """
         tau = _check_vector(effort, self.dof, 'effort command')
+        if self._vendor is not None:
+            return tau
         # Not np.clip: its Python wrapper costs twice the two ufuncs on a few joints.
         return np.minimum(np.maximum(tau, -self._limits), self._limits)
 
@@ -247,7 +276,9 @@ class DriverWorld(ABC):
         torque ripple (``effort_noise``: Gaussian, drawn once per time step) and the arm
         file's ``torque_offset`` are added to it, and the engine's viscous and Coulomb
         friction act on top. The torque is held over the ``physics_substeps`` engine steps of
-        ``time_step / physics_substeps`` each. While the brakes are engaged
+        ``time_step / physics_substeps`` each; a gravity compensated interface adds its
+        vendor model's gravity at each substep's pose, as the robot's own loop does, and the
+        motors clamp the sum to the effort limits. While the brakes are engaged
         (:meth:`set_brake`) the command is checked but not applied.
 
         :param effort: Commanded joint torques [N.m].
@@ -268,9 +299,10 @@ class DriverWorld(ABC):
                                                         size=tau.shape)
             if self._offset is not None:
                 applied = applied + self._offset
-        self._advance(applied)
-        # What the driver knows it applied: the ripple and the offset are not measured.
-        self._effort = tau
+        motors = self._advance(applied)
+        # The driver reports the command it applied, without the ripple, the offset or the
+        # robot's own gravity; a torque sensor measures what the motors applied.
+        self._effort = motors if self._measures else tau
         self._steps += 1
         return self._sample()
 
@@ -356,12 +388,27 @@ class DriverWorld(ABC):
     def _open(self) -> None:
         """Build the engine's arm from ``self.arm``; clean up after itself if it fails."""
 
+    def _motor_torque(self, applied: np.ndarray, q: np.ndarray) -> np.ndarray:
+        """
+        Give the motors' torque in one substep: the command and what the robot adds to it.
+
+        :param applied: Motor torque, ripple and offset included (zero while braked) [N.m].
+        :param q: The substep's true joint positions [rad].
+        :return: ``applied + g_v(q)`` within the effort limits; ``applied`` on a full
+            interface or while braked (the motors are off) [N.m].
+        """
+        if self._vendor is None or self._braked:
+            return applied
+        total = applied + self._vendor.gravity(q)
+        return np.minimum(np.maximum(total, -self._limits), self._limits)
+
     @abstractmethod
-    def _advance(self, applied: np.ndarray) -> None:
+    def _advance(self, applied: np.ndarray) -> np.ndarray:
         """
         Hold a torque over the substeps of one time step, friction (and brakes) acting.
 
         :param applied: Motor torque, ripple and offset included (zero while braked) [N.m].
+        :return: The motors' torque (:meth:`_motor_torque`) averaged over the substeps [N.m].
         """
 
     @abstractmethod

@@ -123,13 +123,22 @@ class MujocoWorld(DriverWorld):
         self._full = np.zeros((model.nv, model.nv))
         self._bias = np.zeros(model.nv)
 
-    def _advance(self, applied: np.ndarray) -> None:
+    def _advance(self, applied: np.ndarray) -> np.ndarray:
         model, data = self._model, self._data
+        if self._vendor is not None and not self._braked:
+            # The robot's gravity model follows the pose substep by substep.
+            motors = np.zeros(self.dof)
+            for _ in range(self._substeps):
+                motor = self._motor_torque(applied, data.qpos[self._qpos])
+                motors += motor
+                data.qfrc_applied[self._dofs] = motor
+                mujoco.mj_step(model, data)
+            return motors / self._substeps
         data.qfrc_applied[self._dofs] = applied
         if not self._braked:
             # Held over the substeps; the damping and friction are the model's own.
             mujoco.mj_step(model, data, nstep=self._substeps)
-            return
+            return applied
         # The friction loss is a constraint solved after the smooth forces: on top of a brake
         # that already stops the joints it overshot, and they rang down over 70 steps instead
         # of 2. While braked the brake takes the friction's part, up to its capacity plus it.
@@ -143,6 +152,7 @@ class MujocoWorld(DriverWorld):
                 mujoco.mj_step2(model, data)
         finally:
             model.dof_frictionloss[self._dofs] = friction
+        return applied
 
     def _brake_torque(self, acting: np.ndarray, friction: np.ndarray) -> np.ndarray:
         # The torque that, with the others acting, leaves the joints at rest after this

@@ -21,6 +21,7 @@ from natosc_ros.conversions import (clock_message, command_stamp, effort_command
                                     JointStateWriter)
 from natosc_ros.core import (ArmDescription, CommandError, default_initial_positions,
                              find_config, load_arm, NatoscError)
+from natosc_ros.core.dynamics.interface import load_interface
 from natosc_ros.node_tools import (describe, quiet_publisher, quiet_subscription, run_node,
                                    warn_unknown_parameters)
 import numpy as np
@@ -144,6 +145,9 @@ class SimulatorNode(Node):
         self.engine = get('engine').value
         if self.engine not in ENGINES:
             raise NatoscError(f'engine must be one of {tuple(ENGINES)}, got {self.engine!r}')
+        #: What the arm adds to every command (the identifier checks the controller's is this).
+        self.interface = load_interface(get('command_interface').value,
+                                        get('vendor_model').value, self.arm, find=find_config)
         options = WorldOptions(
             position_noise=get('position_noise').value,
             viscous_friction=self._array('viscous_friction'),
@@ -154,7 +158,9 @@ class SimulatorNode(Node):
             velocity_cutoff=get('velocity_cutoff').value,
             encoder_resolution=get('encoder_resolution').value,
             effort_noise=get('effort_noise').value,
-            command_delay=get('command_delay').value)
+            command_delay=get('command_delay').value,
+            interface=self.interface,
+            effort_state=get('effort_state').value)
         self._initial_positions = self._check_initial(self._array('initial_positions'))
         self.world = open_world(self.engine, self.arm, time_step=time_step, options=options)
         self._state = self.world.reset(self._initial_positions)
@@ -228,7 +234,7 @@ class SimulatorNode(Node):
         self.get_logger().info(
             f'arm {self.arm.name!r} ({self.arm.dof} joints {list(self.arm.joint_names)}) '
             f'from {self.arm.source}, time step {self.world.time_step} s, {self.step_mode}, '
-            f'{self.engine}')
+            f'{self.engine}, command interface {self.interface.describe()}')
         self._publish_state()
         if self._cycle is not None:
             self._cycle.start()
@@ -291,6 +297,19 @@ class SimulatorNode(Node):
             'realtime: simulated seconds per wall second; above 1 the arm runs faster than '
             'real time (a simulator only: with the controller in its cycle, '
             'sim_with_controller, the dynamics do not depend on it) [-]', low=0.01, high=100.0))
+        self.declare_parameter('command_interface', 'full', describe(
+            'full: the command is the joint torque; gravity_compensated: the arm adds '
+            "vendor_model's gravity torque to every command, at every physics substep, as "
+            "Franka's, KUKA's FRI and the UR e-series' torque interfaces add the robot's own"))
+        self.declare_parameter('vendor_model', '', describe(
+            'gravity_compensated: the arm file (planar or URDF) of the model the robot '
+            "compensates gravity with, its joints the arm's (the nominal URDF, not the "
+            'truth); a YAML path, or a file name in the package config/'))
+        self.declare_parameter('effort_state', 'command', describe(
+            'What joint_states.effort reports: command (the clamped command the driver '
+            "applied) or measured (the joint torque a torque sensor measures: the motors' "
+            'torque with what the robot adds, the ripple and the offset, averaged over the '
+            'step)'))
         self.declare_parameter('command_delay', 0, _integers(describe(
             'Steps a command waits before it acts (lockstep: commands; realtime: timer '
             'ticks); 0: the next step'), 0, 1000))

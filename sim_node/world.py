@@ -93,7 +93,7 @@ class ArmWorld(DriverWorld):
                                            physicsClientId=c)
         return body, joints
 
-    def _advance(self, applied: np.ndarray) -> None:
+    def _advance(self, applied: np.ndarray) -> np.ndarray:
         # Viscous friction -b dq is explicit, from the velocity at the start of each substep;
         # Coulomb friction is implicit, in pybullet's joint motor.
         # Plain floats in the substep loop: at 1 kHz with 10 substeps, numpy's per-call cost
@@ -101,13 +101,20 @@ class ArmWorld(DriverWorld):
         forces = applied.tolist()
         viscous = self._viscous_list
         body, joints, client = self._body, self._joints, self._client
+        # The robot's gravity model follows the pose substep by substep, as in its own loop.
+        vendor = self._vendor is not None and not self._braked
+        motors = np.zeros(self.dof) if vendor else applied
         for _ in range(self._substeps):
             total = forces
-            if viscous is not None or self._braked:
-                speeds = [s[1] for s in pybullet.getJointStates(body, joints,
-                                                                physicsClientId=client)]
+            if viscous is not None or self._braked or vendor:
+                states = pybullet.getJointStates(body, joints, physicsClientId=client)
+                speeds = [s[1] for s in states]
+                if vendor:
+                    motor = self._motor_torque(applied, np.array([s[0] for s in states]))
+                    motors = motors + motor
+                    total = motor.tolist()
                 if viscous is not None:
-                    total = [f - b * v for f, b, v in zip(forces, viscous, speeds)]
+                    total = [f - b * v for f, b, v in zip(total, viscous, speeds)]
                 if self._braked:
                     velocity = np.array(speeds)
                     total = (np.array(total)
@@ -116,6 +123,7 @@ class ArmWorld(DriverWorld):
             pybullet.setJointMotorControlArray(body, joints, pybullet.TORQUE_CONTROL,
                                                forces=total, physicsClientId=client)
             pybullet.stepSimulation(physicsClientId=client)
+        return motors / self._substeps if vendor else motors
 
     def _brake_torque(self, velocity: np.ndarray, acting: np.ndarray) -> np.ndarray:
         # The torque that, with the others acting, leaves the joints at rest after this

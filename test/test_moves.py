@@ -196,8 +196,9 @@ def test_fewer_states_than_the_window_never_settle():
 
 
 @pytest.mark.parametrize('name', sorted(
+    # The node parameter files (presets) beside the arm files are not arms.
     p.name for p in find_config('identifier.yaml').parent.glob('*.yaml')
-    if p.name not in ('identifier.yaml', 'identifier_paper.yaml', 'real_arm.yaml')))
+    if 'ros__parameters' not in p.read_text()))
 def test_every_shipped_arm_parks_and_starts_inside_its_joint_range(name):
     """The park pose (or where sim_node starts the arm without one) is a pose a move reaches."""
     arm = load_arm(find_config(name))

@@ -14,7 +14,7 @@ import numpy as np
 
 from .experiments import PoseExperiment, Record
 from .planning import Plan
-from .strategy import Identification, identify_records, PoseSettings
+from .strategy import applied_records, Identification, identify_records, PoseSettings
 from ..dynamics.arm import ArmDescription
 from ..exceptions import NatoscError
 from ..results.bag import BagRecord
@@ -67,7 +67,10 @@ def refit(arm: ArmDescription, settings: PoseSettings, records: Sequence[BagReco
     :raises NatoscError: If the records cannot be fitted (:class:`.fit.FitError` among them).
     """
     kept, validation = fitted_records(records, arm.dof)
+    # A gravity compensated arm's efforts as the run took them: the motors' torque.
+    applied, reading = applied_records(arm, settings, kept + validation)
+    kept, validation = applied[:len(kept)], applied[len(kept):]
     plan = Plan(experiments=tuple(r.experiment for r in kept), reserve=(), rank=int(rank),
                 condition=float(condition), predicted_std=np.zeros(0),
                 validation=tuple(r.experiment for r in validation))
-    return identify_records(arm, settings, plan, kept, validation)
+    return identify_records(arm, settings, plan, kept, validation, reading)

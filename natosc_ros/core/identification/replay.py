@@ -39,6 +39,7 @@ import pinocchio as pin
 from .experiments import PoseExperiment
 from ..dynamics.base import BaseParameters
 from ..dynamics.control import control_torque, coulomb_compensation
+from ..dynamics.interface import TorqueInterface
 from ..dynamics.model import armature_of, ArmModel, joint_torque_regressor, LINK_SIZE
 from ..exceptions import NatoscError
 
@@ -83,7 +84,8 @@ class ClosedLoop:
     """
 
     def __init__(self, controller: ArmModel, base: BaseParameters, limits: np.ndarray,
-                 prior: np.ndarray, scales: np.ndarray, offsets: bool = False):
+                 prior: np.ndarray, scales: np.ndarray, offsets: bool = False,
+                 interface: Optional[TorqueInterface] = None):
         """
         Build the candidate's model from the controller's kinematics.
 
@@ -96,6 +98,9 @@ class ClosedLoop:
         :param scales: Typical size of each model parameter, to spread a change over them.
         :param offsets: The candidate has a torque offset per joint, an unknown after the
             frictions.
+        :param interface: What the arm adds to every command; None: nothing. A gravity
+            compensated arm adds its vendor model's ``g_v(q)`` as it moves, the law sends its
+            torque less ``g_v`` at the state it answers.
         """
         self.controller = controller
         self.base = base
@@ -106,6 +111,8 @@ class ClosedLoop:
         self.scales = np.asarray(scales, dtype=float)
         self.dof = self.plant.nv
         self.offsets = bool(offsets)
+        #: The robot's own gravity model, or None (a full interface).
+        self.vendor = interface if interface is not None and interface.compensates else None
         self.coulomb_width = COULOMB_WIDTH
         p = base.projection
         weighted = p * scales
@@ -331,6 +338,10 @@ class ClosedLoop:
         width = self.coulomb_width
         slip = np.tanh(dq / width)
         torque = tau - b * dq - c * slip
+        vendor = self.vendor
+        if vendor is not None:
+            # The robot adds its gravity model at the pose the arm is at, in its own loop.
+            torque = torque + np.array([vendor.gravity(qi) for qi in q])
         acceleration = np.empty((m, n))
         if not sensitivity:
             for i in range(m):
@@ -343,6 +354,8 @@ class ClosedLoop:
             ddq_dq[i], ddq_dv[i], minv[i] = pin.computeABADerivatives(
                 model, data, q[i], dq[i], torque[i])
             acceleration[i] = data.ddq
+            if vendor is not None:
+                ddq_dq[i] += minv[i] @ vendor.gravity_derivative(q[i])
             regressor[i] = joint_torque_regressor(model, data, q[i], dq[i], acceleration[i])
         y = regressor[:, :, self.base.kept]
         # The friction torque follows the velocity the plant moves at.
@@ -399,6 +412,7 @@ class _Law:
         n = loop.dof
         count = len(shots)
         self.model, self.data = loop.controller.model, loop.controller.data
+        self.vendor = loop.vendor
         # The law sends the controller's own offset less (control_torque).
         self.offset = loop.controller.offset
         self.limits = loop.limits
@@ -440,6 +454,10 @@ class _Law:
                     raise NatoscError(f'the first {delay} applied torques must be ({delay}, '
                                       f'{n}), got {applied.shape}')
                 self.head[i] = applied
+            if self.vendor is not None:
+                # The torques applied (the law's, or the efforts) as they were sent: less the
+                # robot's gravity at the pose the arm was held at before the piece.
+                self.head -= np.array([self.vendor.gravity(s.q) for s in shots])[:, None, :]
 
     def command(self, k: int, q: np.ndarray, dq: np.ndarray, s_q: Optional[np.ndarray],
                 s_v: Optional[np.ndarray]):
@@ -471,6 +489,10 @@ class _Law:
         tau -= self.offset
         command = np.minimum(np.maximum(tau, -self.limits), self.limits)
         clipped = np.abs(command) >= self.limits
+        vendor = self.vendor
+        if vendor is not None:
+            # Sent less the robot's gravity at the state answered (the controller's interface).
+            command = command - np.array([vendor.gravity(qi) for qi in q])
         if s_q is None:
             return command, None, clipped
         dtau_dq -= kp[:, None, None] * mass
@@ -484,6 +506,8 @@ class _Law:
         # A clamped command no longer follows the state.
         dtau_dq[clipped] = 0.0
         dtau_dv[clipped] = 0.0
+        if vendor is not None:
+            dtau_dq -= np.array([vendor.gravity_derivative(qi) for qi in q])
         return command, dtau_dq @ s_q + dtau_dv @ s_v, clipped
 
 

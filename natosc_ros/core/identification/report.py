@@ -109,7 +109,27 @@ def report_dict(arm: ArmDescription, identification: Identification,
                         'base_residual': identification.consistency.base_residual},
         **({'validation': identification.validation.to_dict()}
            if identification.validation is not None else {}),
+        'command_interface': interface_dict(identification),
     }
+
+
+def interface_dict(identification: Identification) -> Dict[str, object]:
+    """
+    Say what the arm added to every command, and so what the parameters are.
+
+    :param identification: The pose strategy's result.
+    :return: ``kind``, ``vendor_model`` (the file, or empty), ``identified`` (what the
+        parameters are) and ``efforts`` (how the arm's efforts read, or empty).
+    """
+    interface = identification.interface
+    if interface is None or not interface.compensates:
+        return {'kind': 'full', 'vendor_model': '', 'efforts': '',
+                'identified': "the arm's own parameters: the command is the joint torque"}
+    return {'kind': interface.kind, 'vendor_model': str(interface.vendor.source),
+            'efforts': identification.effort_reading or '',
+            'identified': ("the arm's own parameters: the robot adds the vendor model's "
+                           'gravity to every command, which the law sent its torque less '
+                           'and the fit added back')}
 
 
 def joints_dict(arm: ArmDescription, identification: Identification) -> Dict[str, dict]:

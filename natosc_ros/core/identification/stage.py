@@ -35,6 +35,8 @@ def summary_line(value: Identification) -> str:
     line = (f'poses: {int(fit.determined[:nb].sum())} of {nb} base parameters determined,'
             f' fit {fit.rms:.2g} rad rms ({len(value.records)} experiments, '
             f'{value.simulated_seconds:.1f} s simulated)')
+    if value.interface is not None and value.interface.compensates:
+        line += "; the arm's own parameters (the robot's gravity model known)"
     return line + (f'; {value.validation.summary()}' if value.validation else '')
 
 
@@ -160,7 +162,8 @@ class PoseStage(Stage):
         """
         return identify_records, (self.arm, self.settings, self.strategy.plan,
                                   tuple(self.strategy.records),
-                                  tuple(self.strategy.validation_records))
+                                  tuple(self.strategy.validation_records),
+                                  self.strategy.effort_reading)
 
     def finished(self, value: Identification) -> str:
         """

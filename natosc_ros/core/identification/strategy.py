@@ -32,10 +32,11 @@ from .fit import (fit_records, FitError, FitResult, FitSettings, fitted_traces, 
 from .planning import (admissible, perturbed_arms, Plan, plan_experiments, PlanningError,
                        PlanSettings)
 from .replay import ClosedLoop
-from .timing import estimate_delay, sample_interval
+from .timing import applied_efforts, effort_reading, estimate_delay, sample_interval
 from .validation import Validation, validation_of
 from ..dynamics.arm import ArmDescription
 from ..dynamics.base import base_parameters, BaseParameters, link_scales
+from ..dynamics.interface import TorqueInterface
 from ..dynamics.model import ArmModel
 from ..dynamics.moves import nearest, stated_velocity_limits
 from ..exceptions import NatoscError
@@ -77,6 +78,8 @@ class PoseSettings:
         (after the controller cancelled the arm file's ``torque_offset``); False: none.
     :ivar validation: Experiments whose records are not fitted but predicted, at poses of
         their own; 0: none.
+    :ivar interface: What the arm adds to every command (a gravity compensated robot's own
+        gravity model, known); None: nothing, the command is the joint torque.
     """
 
     plan: PlanSettings = field(default_factory=PlanSettings)
@@ -85,6 +88,7 @@ class PoseSettings:
     armature: bool = False
     offsets: bool = False
     validation: int = 1
+    interface: Optional[TorqueInterface] = None
 
 
 @dataclass(frozen=True, eq=False)
@@ -102,6 +106,9 @@ class Identification:
         NaN rows between pieces.
     :ivar validation: The identified model and the prior on the validation records, or None
         without any.
+    :ivar interface: What the arm added to every command (None: nothing).
+    :ivar effort_reading: How a gravity compensated arm's efforts read: ``command`` or
+        ``measured``; None: a full interface, or no record told.
     """
 
     base: BaseParameters
@@ -112,6 +119,8 @@ class Identification:
     records: Tuple[Record, ...]
     fitted: Tuple[Tuple[np.ndarray, np.ndarray], ...] = ()
     validation: Optional[Validation] = None
+    interface: Optional[TorqueInterface] = None
+    effort_reading: Optional[str] = None
 
     @property
     def theta(self) -> np.ndarray:
@@ -154,7 +163,8 @@ class PoseStrategy:
                                     armature=settings.armature)
         self.scales = link_scales(self.controller.model, self.base)
         self.loop = ClosedLoop(self.controller, self.base, arm.effort_limits,
-                               self.prior_theta, self.scales, offsets=settings.offsets)
+                               self.prior_theta, self.scales, offsets=settings.offsets,
+                               interface=settings.interface)
         n = arm.dof
         offsets = n if settings.offsets else 0
         # The expected Coulomb friction is the prior's: the plan was sized for it. An offset
@@ -180,6 +190,9 @@ class PoseStrategy:
         self._queue: List[PoseExperiment] = []
         self._reserve: List[PoseExperiment] = []
         self._validation: List[PoseExperiment] = []
+        #: How a gravity compensated arm's efforts read (``command`` or ``measured``), once
+        #: a record told; None: not yet, or a full interface.
+        self.effort_reading: Optional[str] = None
 
     @property
     def falls(self) -> int:
@@ -419,6 +432,7 @@ class PoseStrategy:
         if not self._queue or record.experiment is not self._queue[0]:
             raise NatoscError(f'{record.experiment.label}: not the proposed experiment')
         self._queue.pop(0)
+        record = self.applied(record)
         if self.is_validation(record.experiment):
             (self.validation_fell if record.fell else self.validation_records).append(record)
             return
@@ -451,6 +465,24 @@ class PoseStrategy:
         replacement = self._reserve.pop(0)
         self._queue.append(replace(replacement,
                                    label=f'{record.experiment.label} (replaced)'))
+
+    def applied(self, record: Record) -> Record:
+        """
+        Make a record's efforts the motors' torque, as the law meant them.
+
+        A gravity compensated arm's commands lack the robot's gravity; the first record that
+        can tell says whether its efforts are the commands or the measured torque.
+
+        :param record: The record as the arm reported it.
+        :return: The record, efforts the torque the motors applied [N.m].
+        """
+        interface = self.settings.interface
+        if interface is None or not interface.compensates or record.effort is None:
+            return record
+        if self.effort_reading is None:
+            self.effort_reading = effort_reading(self.controller, self.loop.limits, [record],
+                                                 interface, self.settings.fit.most_delay)
+        return applied_efforts(record, interface, self.effort_reading or 'measured')
 
     def is_validation(self, experiment: PoseExperiment) -> bool:
         """
@@ -488,7 +520,9 @@ class PoseStrategy:
                               consistency=consistency, plan=plan,
                               records=tuple(self.records), fitted=fitted,
                               validation=self.validated(
-                                  fit, self.base.of(consistency.theta), dt))
+                                  fit, self.base.of(consistency.theta), dt),
+                              interface=self.settings.interface,
+                              effort_reading=self.effort_reading)
 
     def validated(self, fit: FitResult, theta_b: np.ndarray, dt: float
                   ) -> Optional[Validation]:
@@ -565,8 +599,8 @@ def replan_for(arm: ArmDescription, settings: PoseSettings, plan: Plan,
 
 
 def identify_records(arm: ArmDescription, settings: PoseSettings, plan: Plan,
-                     records: Sequence[Record], validation: Sequence[Record] = ()
-                     ) -> Identification:
+                     records: Sequence[Record], validation: Sequence[Record] = (),
+                     effort_reading: Optional[str] = None) -> Identification:
     """
     Fit records of a plan (a function a worker process can run).
 
@@ -575,11 +609,34 @@ def identify_records(arm: ArmDescription, settings: PoseSettings, plan: Plan,
     :param plan: The plan the records ran.
     :param records: The records that did not fall.
     :param validation: The validation records that did not fall (predicted, not fitted).
+    :param effort_reading: How a gravity compensated arm's efforts read, which the records'
+        efforts were made the motors' torque by (:meth:`PoseStrategy.applied`), reported only.
     :return: The identification.
     :raises FitError: If the records are not reproduced.
     """
     strategy = PoseStrategy(arm, settings)
+    strategy.effort_reading = effort_reading
     strategy.adopt(plan)
     strategy.records = list(records)
     strategy.validation_records = list(validation)
     return strategy.result()
+
+
+def applied_records(arm: ArmDescription, settings: PoseSettings, records: Sequence[Record]
+                    ) -> Tuple[List[Record], Optional[str]]:
+    """
+    Make records' efforts the motors' torque, as :meth:`PoseStrategy.tell` does one by one.
+
+    :param arm: The arm description (the law's model).
+    :param settings: The strategy's settings (their interface).
+    :param records: The records as the arm reported them.
+    :return: The records, and how the efforts read (None: a full interface, or no record
+        could tell).
+    """
+    interface = settings.interface
+    if interface is None or not interface.compensates:
+        return list(records), None
+    strategy = PoseStrategy(arm, settings)
+    reading = effort_reading(strategy.controller, strategy.loop.limits, records, interface,
+                             settings.fit.most_delay)
+    return [applied_efforts(r, interface, reading or 'measured') for r in records], reading

@@ -6,15 +6,25 @@ the driver's cycle, the controller's own computation). The records tell how many
 state's ``joint_states.effort`` is the torque of the step that ended at it, and the
 controller's law, known exactly, gives the command every measured state asked for. The
 delay is the shift that matches them best.
+
+On a gravity compensated interface the efforts are either the commands (the law's torque
+less the robot's gravity model) or the joint torque a sensor measures; the records tell
+which, and :func:`applied_efforts` makes them the motors' torque, as everything after it
+takes them.
 """
 
+from dataclasses import replace
 from typing import Optional, Sequence, Tuple
 
 import numpy as np
 
 from .experiments import PoseExperiment, Record
 from ..dynamics.control import control_torque
+from ..dynamics.interface import TorqueInterface
 from ..dynamics.model import ArmModel
+
+#: How an interface's efforts read: the commands it was sent, or the torque it applied.
+EFFORT_READINGS = ('command', 'measured')
 
 
 def sample_interval(records: Sequence[Record]) -> float:
@@ -58,3 +68,54 @@ def estimate_delay(controller: ArmModel, limits: np.ndarray, records: Sequence[R
             mismatch[d] += float(np.sum((effort - answered) ** 2))
     best = int(np.argmin(mismatch))
     return best, float(np.sqrt(mismatch[best] / max(scale, 1e-300)))
+
+
+def effort_reading(controller: ArmModel, limits: np.ndarray, records: Sequence[Record],
+                   interface: TorqueInterface, most: int) -> Optional[str]:
+    """
+    Tell whether a gravity compensated arm's efforts are its commands or its joint torque.
+
+    :param controller: The controller's model (the law's estimate).
+    :param limits: Effort limits [N.m].
+    :param records: The records (pose experiments with efforts).
+    :param interface: The arm's interface; its vendor model is what a command lacks.
+    :param most: Longest delay to look for [steps].
+    :return: ``command`` or ``measured``, whichever the law's delayed torques match better;
+        None if no record can tell (none has efforts, or all are too short).
+    """
+    echoes = [_with_vendor_gravity(r, interface) for r in records]
+    _, as_command = estimate_delay(controller, limits, echoes, most)
+    _, as_measured = estimate_delay(controller, limits, records, most)
+    if not (np.isfinite(as_command) and np.isfinite(as_measured)):
+        return None
+    return 'command' if as_command < as_measured else 'measured'
+
+
+def applied_efforts(record: Record, interface: Optional[TorqueInterface], reading: str
+                    ) -> Record:
+    """
+    Give a record whose efforts are the torque the motors applied, as the law meant it.
+
+    :param record: The record, its efforts as the arm reported them.
+    :param interface: The arm's interface; None or full: the efforts are kept.
+    :param reading: ``command`` (the arm reports the commands it was sent, without the
+        gravity it adds) or ``measured`` (the torque it applied: kept).
+    :return: The record, efforts the motors' torque [N.m].
+    """
+    if reading not in EFFORT_READINGS:
+        raise ValueError(f'reading must be one of {EFFORT_READINGS}, got {reading!r}')
+    if interface is None or not interface.compensates or reading == 'measured':
+        return record
+    return _with_vendor_gravity(record, interface)
+
+
+def _with_vendor_gravity(record: Record, interface: TorqueInterface) -> Record:
+    """Add to each effort the robot's gravity over the step that ended at its sample."""
+    if record.effort is None:
+        return record
+    q = record.q
+    # A state's effort is the torque of the step that ended at it: the robot's gravity
+    # followed the arm over that step, about its midpoint.
+    middle = np.vstack([q[:1], 0.5 * (q[:-1] + q[1:])])
+    added = np.array([interface.gravity(qi) for qi in middle])
+    return replace(record, effort=record.effort + added)
