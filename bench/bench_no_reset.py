@@ -47,11 +47,16 @@ ROWS = [
     ('panda', '0,-0.785,0,-2.356,0,1.571,0.785', 'franka_like'),
     ('iiwa', '0,0.5,0,-1.2,0,0.8,0', 'kuka_like'),
     ('arm_2dof_unequal', '1.0,-1.3', 'ur_like'),
+    # The robot's model not given: only sim_node has it; the identifier estimates it.
+    ('arm_2dof_unequal', '1.0,-1.3', 'franka_like, model not given'),
 ]
 
 ROUTE_ARGS = {'lockstep': [], 'reset': ['--reset'], '1 kHz': ['--realtime'],
               'franka_like': ['--preset', 'franka_like'],
-              'kuka_like': ['--preset', 'kuka_like'], 'ur_like': ['--preset', 'ur_like']}
+              'kuka_like': ['--preset', 'kuka_like'], 'ur_like': ['--preset', 'ur_like'],
+              'franka_like, model not given': [
+                  '--preset', 'franka_like', '--vendor', 'arm_2dof_unequal_vendor.yaml',
+                  '--vendor-unknown']}
 
 
 def identify_summary(arguments: Sequence[str]) -> dict:
@@ -175,7 +180,9 @@ def main() -> int:
         "The records' fastest swing: as a share of the velocity limits the arm states, "
         'or in rad/s where it states none (the planar arms). The vendor routes '
         "(franka_like, kuka_like, ur_like): the robot adds the prior's gravity to every "
-        "command; the identified parameters are the arm's own.", lines)
+        "command; the identified parameters are the arm's own. 'model not given': the "
+        "robot's model is config/arm_2dof_unequal_vendor.yaml, which only sim_node knows; "
+        'the identifier estimates it from the measured torques.', lines)
 
 
 if __name__ == '__main__':

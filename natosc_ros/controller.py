@@ -35,7 +35,8 @@ from .core import find_config, load_arm, NatoscError
 from .core.dynamics.control import (control_torque, ControlConfig, coulomb_compensation,
                                     fallen_joint, MODES, overspeed_joint)
 from .core.dynamics.interface import load_interface
-from .core.dynamics.model import ArmModel, Factors, load_estimates, load_offsets
+from .core.dynamics.model import (ArmModel, Factors, load_estimates, load_offsets,
+                                  load_vendor_estimate)
 from .core.dynamics.moves import (Move, move_limits, MoveRefused, plan_move,
                                   stated_velocity_limits)
 from .core.dynamics.takeover import fade, LONGEST_WAIT, missing_torque, SwingTurn
@@ -92,10 +93,12 @@ class ControllerNode(Node):
         self.declare_parameter('vendor_model', '', describe(
             'gravity_compensated: the arm file of the model the robot compensates gravity '
             "with (its joints the arm's); a YAML path, or a file name in the package config/"))
-        #: What the arm adds to every command: the law's torque is sent without it.
-        self.interface = load_interface(self.get_parameter('command_interface').value,
-                                        self.get_parameter('vendor_model').value, self.arm,
-                                        find=find_config)
+        #: What the arm adds to every command: the law's torque is sent without it. A robot
+        #: model not given is the prior's until an estimates file says what it is.
+        self._given_interface = load_interface(self.get_parameter('command_interface').value,
+                                               self.get_parameter('vendor_model').value,
+                                               self.arm, find=find_config)
+        self.interface = self._given_interface
         self._declare_dynamic(n)
         self.limits = np.array(self.arm.effort_limits)
         self.model = ArmModel(self.arm)
@@ -231,10 +234,16 @@ class ControllerNode(Node):
         factors = Factors(np.array(values['gravity_factors'], dtype=float),
                           np.array(values['inertia_factors'], dtype=float))
         estimates, offset = self.model.prior, np.array(self.arm.torque_offset, dtype=float)
+        interface = self._given_interface
         if values['estimates_file']:
             path = find_config(values['estimates_file'])
             estimates, offset = load_estimates(path, self.arm), load_offsets(path, self.arm)
+            vendor = load_vendor_estimate(path, self.arm)
+            if vendor is not None and interface.compensates and not interface.known:
+                # The robot's own gravity, as the identification's measured torques told it.
+                interface = interface.with_parameters(*vendor)
         self.model.update(estimates, factors, offset)
+        self.interface = interface
         return config
 
     def _centre(self, values: dict) -> np.ndarray:

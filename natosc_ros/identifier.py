@@ -633,7 +633,10 @@ class IdentifierNode(Node):
                 # No simulator, or a driver of its own that does not say.
                 continue
             theirs = _interface_key(values['command_interface'], values['vendor_model'] or '')
-            if theirs[:2] != mine[:2]:
+            # A simulated robot always has its model; the controller must know it if the
+            # identifier does, and not otherwise.
+            compared = 1 if client is self.client.sim_values and not mine[1] else 2
+            if theirs[:compared] != mine[:compared]:
                 raise StageError(
                     f'the command interface differs: the identifier has command_interface '
                     f'{mine[0]!r}, vendor_model {mine[2]!r}; /{node} has {theirs[0]!r}, '

@@ -98,6 +98,10 @@ def main() -> int:
     parser.add_argument('--vendor', default='',
                         help="with a vendor's preset: the arm file of the robot's own gravity "
                              'model (vendor_model); default the prior (--arm)')
+    parser.add_argument('--vendor-unknown', action='store_true',
+                        help="with a vendor's preset: only sim_node has the robot's model; "
+                             'the controller assumes the prior for it and the identifier '
+                             'estimates it from the measured torques')
     parser.add_argument('--start', default='',
                         help='where sim_node starts the arm, comma-separated [rad]; default '
                              "the arm file's park, else +-15 deg alternating")
@@ -164,8 +168,9 @@ def main() -> int:
     if preset_sim.get('command_interface', 'full') != 'full':
         # Every node adds (or expects) the same robot model: the nominal arm, not the truth.
         vendor_args = ['-p', f'vendor_model:={args.vendor or prior_file}']
-        controller_args += vendor_args
-        identifier_args += vendor_args
+        if not args.vendor_unknown:
+            controller_args += vendor_args
+            identifier_args += vendor_args
     elif args.vendor:
         print(f'--vendor needs a gravity compensated preset; {args.preset} is a full torque '
               'interface', file=sys.stderr)

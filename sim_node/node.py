@@ -148,6 +148,10 @@ class SimulatorNode(Node):
         #: What the arm adds to every command (the identifier checks the controller's is this).
         self.interface = load_interface(get('command_interface').value,
                                         get('vendor_model').value, self.arm, find=find_config)
+        if self.interface.compensates and not self.interface.known:
+            raise NatoscError('command_interface gravity_compensated needs vendor_model: the '
+                              'arm file of the model the simulated robot compensates gravity '
+                              'with (a nominal one, not the truth)')
         options = WorldOptions(
             position_noise=get('position_noise').value,
             viscous_friction=self._array('viscous_friction'),

@@ -10,6 +10,8 @@ from natosc_ros.core.dynamics.model import ArmModel
 from natosc_ros.core.identification.experiments import PoseExperiment, Record
 from natosc_ros.core.identification.strategy import PoseSettings, PoseStrategy
 from natosc_ros.core.identification.timing import applied_efforts, effort_reading
+from natosc_ros.core.identification.vendor import estimate_vendor_gravity
+from natosc_ros.core.results.files import write_identified
 from natosc_ros.rig import Rig as ProcessRig
 import numpy as np
 from physics import planar_holding_torque
@@ -24,6 +26,8 @@ import yaml
 
 PRIOR = 'arm_2dof_unequal_prior.yaml'
 TRUTH = 'arm_2dof_unequal.yaml'
+#: A robot's own model of the 2-DOF arm that is neither the truth nor the prior.
+VENDOR = 'arm_2dof_unequal_vendor.yaml'
 
 
 def planar_gravity(arm_name, q):
@@ -95,11 +99,17 @@ def test_a_vendor_model_of_other_joints_is_refused_before_the_arm_moves(ros):
                 Parameter('vendor_model', value='arm_1dof.yaml')])
 
 
-def test_an_interface_and_vendor_model_that_do_not_fit_are_refused():
-    """Gravity compensated needs a vendor model; a full interface takes none."""
-    arm = load_arm(find_config(TRUTH))
+def test_a_simulated_robot_without_its_model_is_refused(ros):
+    """sim_node's gravity compensated robot needs the model it compensates with."""
     with pytest.raises(NatoscError, match='needs vendor_model'):
-        load_interface('gravity_compensated', '', arm)
+        SimulatorNode(context=ros.context, parameter_overrides=[
+            Parameter('arm', value=TRUTH),
+            Parameter('command_interface', value='gravity_compensated')])
+
+
+def test_an_interface_and_vendor_model_that_do_not_fit_are_refused():
+    """A full interface takes no vendor model; an unknown kind is named."""
+    arm = load_arm(find_config(TRUTH))
     with pytest.raises(NatoscError, match='command_interface is full'):
         load_interface('full', PRIOR, arm, find=find_config)
     with pytest.raises(NatoscError, match='must be one of'):
@@ -120,14 +130,15 @@ def test_the_same_total_torque_reaches_the_arm_under_either_interface(ros):
         np.testing.assert_allclose(total, full.answer(0.01 * (k + 1), q, dq), atol=1e-9)
 
 
-def _records(reading):
+def _records(reading, vendor=PRIOR, known=True, delay=0):
     """Give two pose records of the 2-DOF arm under a gravity compensated interface."""
     prior = dataclasses.replace(load_arm(find_config(PRIOR)), time_step=0.001)
     truth = dataclasses.replace(load_arm(find_config(TRUTH)), time_step=0.001)
-    interface = load_interface('gravity_compensated', PRIOR, prior, find=find_config)
+    interface = load_interface('gravity_compensated', vendor if known else '', prior,
+                               find=find_config)
     model = ArmModel(prior)
     records = []
-    options = compensated(PRIOR, truth, effort_state=reading)
+    options = compensated(vendor, truth, effort_state=reading, command_delay=delay)
     with open_world('pybullet', truth, options=options) as world:
         for q0 in ([0.3, -0.4], [-0.5, 0.8]):
             experiment = PoseExperiment(q0=np.array(q0), start=np.array(q0) + 0.05, kp=40.0,
@@ -185,6 +196,34 @@ def test_the_pose_strategy_identifies_the_arm_through_a_gravity_compensated_inte
                         1e-4, 1e-4)
 
 
+def test_the_pose_strategy_identifies_the_arm_whose_robot_model_was_not_given():
+    """The robot's gravity from measured torques, then the arm's own parameters: 1e-3."""
+    vendor = find_config(VENDOR)
+    prior = dataclasses.replace(load_arm(find_config(PRIOR)), time_step=0.001)
+    truth = dataclasses.replace(load_arm(find_config(TRUTH)), time_step=0.001)
+    # The controller and the identifier assume the prior's gravity for the robot's model.
+    interface = load_interface('gravity_compensated', '', prior)
+    strategy = PoseStrategy(prior, PoseSettings(interface=interface))
+    model = ArmModel(prior)
+    options = compensated(str(vendor), truth, effort_state='measured')
+    with open_world('pybullet', truth, options=options) as world:
+        while (experiment := strategy.propose()) is not None:
+            state = world.reset(experiment.start)
+            rows = [state]
+            for _ in range(int(round(experiment.duration / 0.001))):
+                tau = control_torque(model, experiment.config(), state.position,
+                                     state.velocity, experiment.q0, truth.effort_limits)
+                state = world.step(interface.command(tau, state.position))
+                rows.append(state)
+            strategy.tell(Record(experiment, np.array([s.time for s in rows]),
+                                 [s.position for s in rows], [s.velocity for s in rows],
+                                 effort=[s.effort for s in rows]))
+    result = strategy.result()
+    assert result.vendor is not None and not result.interface.known
+    assert_planar_goals(dict(zip(result.base.names, result.fit.theta_b)), planar_truth(TRUTH),
+                        1e-3, 1e-3)
+
+
 def test_a_controller_of_another_interface_is_refused_before_the_arm_moves(ros, tmp_path):
     """The identifier compares the controller's interface with its own: no experiment runs."""
     rig = Rig(ros, tmp_path, PRIOR, truth=TRUTH, quick={}, controller=[
@@ -195,6 +234,48 @@ def test_a_controller_of_another_interface_is_refused_before_the_arm_moves(ros, 
     assert 'the command interface differs' in response.message
     assert "/controller has 'gravity_compensated'" in response.message
     assert rig.messages == []
+
+
+def test_measured_torques_tell_the_gravity_of_a_robot_model_not_given():
+    """The robot's gravity fitted to its measured torques is its model's, by hand: 1e-3."""
+    vendor = find_config(VENDOR)
+    prior, interface, model, records = _records('measured', str(vendor), known=False,
+                                                delay=1)
+    assert not interface.known
+    estimate = estimate_vendor_gravity(model, np.array(prior.effort_limits), records,
+                                       interface, 10)
+    assert estimate.delay == 1
+    robot = estimate.interface(interface)
+    # About the poses the records swung at: two short records tell no more.
+    for q in ([0.3, -0.4], [-0.5, 0.8], [-0.1, 0.2]):
+        np.testing.assert_allclose(robot.gravity(np.array(q)),
+                                   planar_gravity(str(vendor), q), atol=1e-3)
+
+
+def test_echoed_commands_cannot_tell_a_robot_model_not_given():
+    """Efforts that are the commands are refused, asking for the vendor model."""
+    vendor = find_config(VENDOR)
+    prior, interface, model, records = _records('command', str(vendor), known=False)
+    with pytest.raises(NatoscError, match='Give vendor_model'):
+        estimate_vendor_gravity(model, np.array(prior.effort_limits), records, interface, 10)
+
+
+def test_the_controller_sends_its_torque_less_the_estimated_robot_gravity(ros, tmp_path):
+    """An estimates file's vendor_estimate is what the controller's command leaves out."""
+    vendor = load_arm(find_config(TRUTH))
+    parameters = ArmModel(vendor).prior
+    estimates = tmp_path / 'identified.yaml'
+    write_identified(estimates, {'links': {}, 'command_interface': {'vendor_estimate': {
+        'parameters': parameters.tolist(), 'offset': [0.1, -0.2]}}})
+    common = [Parameter('arm', value=PRIOR), Parameter('mode', value='proportional'),
+              Parameter('kp', value=30.0), Parameter('q0', value=[0.4, -0.6])]
+    full = ros.add(ControllerNode(context=ros.context, parameter_overrides=common))
+    unknown = ros.add(ControllerNode(context=ros.context, parameter_overrides=[
+        *common, Parameter('command_interface', value='gravity_compensated'),
+        Parameter('estimates_file', value=str(estimates))]))
+    q, dq = np.array([0.9, -0.3]), np.array([0.2, 0.1])
+    total = unknown.answer(0.01, q, dq) + planar_gravity(TRUTH, q) + np.array([0.1, -0.2])
+    np.testing.assert_allclose(total, full.answer(0.01, q, dq), atol=1e-9)
 
 
 @pytest.mark.slow

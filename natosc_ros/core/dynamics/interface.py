@@ -12,7 +12,9 @@ torque interface applies the command alone. So the arm's motors apply
     \quad \text{(full)},
 
 and a law that wants ``tau`` sends ``u = tau - g_v(q)``. The vendor's model is an arm file
-like any other (the nominal URDF the robot's firmware believes); it is not the truth.
+like any other (the nominal URDF the robot's firmware believes); it is not the truth. Where
+the user cannot give it, the prior stands in for it (``known`` false) until the records'
+measured torques tell the robot's gravity (:meth:`TorqueInterface.with_parameters`).
 """
 
 from pathlib import Path
@@ -34,15 +36,30 @@ class TorqueInterface:
     What the robot adds to a command: nothing, or its vendor model's gravity torque.
 
     :ivar kind: ``full`` or ``gravity_compensated``.
-    :ivar vendor: The vendor's arm description, or None (a full interface).
+    :ivar vendor: The arm description of the model whose gravity the robot adds (the
+        vendor's, or the prior standing in for it), or None (a full interface).
+    :ivar known: The vendor model is the robot's own (given by the user); False: the prior
+        stands in for an unknown one.
+    :ivar parameters: The link parameters the gravity is computed with, if not the vendor
+        file's (an estimate of an unknown model, 11 per joint), or None.
+    :ivar offset: A constant torque per joint the robot adds beside its gravity (an
+        estimate's) [N.m], or None.
     """
 
-    def __init__(self, kind: str = 'full', vendor: Optional[ArmDescription] = None):
+    def __init__(self, kind: str = 'full', vendor: Optional[ArmDescription] = None,
+                 known: bool = True, parameters: Optional[np.ndarray] = None,
+                 offset: Optional[np.ndarray] = None):
         """
         Check the interface against its vendor model.
 
         :param kind: ``full`` or ``gravity_compensated``.
-        :param vendor: The robot's own model (gravity compensated only).
+        :param vendor: The robot's own model (gravity compensated only), or the prior that
+            stands in for it (``known`` False).
+        :param known: Whether ``vendor`` is the robot's own model.
+        :param parameters: Link parameters to compute the gravity with instead of the
+            vendor file's (11 per joint: [kg], [kg.m], [kg.m^2]); not checked for physical
+            consistency, as an estimate of a gravity need not be.
+        :param offset: A constant torque per joint the robot adds too [N.m]; None: none.
         :raises NatoscError: If the kind is unknown, or a vendor model is missing or given
             without the gravity compensated interface.
         """
@@ -50,17 +67,22 @@ class TorqueInterface:
             raise NatoscError(f'command_interface must be one of {COMMAND_INTERFACES}, got '
                               f'{kind!r}')
         if kind == 'gravity_compensated' and vendor is None:
-            raise NatoscError(
-                'command_interface gravity_compensated needs vendor_model: the arm file of '
-                'the model the robot compensates gravity with (its nominal URDF); '
-                'identifying the correction without it is not supported yet')
+            raise NatoscError('command_interface gravity_compensated needs the model the '
+                              'robot compensates gravity with, or the prior for it')
         if kind == 'full' and vendor is not None:
             raise NatoscError(f'vendor_model {vendor.source} is given, but command_interface '
                               'is full: a full torque interface adds no model of its own')
         self.kind = kind
         self.vendor = vendor
+        self.known = bool(known)
+        self.parameters = None if parameters is None else np.array(parameters, dtype=float)
+        self.offset = None if offset is None else np.array(offset, dtype=float)
         self._model = build_model(vendor) if vendor is not None else None
         self._data = self._model.createData() if vendor is not None else None
+        if self.parameters is not None:
+            for j in range(1, self._model.njoints):
+                self._model.inertias[j] = pin.Inertia.FromDynamicParameters(
+                    self.parameters[10 * (j - 1):10 * j])
 
     def __getstate__(self) -> dict:
         """
@@ -68,7 +90,8 @@ class TorqueInterface:
 
         :return: The kind and the vendor's arm description.
         """
-        return {'kind': self.kind, 'vendor': self.vendor}
+        return {'kind': self.kind, 'vendor': self.vendor, 'known': self.known,
+                'parameters': self.parameters, 'offset': self.offset}
 
     def __setstate__(self, state: dict) -> None:
         """
@@ -76,7 +99,8 @@ class TorqueInterface:
 
         :param state: The kind and the vendor's arm description.
         """
-        self.__init__(state['kind'], state['vendor'])
+        self.__init__(state['kind'], state['vendor'], state['known'], state['parameters'],
+                      state['offset'])
 
     @property
     def compensates(self) -> bool:
@@ -96,7 +120,8 @@ class TorqueInterface:
         """
         if self._model is None:
             return np.zeros(len(q))
-        return pin.computeGeneralizedGravity(self._model, self._data, q).copy()
+        gravity = pin.computeGeneralizedGravity(self._model, self._data, q).copy()
+        return gravity if self.offset is None else gravity + self.offset
 
     def gravity_derivative(self, q: np.ndarray) -> np.ndarray:
         """
@@ -120,6 +145,19 @@ class TorqueInterface:
         """
         return tau - self.gravity(q) if self._model is not None else tau
 
+    def with_parameters(self, parameters: np.ndarray,
+                        offset: Optional[np.ndarray] = None) -> 'TorqueInterface':
+        """
+        Give the same interface with the robot's gravity from other link parameters.
+
+        :param parameters: 11 per joint ([kg], [kg.m], [kg.m^2]): an estimate of the robot's
+            own model (only the masses and first moments act in gravity).
+        :param offset: A constant torque per joint the robot adds too [N.m].
+        :return: The interface, its vendor model still unknown.
+        """
+        return TorqueInterface(self.kind, self.vendor, known=False, parameters=parameters,
+                               offset=offset)
+
     def describe(self) -> str:
         """
         Say what the robot adds, for logs and result files.
@@ -128,6 +166,10 @@ class TorqueInterface:
         """
         if self.vendor is None:
             return 'full: the command is the joint torque'
+        if not self.known:
+            return ('gravity_compensated: the robot adds its own gravity model, unknown; '
+                    + ('as estimated from measured torques' if self.parameters is not None
+                       else f'assumed {self.vendor.source} until identified'))
         return f'gravity_compensated: the robot adds the gravity of {self.vendor.source}'
 
 
@@ -137,7 +179,9 @@ def load_interface(kind: str, vendor_model: str, arm: ArmDescription,
     Build an arm's torque interface from the parameters that name it.
 
     :param kind: ``full`` or ``gravity_compensated``.
-    :param vendor_model: The vendor model's arm file (planar or URDF); empty: none.
+    :param vendor_model: The vendor model's arm file (planar or URDF); empty: none (a
+        gravity compensated robot's model is then unknown, and ``arm``, the prior, stands
+        in for it).
     :param arm: The arm the interface drives: the vendor model must have its joints.
     :param find: Resolves a file name (the package's config search); default: as given.
     :return: The interface.
@@ -152,4 +196,6 @@ def load_interface(kind: str, vendor_model: str, arm: ArmDescription,
             raise NatoscError(f'vendor_model {vendor.source}: its joints '
                               f"{list(vendor.joint_names)} are not the arm's "
                               f'{list(arm.joint_names)}')
+    if kind == 'gravity_compensated' and vendor is None:
+        return TorqueInterface(kind, arm, known=False)
     return TorqueInterface(kind, vendor)

@@ -27,7 +27,7 @@ parameters (:func:`apply_factors`) it scales ``K_k``.
 
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Mapping, Optional
+from typing import Mapping, Optional, Tuple
 
 import numpy as np
 import pinocchio as pin
@@ -433,6 +433,30 @@ def load_offsets(path: str | Path, arm: ArmDescription) -> np.ndarray:
     source, data = _read_estimates(path)
     joints = data.get('joints') if isinstance(data, Mapping) else None
     return _joint_terms(joints, arm, 'offset', arm.torque_offset, source, negative=True)
+
+
+def load_vendor_estimate(path: str | Path, arm: ArmDescription
+                         ) -> Optional[Tuple[np.ndarray, np.ndarray]]:
+    """
+    Read the gravity a robot adds, as an identification estimated it where it was not given.
+
+    :param path: An estimates file (``identified.yaml``).
+    :param arm: The arm it is for.
+    :return: ``command_interface.vendor_estimate``'s link parameters (11 per joint) and
+        offset per joint [N.m], or None if the file has none.
+    :raises ArmFileError: Naming the file, the key and what is wrong.
+    """
+    source, data = _read_estimates(path)
+    interface = data.get('command_interface') if isinstance(data, Mapping) else None
+    estimate = interface.get('vendor_estimate') if isinstance(interface, Mapping) else None
+    if estimate is None:
+        return None
+    key = 'command_interface.vendor_estimate'
+    if not isinstance(estimate, Mapping):
+        raise ArmFileError(source, key, 'expected parameters and offset')
+    return (_finite(estimate.get('parameters'), parameter_count(arm.dof), source,
+                    key + '.parameters'),
+            _finite(estimate.get('offset'), arm.dof, source, key + '.offset'))
 
 
 def _read_estimates(path: str | Path):

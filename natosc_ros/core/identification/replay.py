@@ -111,8 +111,12 @@ class ClosedLoop:
         self.scales = np.asarray(scales, dtype=float)
         self.dof = self.plant.nv
         self.offsets = bool(offsets)
-        #: The robot's own gravity model, or None (a full interface).
-        self.vendor = interface if interface is not None and interface.compensates else None
+        #: The gravity model the controller sends its torque less of, or None (a full
+        #: interface).
+        self.sent = interface if interface is not None and interface.compensates else None
+        #: The gravity the robot adds as the arm moves: the same model where it is known, an
+        #: estimate of it where not (the strategy sets it), or None.
+        self.vendor = self.sent
         self.coulomb_width = COULOMB_WIDTH
         p = base.projection
         weighted = p * scales
@@ -412,7 +416,7 @@ class _Law:
         n = loop.dof
         count = len(shots)
         self.model, self.data = loop.controller.model, loop.controller.data
-        self.vendor = loop.vendor
+        self.vendor = loop.sent
         # The law sends the controller's own offset less (control_torque).
         self.offset = loop.controller.offset
         self.limits = loop.limits
@@ -446,18 +450,20 @@ class _Law:
             self.head = np.empty((count, delay, n))
             for i, s in enumerate(shots):
                 if s.applied is None:
+                    # As sent: the law's torque less the gravity the controller leaves to
+                    # the robot.
                     self.head[i] = control_torque(loop.controller, configs[i], s.q, s.dq,
-                                                  s.experiment.q0, self.limits)
+                                                  s.experiment.q0, self.limits) \
+                        - (0.0 if loop.sent is None else loop.sent.gravity(s.q))
                     continue
                 applied = np.asarray(s.applied, dtype=float)
                 if applied.shape != (delay, n):
                     raise NatoscError(f'the first {delay} applied torques must be ({delay}, '
                                       f'{n}), got {applied.shape}')
-                self.head[i] = applied
-            if self.vendor is not None:
-                # The torques applied (the law's, or the efforts) as they were sent: less the
-                # robot's gravity at the pose the arm was held at before the piece.
-                self.head -= np.array([self.vendor.gravity(s.q) for s in shots])[:, None, :]
+                # The torques the motors applied less what the robot added to them, at the
+                # pose the arm was held at before the piece.
+                self.head[i] = applied - (0.0 if loop.vendor is None
+                                          else loop.vendor.gravity(s.q))
 
     def command(self, k: int, q: np.ndarray, dq: np.ndarray, s_q: Optional[np.ndarray],
                 s_v: Optional[np.ndarray]):

@@ -119,12 +119,25 @@ def interface_dict(identification: Identification) -> Dict[str, object]:
 
     :param identification: The pose strategy's result.
     :return: ``kind``, ``vendor_model`` (the file, or empty), ``identified`` (what the
-        parameters are) and ``efforts`` (how the arm's efforts read, or empty).
+        parameters are) and ``efforts`` (how the arm's efforts read, or empty); where the
+        robot's model was not given, ``vendor_estimate``: its gravity as the measured torques
+        told it (``parameters``, 11 per joint, of which the masses and first moments act;
+        ``offset`` [N.m]; ``misfit_rms`` [N.m]), which the controller sends its torque less
+        of once it loads this file.
     """
     interface = identification.interface
     if interface is None or not interface.compensates:
         return {'kind': 'full', 'vendor_model': '', 'efforts': '',
                 'identified': "the arm's own parameters: the command is the joint torque"}
+    estimate = identification.vendor
+    if not interface.known and estimate is not None:
+        return {'kind': interface.kind, 'vendor_model': '', 'efforts': 'measured',
+                'identified': ("the arm's own parameters: the robot adds its own gravity "
+                               'model, not given, which the measured torques told '
+                               '(vendor_estimate) and the fit added back'),
+                'vendor_estimate': {'parameters': [float(v) for v in estimate.parameters],
+                                    'offset': [float(v) for v in estimate.offset],
+                                    'misfit_rms': estimate.rms, 'delay_steps': estimate.delay}}
     return {'kind': interface.kind, 'vendor_model': str(interface.vendor.source),
             'efforts': identification.effort_reading or '',
             'identified': ("the arm's own parameters: the robot adds the vendor model's "

@@ -36,7 +36,8 @@ def summary_line(value: Identification) -> str:
             f' fit {fit.rms:.2g} rad rms ({len(value.records)} experiments, '
             f'{value.simulated_seconds:.1f} s simulated)')
     if value.interface is not None and value.interface.compensates:
-        line += "; the arm's own parameters (the robot's gravity model known)"
+        line += ("; the arm's own parameters (the robot's gravity model "
+                 + ('known)' if value.interface.known else 'estimated from measured torques)'))
     return line + (f'; {value.validation.summary()}' if value.validation else '')
 
 

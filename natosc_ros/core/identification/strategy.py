@@ -34,6 +34,7 @@ from .planning import (admissible, perturbed_arms, Plan, plan_experiments, Plann
 from .replay import ClosedLoop
 from .timing import applied_efforts, effort_reading, estimate_delay, sample_interval
 from .validation import Validation, validation_of
+from .vendor import estimate_vendor_gravity, VendorEstimate
 from ..dynamics.arm import ArmDescription
 from ..dynamics.base import base_parameters, BaseParameters, link_scales
 from ..dynamics.interface import TorqueInterface
@@ -109,6 +110,8 @@ class Identification:
     :ivar interface: What the arm added to every command (None: nothing).
     :ivar effort_reading: How a gravity compensated arm's efforts read: ``command`` or
         ``measured``; None: a full interface, or no record told.
+    :ivar vendor: A gravity compensated robot's own gravity, estimated from its measured
+        torques where its model was not given; None: given, or a full interface.
     """
 
     base: BaseParameters
@@ -121,6 +124,7 @@ class Identification:
     validation: Optional[Validation] = None
     interface: Optional[TorqueInterface] = None
     effort_reading: Optional[str] = None
+    vendor: Optional[VendorEstimate] = None
 
     @property
     def theta(self) -> np.ndarray:
@@ -193,6 +197,8 @@ class PoseStrategy:
         #: How a gravity compensated arm's efforts read (``command`` or ``measured``), once
         #: a record told; None: not yet, or a full interface.
         self.effort_reading: Optional[str] = None
+        #: An unknown vendor model's gravity, as the records' measured torques tell it.
+        self.vendor: Optional[VendorEstimate] = None
 
     @property
     def falls(self) -> int:
@@ -380,8 +386,15 @@ class PoseStrategy:
         done = tuple(r.experiment for r in self.records)
         needed = max(settings.experiments - len(done), 1)
         dt = sample_interval(self.records + self.fell_records)
-        delay, _ = estimate_delay(self.controller, self.loop.limits,
-                                  self.records + self.fell_records, self.settings.fit.most_delay)
+        try:
+            delay = self._vendor_delay(self.records + self.fell_records)
+        except FitError:
+            # Records that cannot tell the robot's gravity yet: the prior stands in for it.
+            delay = None
+        if delay is None:
+            delay, _ = estimate_delay(self.controller, self.loop.limits,
+                                      self.records + self.fell_records,
+                                      self.settings.fit.most_delay)
         delay = max(delay or 0, settings.delay)
         quick = replace(self.settings.fit, coulomb_widths=self.settings.fit.coulomb_widths[:1])
         learned, known = self.x_prior, None
@@ -466,6 +479,32 @@ class PoseStrategy:
         self._queue.append(replace(replacement,
                                    label=f'{record.experiment.label} (replaced)'))
 
+    def _vendor_delay(self, records: Sequence[Record]) -> Optional[int]:
+        """
+        Estimate an unknown vendor model's gravity from measured torques, for the replays.
+
+        :param records: The records so far.
+        :return: The loop's delay the estimate found [steps]; None where the vendor model
+            is known or the interface full (the delay is then the efforts' own).
+        :raises FitError: If no record has efforts, or they are the commands.
+        """
+        interface = self.settings.interface
+        if interface is None or not interface.compensates or interface.known:
+            return None
+        try:
+            estimate = estimate_vendor_gravity(self.controller, self.loop.limits, records,
+                                               interface, self.settings.fit.most_delay)
+        except NatoscError as err:
+            raise FitError(str(err)) from None
+        if estimate is None:
+            raise FitError('the robot adds a gravity model that was not given, and no record '
+                           'has efforts to tell it: give vendor_model')
+        self.vendor = estimate
+        self.effort_reading = 'measured'
+        # The replays add the robot's gravity as estimated, not the prior's.
+        self.loop.vendor = estimate.interface(interface)
+        return estimate.delay
+
     def applied(self, record: Record) -> Record:
         """
         Make a record's efforts the motors' torque, as the law meant them.
@@ -477,7 +516,9 @@ class PoseStrategy:
         :return: The record, efforts the torque the motors applied [N.m].
         """
         interface = self.settings.interface
-        if interface is None or not interface.compensates or record.effort is None:
+        if interface is None or not interface.compensates or record.effort is None or \
+                not interface.known:
+            # An unknown model's efforts are measured torques or nothing (_vendor_delay).
             return record
         if self.effort_reading is None:
             self.effort_reading = effort_reading(self.controller, self.loop.limits, [record],
@@ -507,8 +548,10 @@ class PoseStrategy:
             raise FitError('nothing to fit: no record')
         # The records, not the arm file, say how the loop ran: its period and its delay.
         dt = sample_interval(self.records + self.fell_records)
-        delay, _ = estimate_delay(self.controller, self.loop.limits, self.records,
-                                  self.settings.fit.most_delay)
+        delay = self._vendor_delay(self.records)
+        if delay is None:
+            delay, _ = estimate_delay(self.controller, self.loop.limits, self.records,
+                                      self.settings.fit.most_delay)
         fit = fit_records(self.loop, self.records, self.x_prior, self.prior_std, dt,
                           self.settings.fit, progress=progress, delay=delay or 0)
         nb = len(self.base.names)
@@ -521,8 +564,8 @@ class PoseStrategy:
                               records=tuple(self.records), fitted=fitted,
                               validation=self.validated(
                                   fit, self.base.of(consistency.theta), dt),
-                              interface=self.settings.interface,
-                              effort_reading=self.effort_reading)
+                              interface=self.loop.vendor or self.settings.interface,
+                              effort_reading=self.effort_reading, vendor=self.vendor)
 
     def validated(self, fit: FitResult, theta_b: np.ndarray, dt: float
                   ) -> Optional[Validation]:
@@ -634,7 +677,7 @@ def applied_records(arm: ArmDescription, settings: PoseSettings, records: Sequen
         could tell).
     """
     interface = settings.interface
-    if interface is None or not interface.compensates:
+    if interface is None or not interface.compensates or not interface.known:
         return list(records), None
     strategy = PoseStrategy(arm, settings)
     reading = effort_reading(strategy.controller, strategy.loop.limits, records, interface,
