@@ -1,6 +1,8 @@
 """The vendors' torque interfaces: a robot that adds its own gravity model to every command."""
 
 import dataclasses
+import os
+import subprocess
 
 from natosc_ros.controller import ControllerNode
 from natosc_ros.core import find_config, load_arm, NatoscError
@@ -12,7 +14,7 @@ from natosc_ros.core.identification.strategy import PoseSettings, PoseStrategy
 from natosc_ros.core.identification.timing import applied_efforts, effort_reading
 from natosc_ros.core.identification.vendor import estimate_vendor_gravity
 from natosc_ros.core.results.files import write_identified
-from natosc_ros.rig import Rig as ProcessRig
+from natosc_ros.rig import BIN, Rig as ProcessRig
 import numpy as np
 from physics import planar_holding_torque
 from pose_rig import assert_planar_goals, planar_truth
@@ -21,7 +23,8 @@ from rclpy.parameter import Parameter
 from sim_node.engines import open_world
 from sim_node.node import SimulatorNode
 from sim_node.world import WorldOptions
-from test_identifier import results_dir, Rig
+from test_identifier import FINE_PHYSICS, results_dir, Rig
+from test_identifier_runs import POSES
 import yaml
 
 PRIOR = 'arm_2dof_unequal_prior.yaml'
@@ -276,6 +279,29 @@ def test_the_controller_sends_its_torque_less_the_estimated_robot_gravity(ros, t
     q, dq = np.array([0.9, -0.3]), np.array([0.2, 0.1])
     total = unknown.answer(0.01, q, dq) + planar_gravity(TRUTH, q) + np.array([0.1, -0.2])
     np.testing.assert_allclose(total, full.answer(0.01, q, dq), atol=1e-9)
+
+
+def test_a_refit_of_echoed_commands_gives_the_online_identification(ros, tmp_path):
+    """identify_offline adds the robot's gravity to a UR-like bag's efforts as online did."""
+    vendor = 'arm_2dof_offaxis_prior.yaml'
+    interface = [Parameter('command_interface', value='gravity_compensated'),
+                 Parameter('vendor_model', value=vendor)]
+    response = Rig(ros, tmp_path, sim=(*FINE_PHYSICS, *interface,
+                                       Parameter('effort_state', value='command')),
+                   controller=interface, command_interface='gravity_compensated',
+                   vendor_model=vendor, **POSES).call('identify')
+    assert response.success, response.message
+    folder = tmp_path / results_dir(response).split('/')[-1]
+    done = subprocess.run([os.path.join(BIN, 'identify_offline'), str(folder), '--out',
+                           str(tmp_path / 'refit')], capture_output=True, text=True,
+                          timeout=300)
+    assert done.returncode == 0, done.stderr
+    online = yaml.safe_load((folder / 'identified.yaml').read_text())
+    offline = yaml.safe_load((tmp_path / 'refit' / 'identified.yaml').read_text())
+    assert online['command_interface']['efforts'] == 'command'
+    assert offline['command_interface'] == online['command_interface']
+    for name, value in online['base_parameters'].items():
+        assert offline['base_parameters'][name] == pytest.approx(value, rel=1e-9, abs=1e-15)
 
 
 @pytest.mark.slow
