@@ -270,6 +270,7 @@ class ControllerNode(Node):
             if parameter.name in DYNAMIC:
                 values[parameter.name] = parameter.value
         previous = (self.model.estimate, self.model.factors, self.model.offset)
+        interface = self.interface
         changed = {parameter.name for parameter in parameters}
         try:
             config = self._apply(values)
@@ -279,6 +280,7 @@ class ControllerNode(Node):
                 move = self._plan_move(config.q0, config.hold_kp)
         except NatoscError as err:
             self.model.update(*previous)
+            self.interface = interface
             return SetParametersResult(successful=False, reason=str(err))
         if move is not None:
             # Its clock is the arm's (stamps), from the state it was planned from: the next
@@ -445,6 +447,10 @@ class ControllerNode(Node):
                              compensation=compensation, reference=reference)
         self._answered = stamp
         self._history.append((stamp, q, dq, tau))
+        if config.mode == 'off':
+            # No command at all: a gravity compensated robot then holds itself up, as its
+            # own driver does with no controller.
+            return tau
         return self.interface.command(tau, q)
 
     def answer_in_process(self, lock) -> Callable[[float, np.ndarray, np.ndarray],

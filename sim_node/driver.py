@@ -51,8 +51,9 @@ class WorldOptions:
     :ivar command_delay: Steps between a command and the step it acts in (0: the next step).
     :ivar interface: What the robot adds to every command (its vendor model's gravity, at
         every substep); None: nothing (a full torque interface).
-    :ivar effort_state: ``command`` (the clamped command) or ``measured`` (the motors' torque,
-        what the robot adds, the ripple and the offset included, averaged over the step).
+    :ivar effort_state: ``command`` (the command, clamped on a full interface; a gravity
+        compensated robot clamps the sum instead) or ``measured`` (the motors' torque, what
+        the robot adds, the ripple and the offset included, averaged over the step).
     """
 
     position_noise: float = 0.0
@@ -79,9 +80,9 @@ class ArmState:
     :ivar position: Measured joint positions (quantised and noisy, if so configured) [rad].
     :ivar velocity: Joint velocities, exact or differenced from the measured positions
         [rad/s].
-    :ivar effort: The last step's clamped command (``effort_state`` ``command``: without
-        the ripple, the offset or what the robot adds), or its measured joint torque
-        (``measured``) [N.m].
+    :ivar effort: The last step's command (``effort_state`` ``command``: clamped on a full
+        interface, without the ripple, the offset or what the robot adds), or its measured
+        joint torque (``measured``) [N.m].
     :ivar steps: Physics steps since the world was created.
     """
 

@@ -310,10 +310,10 @@ class SimulatorNode(Node):
             "compensates gravity with, its joints the arm's (the nominal URDF, not the "
             'truth); a YAML path, or a file name in the package config/'))
         self.declare_parameter('effort_state', 'command', describe(
-            'What joint_states.effort reports: command (the clamped command the driver '
-            "applied) or measured (the joint torque a torque sensor measures: the motors' "
-            'torque with what the robot adds, the ripple and the offset, averaged over the '
-            'step)'))
+            'What joint_states.effort reports: command (the command the driver applied, '
+            'clamped on a full interface) or measured (the joint torque a torque sensor '
+            "measures: the motors' torque with what the robot adds, the ripple and the "
+            'offset, averaged over the step)'))
         self.declare_parameter('command_delay', 0, _integers(describe(
             'Steps a command waits before it acts (lockstep: commands; realtime: timer '
             'ticks); 0: the next step'), 0, 1000))

@@ -227,6 +227,40 @@ def test_the_pose_strategy_identifies_the_arm_whose_robot_model_was_not_given():
                         1e-3, 1e-3)
 
 
+@pytest.mark.parametrize('estimated', [False, True])
+def test_the_replay_sensitivities_through_the_robot_gravity_equal_finite_differences(estimated):
+    """With the robot's gravity sent less of and added back, dq/dx is the finite difference."""
+    prior = load_arm(find_config('arm_3dof_offaxis_prior.yaml'))
+    interface = load_interface('gravity_compensated', 'arm_3dof_offaxis.yaml', prior,
+                               find=find_config)
+    strategy = PoseStrategy(prior, PoseSettings(interface=interface))
+    loop = strategy.loop
+    if estimated:
+        # The robot adds another gravity than the one the law was sent less of.
+        loop.vendor = interface.with_parameters(ArmModel(load_arm(find_config(
+            'arm_3dof_unequal.yaml'))).prior, np.array([0.1, -0.05, 0.02]))
+    experiment = PoseExperiment('test', [0.3, -0.6, 0.8], [0.35, -0.65, 0.85], 40.0, 1.0)
+    nb = len(strategy.base.names)
+    x = strategy.x_prior.copy()
+    x[nb:] = 0.05
+    full = np.concatenate([x, experiment.start, [0.1, -0.2, 0.3]])
+    options = {'delay': 2, 'applied': np.full((2, 3), 0.1)}
+
+    def run(values, sensitivity=False):
+        loop.set_candidate(values[:nb])
+        start = values[len(x):]
+        return loop.run(experiment, start[:3], start[3:], 100, 0.01, values[nb:len(x)],
+                        sensitivity=sensitivity, start_sensitivity=sensitivity, **options)
+
+    exact = run(full, sensitivity=True)
+    for i in range(len(full)):
+        h = 1e-6 * max(abs(full[i]), 1e-2)
+        shifted = full.copy()
+        shifted[i] += h
+        np.testing.assert_allclose((run(shifted).q - exact.q) / h, exact.sensitivity[:, :, i],
+                                   atol=1e-4 * np.abs(exact.sensitivity[:, :, i]).max() + 1e-9)
+
+
 def test_a_controller_of_another_interface_is_refused_before_the_arm_moves(ros, tmp_path):
     """The identifier compares the controller's interface with its own: no experiment runs."""
     rig = Rig(ros, tmp_path, PRIOR, truth=TRUTH, quick={}, controller=[

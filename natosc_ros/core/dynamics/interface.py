@@ -88,16 +88,17 @@ class TorqueInterface:
         """
         Give what rebuilds the interface in another process (the fit's workers).
 
-        :return: The kind and the vendor's arm description.
+        :return: The kind, the vendor's arm description, ``known``, and the estimated
+            parameters and offset (or None).
         """
         return {'kind': self.kind, 'vendor': self.vendor, 'known': self.known,
                 'parameters': self.parameters, 'offset': self.offset}
 
     def __setstate__(self, state: dict) -> None:
         """
-        Rebuild the interface from :meth:`__getstate__`'s state.
+        Rebuild the interface from :meth:`__getstate__`'s state (its Pinocchio model anew).
 
-        :param state: The kind and the vendor's arm description.
+        :param state: What :meth:`__getstate__` gave.
         """
         self.__init__(state['kind'], state['vendor'], state['known'], state['parameters'],
                       state['offset'])

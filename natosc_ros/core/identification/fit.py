@@ -34,6 +34,7 @@ from .experiments import Record, STILL_WINDOW
 from .replay import (answered_velocities, ClosedLoop, compensation_of, COULOMB_WIDTH,
                      piece_bounds, Shot)
 from .workers import default_workers, LoopWorkers
+from ..dynamics.interface import TorqueInterface
 from ..exceptions import NatoscError
 
 
@@ -220,7 +221,8 @@ def moving_until(record: Record, still: float, window: float = STILL_WINDOW) -> 
 
 
 def cut_pieces(records: Sequence[Record], segment: float, dt: float, delay: int,
-               still: float = 0.0, window: float = STILL_WINDOW) -> Tuple[Piece, ...]:
+               still: float = 0.0, window: float = STILL_WINDOW,
+               added: Optional[TorqueInterface] = None) -> Tuple[Piece, ...]:
     """
     Cut records into pieces, each up to where it stops moving.
 
@@ -231,6 +233,9 @@ def cut_pieces(records: Sequence[Record], segment: float, dt: float, delay: int,
     :param still: A motion smaller than this over ``window`` is standing still [rad];
         0: keep every sample.
     :param window: The span motion is looked for over [s].
+    :param added: What the robot added to the commands (a gravity compensated one's own
+        gravity): the first steps' torques are taken less it, at the recorded poses, as the
+        commands that were sent; None: nothing.
     :return: The pieces of every record, in order.
     """
     pieces = []
@@ -245,6 +250,11 @@ def cut_pieces(records: Sequence[Record], segment: float, dt: float, delay: int,
             # step is told by sample a + 1 + k.
             if delay and record.effort is not None and a + 1 + delay <= len(record.effort):
                 applied = np.array(record.effort[a + 1:a + 1 + delay])
+                if added is not None:
+                    # The robot's gravity over each step, about its midpoint, as it followed
+                    # the arm.
+                    middle = 0.5 * (record.q[a:a + delay] + record.q[a + 1:a + 1 + delay])
+                    applied = applied - np.array([added.gravity(q) for q in middle])
             compensation = compensation_of(record.experiment, record.dq[a:b + 1], index,
                                            steps)
             velocity = (answered_velocities(record.dq[a:b + 1], index, steps)
@@ -405,7 +415,7 @@ def information(loop: ClosedLoop, records: Sequence[Record], x: np.ndarray,
     nb = len(loop.base.names)
     p = len(x)
     if pieces is None:
-        pieces = cut_pieces(records, segment, dt, delay, still)
+        pieces = cut_pieces(records, segment, dt, delay, still, added=loop.vendor)
     if starts is None:
         starts = initial_starts(records, pieces)
     if workers is None:
@@ -446,7 +456,7 @@ def information_each(loop: ClosedLoop, records: Sequence[Record], x: np.ndarray,
         eliminated, as :func:`information` gives for that record alone.
     """
     p = len(x)
-    pieces = cut_pieces(records, segment, dt, delay)
+    pieces = cut_pieces(records, segment, dt, delay, added=loop.vendor)
     terms = piece_terms(loop, records, pieces, initial_starts(records, pieces), x, dt, delay)
     hessians = [np.zeros((p, p)) for _ in records]
     for piece, (_, h_ll, h_lg, _, a_gg, _) in zip(pieces, terms):
@@ -463,7 +473,7 @@ def _gauss_newton(loop: ClosedLoop, records: Sequence[Record], x: np.ndarray,
     """Minimise the misfit from ``x`` with pieces of ``segment`` seconds (Levenberg steps)."""
     iterations, damping = 0, 0.0
     # Where each record stops moving is the records', not the candidate's: cut them once.
-    pieces = cut_pieces(records, segment, dt, delay, settings.still)
+    pieces = cut_pieces(records, segment, dt, delay, settings.still, added=loop.vendor)
 
     def normal_at(point, starts=None):
         return information(loop, records, point, segment, dt, delay, starts,
@@ -648,7 +658,7 @@ def fitted_traces(loop: ClosedLoop, records: Sequence[Record], fit: FitResult, d
     n = loop.dof
     loop.set_candidate(fit.theta_b)
     frictions = fit.drive
-    pieces = cut_pieces(records, fit.segment, dt, fit.delay, still)
+    pieces = cut_pieces(records, fit.segment, dt, fit.delay, still, added=loop.vendor)
     times = [[] for _ in records]
     positions = [[] for _ in records]
     shots = [Shot(records[piece.record].experiment, start[:n], start[n:], piece.steps,

@@ -60,7 +60,8 @@ class Trajectory:
 
     :ivar q: Joint positions, one row per step, the start included [rad].
     :ivar dq: Joint velocities, one row per step [rad/s].
-    :ivar tau: Motor torque acting in each step (the last row repeats) [N.m].
+    :ivar tau: The command acting in each step (the motor torque, less what a gravity
+        compensated robot adds) (the last row repeats) [N.m].
     :ivar sensitivity: ``dq / d(theta_b, b, c[, o])`` per step, shape (steps + 1, n,
         :attr:`ClosedLoop.unknowns`), then ``dq / d(q_start, dq_start)`` (2 n more columns)
         if asked for, or None ([rad] per unit of each parameter).
@@ -195,8 +196,9 @@ class ClosedLoop:
             offsets).
         :param sensitivity: Propagate ``dq/d(theta_b, b, c)`` too.
         :param delay: Steps between the state a command answers and the step it acts in.
-        :param applied: Motor torques of the first ``delay`` steps, whose commands answered
-            states before the piece, one row per step [N.m]; default: the law at the start.
+        :param applied: Commands of the first ``delay`` steps, which answered states before
+            the piece, one row per step (the motor torques less what a gravity compensated
+            robot added) [N.m]; default: the law at the start.
         :param start_sensitivity: Propagate ``dq/d(q_start, dq_start)`` too (with
             ``sensitivity``).
         :param substeps: Integration steps per time step, the command held over them;
@@ -391,7 +393,8 @@ class Shot:
     :ivar q: Positions the piece starts from [rad].
     :ivar dq: Velocities the piece starts from [rad/s].
     :ivar steps: Time steps to take.
-    :ivar applied: Motor torques of the first ``delay`` steps, one row per step [N.m];
+    :ivar applied: The commands of the first ``delay`` steps (the motor torques less what a
+        gravity compensated robot added, :func:`.fit.cut_pieces`), one row per step [N.m];
         None: the law at the start.
     :ivar compensation: The law's Coulomb compensation of each step, one row per step
         [N.m]; None: computed from the replay's own velocities.
@@ -460,10 +463,7 @@ class _Law:
                 if applied.shape != (delay, n):
                     raise NatoscError(f'the first {delay} applied torques must be ({delay}, '
                                       f'{n}), got {applied.shape}')
-                # The torques the motors applied less what the robot added to them, at the
-                # pose the arm was held at before the piece.
-                self.head[i] = applied - (0.0 if loop.vendor is None
-                                          else loop.vendor.gravity(s.q))
+                self.head[i] = applied
 
     def command(self, k: int, q: np.ndarray, dq: np.ndarray, s_q: Optional[np.ndarray],
                 s_v: Optional[np.ndarray]):

@@ -199,6 +199,8 @@ class PoseStrategy:
         self.effort_reading: Optional[str] = None
         #: An unknown vendor model's gravity, as the records' measured torques tell it.
         self.vendor: Optional[VendorEstimate] = None
+        #: The records kept as reported before the reading was known (by id).
+        self._unread: set = set()
 
     @property
     def falls(self) -> int:
@@ -523,7 +525,22 @@ class PoseStrategy:
         if self.effort_reading is None:
             self.effort_reading = effort_reading(self.controller, self.loop.limits, [record],
                                                  interface, self.settings.fit.most_delay)
-        return applied_efforts(record, interface, self.effort_reading or 'measured')
+            if self.effort_reading is None:
+                # Too short to tell: kept as reported until a record tells.
+                self._unread.add(id(record))
+                return record
+            self._reread()
+        return applied_efforts(record, interface, self.effort_reading)
+
+    def _reread(self) -> None:
+        """Make the efforts of the records kept before the reading was known the torque."""
+        if not self._unread:
+            return
+        for kept in (self.records, self.fell_records, self.validation_records,
+                     self.validation_fell):
+            kept[:] = [applied_efforts(r, self.settings.interface, self.effort_reading)
+                       if id(r) in self._unread else r for r in kept]
+        self._unread = set()
 
     def is_validation(self, experiment: PoseExperiment) -> bool:
         """

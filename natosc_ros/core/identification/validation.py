@@ -118,7 +118,7 @@ def replayed(loop: ClosedLoop, records: Sequence[Record], theta_b: np.ndarray,
     :return: Per record, (its pieces' first and last sample, replayed positions at its
         samples [rad]).
     """
-    pieces = cut_pieces(records, math.inf, dt, delay, still)
+    pieces = cut_pieces(records, math.inf, dt, delay, still, added=loop.vendor)
     loop.set_candidate(theta_b)
     shots = [Shot(records[p.record].experiment, records[p.record].q[p.first],
                   records[p.record].dq[p.first], p.steps, p.applied, p.compensation,

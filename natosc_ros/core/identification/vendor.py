@@ -118,5 +118,13 @@ def estimate_vendor_gravity(controller: ArmModel, limits: np.ndarray,
             "they cannot tell the gravity the robot adds. Give vendor_model, the robot's own "
             'model, to every node')
     x = solution[:, delay]
-    return VendorEstimate(parameters=prior + scales * x[:-n], offset=x[-n:].copy(),
-                          delay=delay, rms=float(misfit[delay]), scale=scale)
+    parameters = prior + scales * x[:-n]
+    masses = parameters[:10 * n:10]
+    if np.any(masses <= 0.0):
+        # Its gravity needs the centres of mass, which a massless link has none of.
+        joint = model.names[1 + int(np.argmin(masses))]
+        raise NatoscError(f'the measured torques give the robot a model whose link of {joint} '
+                          f'has no mass ({masses.min():.3g} kg): they do not tell its gravity; '
+                          'give vendor_model')
+    return VendorEstimate(parameters=parameters, offset=x[-n:].copy(), delay=delay,
+                          rms=float(misfit[delay]), scale=scale)
