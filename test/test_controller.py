@@ -175,8 +175,11 @@ def test_a_change_reports_the_last_state_answered_before_it(ros):
     assert events and events[-1]['mode'] == 'off' and events[-1]['changed'] == ['mode']
     split = events[-1]['stamp']
     stamped = [(sec + 1e-9 * nanosec, tau) for (sec, nanosec), tau in answers]
-    assert any(abs(t - split) < 1e-9 for t, _ in stamped)
-    assert all(any(abs(v) > 0.1 for v in tau) for t, tau in stamped if t <= split + 1e-9)
+    at_split = [tau for t, tau in stamped if abs(t - split) < 1e-9]
+    # The nudge may send that state again (when it sees the graph change, as on a loaded
+    # machine): answered again, in the new mode. Its first answer was the old mode's.
+    assert at_split and any(abs(v) > 0.1 for v in at_split[0])
+    assert all(any(abs(v) > 0.1 for v in tau) for t, tau in stamped if t < split - 1e-9)
     after = [tau for t, tau in stamped if t > split + 1e-9]
     assert after and all(v == 0.0 for tau in after for v in tau)
 
