@@ -34,14 +34,13 @@ from .conversions import EffortCommandWriter, JointStateReader
 from .core import find_config, load_arm, NatoscError
 from .core.dynamics.control import (control_torque, ControlConfig, coulomb_compensation,
                                     fallen_joint, MODES, overspeed_joint)
-from .core.dynamics.interface import load_interface
 from .core.dynamics.model import (ArmModel, Factors, load_estimates, load_offsets,
                                   load_vendor_estimate)
 from .core.dynamics.moves import (Move, move_limits, MoveRefused, plan_move,
                                   stated_velocity_limits)
 from .core.dynamics.takeover import fade, LONGEST_WAIT, missing_torque, SwingTurn
 from .node_tools import (describe, quiet_publisher, quiet_subscription, run_node,
-                         warn_unknown_parameters)
+                         torque_interface, warn_unknown_parameters)
 
 #: The experiments' laws: a move that takes the arm over from one of these feeds forward the
 #: torque the model misses (:mod:`.core.dynamics.takeover`).
@@ -95,9 +94,7 @@ class ControllerNode(Node):
             "with (its joints the arm's); a YAML path, or a file name in the package config/"))
         #: What the arm adds to every command: the law's torque is sent without it. A robot
         #: model not given is the prior's until an estimates file says what it is.
-        self._given_interface = load_interface(self.get_parameter('command_interface').value,
-                                               self.get_parameter('vendor_model').value,
-                                               self.arm, find=find_config)
+        self._given_interface = torque_interface(self, self.arm)
         self.interface = self._given_interface
         self._declare_dynamic(n)
         self.limits = np.array(self.arm.effort_limits)

@@ -49,7 +49,7 @@ from .core.results.run_records import file_digest, RunInfo, RunRecords
 from .core.stages import Run, Stage, StageFailed
 from .identified_files import (uniform_bars_warning, write_paper_results, write_plots,
                                write_pose_results)
-from .node_tools import run_node, warn_unknown_parameters
+from .node_tools import run_node, torque_interface, warn_unknown_parameters
 from .placement import Placer
 from .recorder import StateRecorder
 
@@ -89,7 +89,7 @@ class IdentifierNode(Node):
         p = self.get_parameter
         self.arm = load_arm(find_config(p('arm').value))
         #: What the arm adds to every command; the controller's and the simulator's must agree.
-        self.interface = identifier_parameters.torque_interface(self, self.arm)
+        self.interface = torque_interface(self, self.arm)
         n = self.arm.dof
         self.displacement = self._vector('displacement', default_initial_positions(n))
         self.center = self._vector('center', np.zeros(n))

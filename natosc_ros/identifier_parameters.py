@@ -12,8 +12,8 @@ from typing import Any, Callable, Mapping, Optional
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 
-from .core import ArmDescription, find_config, NatoscError
-from .core.dynamics.interface import load_interface, TorqueInterface
+from .core import NatoscError
+from .core.dynamics.interface import TorqueInterface
 from .core.identification.fit import FitSettings
 from .core.identification.planning import PlanSettings
 from .core.identification.strategy import PoseSettings
@@ -160,21 +160,6 @@ def _reader(node: Node, overrides: Optional[Mapping[str, Any]]) -> Callable[[str
     return value
 
 
-def torque_interface(node: Node, arm: ArmDescription) -> TorqueInterface:
-    """
-    Build the arm's torque interface from ``command_interface`` and ``vendor_model``.
-
-    :param node: The identifier node (or one with its declarations).
-    :param arm: The arm the interface drives.
-    :return: The interface.
-    :raises NatoscError: If the vendor model is unreadable, of other joints, or does not
-        fit the interface.
-    """
-    p = node.get_parameter
-    return load_interface(p('command_interface').value, p('vendor_model').value, arm,
-                          find=find_config)
-
-
 def pose_settings(node: Node, overrides: Optional[Mapping[str, Any]] = None,
                   interface: Optional[TorqueInterface] = None) -> PoseSettings:
     """
@@ -182,7 +167,7 @@ def pose_settings(node: Node, overrides: Optional[Mapping[str, Any]] = None,
 
     :param node: The identifier node.
     :param overrides: Values about to be set, which win over the node's.
-    :param interface: What the arm adds to every command (:func:`torque_interface`);
+    :param interface: What the arm adds to every command (:func:`.node_tools.torque_interface`);
         None: nothing.
     :return: The settings (not yet validated).
     """

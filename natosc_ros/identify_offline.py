@@ -42,7 +42,7 @@ from .core.results.files import new_run_directory
 from .core.results.run_records import BAG, file_digest, PARAMETERS, read_run, RunInfo
 from .core.stages import StageFailed
 from .identified_files import write_pose_results
-from .node_tools import RCLError
+from .node_tools import RCLError, torque_interface
 
 #: The experiments of a bag recorded elsewhere, in the bag's folder or beside it.
 EXPERIMENTS = 'experiments.yaml'
@@ -200,7 +200,7 @@ def identify(argv: Sequence[str], say=print) -> Path:
             settings = identifier_parameters.pose_settings(node)
             results_dir = node.get_parameter('results_dir').value
             # What the arm added to its commands: the run's, from its parameters file.
-            interface = identifier_parameters.torque_interface(
+            interface = torque_interface(
                 node, load_arm(find_config(str(inputs.arm_file))))
         except ParameterException as err:
             raise NatoscError(str(err)) from None

@@ -14,7 +14,8 @@ from rclpy.impl.implementation_singleton import rclpy_implementation
 import rclpy.logging
 from rclpy.node import Node
 
-from .core import NatoscError
+from .core import ArmDescription, find_config, NatoscError
+from .core.dynamics.interface import load_interface, TorqueInterface
 
 RCLError = rclpy_implementation.RCLError
 
@@ -36,6 +37,21 @@ def describe(text: str, read_only: bool = True, low: Optional[float] = None,
         descriptor.floating_point_range = [
             FloatingPointRange(from_value=low, to_value=high, step=0.0)]
     return descriptor
+
+
+def torque_interface(node: Node, arm: ArmDescription) -> TorqueInterface:
+    """
+    Build the arm's torque interface from ``command_interface`` and ``vendor_model``.
+
+    :param node: A node that declares both (sim_node, the controller, the identifier).
+    :param arm: The arm the interface drives.
+    :return: The interface.
+    :raises NatoscError: If the vendor model is unreadable, of other joints, or does not
+        fit the interface.
+    """
+    p = node.get_parameter
+    return load_interface(p('command_interface').value, p('vendor_model').value, arm,
+                          find=find_config)
 
 
 def quiet_publisher() -> PublisherEventCallbacks:

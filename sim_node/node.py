@@ -21,9 +21,8 @@ from natosc_ros.conversions import (clock_message, command_stamp, effort_command
                                     JointStateWriter)
 from natosc_ros.core import (ArmDescription, CommandError, default_initial_positions,
                              find_config, load_arm, NatoscError)
-from natosc_ros.core.dynamics.interface import load_interface
 from natosc_ros.node_tools import (describe, quiet_publisher, quiet_subscription, run_node,
-                                   warn_unknown_parameters)
+                                   torque_interface, warn_unknown_parameters)
 import numpy as np
 from rcl_interfaces.msg import IntegerRange, ParameterDescriptor, SetParametersResult
 from rclpy.node import Node
@@ -146,8 +145,7 @@ class SimulatorNode(Node):
         if self.engine not in ENGINES:
             raise NatoscError(f'engine must be one of {tuple(ENGINES)}, got {self.engine!r}')
         #: What the arm adds to every command (the identifier checks the controller's is this).
-        self.interface = load_interface(get('command_interface').value,
-                                        get('vendor_model').value, self.arm, find=find_config)
+        self.interface = torque_interface(self, self.arm)
         if self.interface.compensates and not self.interface.known:
             raise NatoscError('command_interface gravity_compensated needs vendor_model: the '
                               'arm file of the model the simulated robot compensates gravity '

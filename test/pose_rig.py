@@ -63,3 +63,29 @@ def assert_planar_goals(values: dict, truth: dict, first: float, second: float) 
         scale = max(abs(value), largest) if name.startswith('MXR') else abs(value)
         bound = second if name.startswith('ZZR') else first
         assert abs(values[name] - value) <= bound * scale, name
+
+
+def assert_sensitivities(strategy: PoseStrategy, experiment: PoseExperiment) -> None:
+    """Assert the replay's dq/d(x, start) of a 3-joint experiment equal finite differences."""
+    loop = strategy.loop
+    nb = len(strategy.base.names)
+    x = strategy.x_prior.copy()
+    x[nb:] = 0.05
+    # A moving start keeps the smooth Coulomb model off its steep middle, where finite
+    # differences, not the sensitivities, lose their accuracy; two steps of delay.
+    full = np.concatenate([x, experiment.start, [0.1, -0.2, 0.3]])
+    options = {'delay': 2, 'applied': np.full((2, 3), 0.1)}
+
+    def run(values, sensitivity=False):
+        loop.set_candidate(values[:nb])
+        start = values[len(x):]
+        return loop.run(experiment, start[:3], start[3:], 100, 0.01, values[nb:len(x)],
+                        sensitivity=sensitivity, start_sensitivity=sensitivity, **options)
+
+    exact = run(full, sensitivity=True)
+    for i in range(len(full)):
+        h = 1e-6 * max(abs(full[i]), 1e-2)
+        shifted = full.copy()
+        shifted[i] += h
+        np.testing.assert_allclose((run(shifted).q - exact.q) / h, exact.sensitivity[:, :, i],
+                                   atol=1e-4 * np.abs(exact.sensitivity[:, :, i]).max() + 1e-9)

@@ -17,7 +17,7 @@ from natosc_ros.core.results.files import write_identified
 from natosc_ros.rig import BIN, Rig as ProcessRig
 import numpy as np
 from physics import planar_holding_torque
-from pose_rig import assert_planar_goals, planar_truth
+from pose_rig import assert_planar_goals, assert_sensitivities, planar_truth
 import pytest
 from rclpy.parameter import Parameter
 from sim_node.engines import open_world
@@ -173,14 +173,11 @@ def test_the_records_tell_whether_the_efforts_are_commands_or_measured(reading):
     np.testing.assert_allclose(applied.effort[1:], law[:-1], atol=0.02)
 
 
-def test_the_pose_strategy_identifies_the_arm_through_a_gravity_compensated_interface():
-    """The robot's gravity model known (the prior): the arm's own parameters, to 1e-4."""
-    prior = dataclasses.replace(load_arm(find_config(PRIOR)), time_step=0.001)
-    truth = dataclasses.replace(load_arm(find_config(TRUTH)), time_step=0.001)
-    interface = load_interface('gravity_compensated', PRIOR, prior, find=find_config)
+def _identify(prior, truth, interface, robot):
+    """Run the pose strategy on a robot that adds ``robot``'s gravity; give its result."""
     strategy = PoseStrategy(prior, PoseSettings(interface=interface))
     model = ArmModel(prior)
-    options = compensated(PRIOR, truth, effort_state='measured')
+    options = compensated(robot, truth, effort_state='measured')
     with open_world('pybullet', truth, options=options) as world:
         while (experiment := strategy.propose()) is not None:
             state = world.reset(experiment.start)
@@ -193,7 +190,15 @@ def test_the_pose_strategy_identifies_the_arm_through_a_gravity_compensated_inte
             strategy.tell(Record(experiment, np.array([s.time for s in rows]),
                                  [s.position for s in rows], [s.velocity for s in rows],
                                  effort=[s.effort for s in rows]))
-    result = strategy.result()
+    return strategy.result()
+
+
+def test_the_pose_strategy_identifies_the_arm_through_a_gravity_compensated_interface():
+    """The robot's gravity model known (the prior): the arm's own parameters, to 1e-4."""
+    prior = dataclasses.replace(load_arm(find_config(PRIOR)), time_step=0.001)
+    truth = dataclasses.replace(load_arm(find_config(TRUTH)), time_step=0.001)
+    interface = load_interface('gravity_compensated', PRIOR, prior, find=find_config)
+    result = _identify(prior, truth, interface, PRIOR)
     assert result.effort_reading == 'measured'
     assert_planar_goals(dict(zip(result.base.names, result.fit.theta_b)), planar_truth(TRUTH),
                         1e-4, 1e-4)
@@ -206,22 +211,7 @@ def test_the_pose_strategy_identifies_the_arm_whose_robot_model_was_not_given():
     truth = dataclasses.replace(load_arm(find_config(TRUTH)), time_step=0.001)
     # The controller and the identifier assume the prior's gravity for the robot's model.
     interface = load_interface('gravity_compensated', '', prior)
-    strategy = PoseStrategy(prior, PoseSettings(interface=interface))
-    model = ArmModel(prior)
-    options = compensated(str(vendor), truth, effort_state='measured')
-    with open_world('pybullet', truth, options=options) as world:
-        while (experiment := strategy.propose()) is not None:
-            state = world.reset(experiment.start)
-            rows = [state]
-            for _ in range(int(round(experiment.duration / 0.001))):
-                tau = control_torque(model, experiment.config(), state.position,
-                                     state.velocity, experiment.q0, truth.effort_limits)
-                state = world.step(interface.command(tau, state.position))
-                rows.append(state)
-            strategy.tell(Record(experiment, np.array([s.time for s in rows]),
-                                 [s.position for s in rows], [s.velocity for s in rows],
-                                 effort=[s.effort for s in rows]))
-    result = strategy.result()
+    result = _identify(prior, truth, interface, str(vendor))
     assert result.vendor is not None and not result.interface.known
     assert_planar_goals(dict(zip(result.base.names, result.fit.theta_b)), planar_truth(TRUTH),
                         1e-3, 1e-3)
@@ -234,31 +224,12 @@ def test_the_replay_sensitivities_through_the_robot_gravity_equal_finite_differe
     interface = load_interface('gravity_compensated', 'arm_3dof_offaxis.yaml', prior,
                                find=find_config)
     strategy = PoseStrategy(prior, PoseSettings(interface=interface))
-    loop = strategy.loop
     if estimated:
         # The robot adds another gravity than the one the law was sent less of.
-        loop.vendor = interface.with_parameters(ArmModel(load_arm(find_config(
+        strategy.loop.vendor = interface.with_parameters(ArmModel(load_arm(find_config(
             'arm_3dof_unequal.yaml'))).prior, np.array([0.1, -0.05, 0.02]))
     experiment = PoseExperiment('test', [0.3, -0.6, 0.8], [0.35, -0.65, 0.85], 40.0, 1.0)
-    nb = len(strategy.base.names)
-    x = strategy.x_prior.copy()
-    x[nb:] = 0.05
-    full = np.concatenate([x, experiment.start, [0.1, -0.2, 0.3]])
-    options = {'delay': 2, 'applied': np.full((2, 3), 0.1)}
-
-    def run(values, sensitivity=False):
-        loop.set_candidate(values[:nb])
-        start = values[len(x):]
-        return loop.run(experiment, start[:3], start[3:], 100, 0.01, values[nb:len(x)],
-                        sensitivity=sensitivity, start_sensitivity=sensitivity, **options)
-
-    exact = run(full, sensitivity=True)
-    for i in range(len(full)):
-        h = 1e-6 * max(abs(full[i]), 1e-2)
-        shifted = full.copy()
-        shifted[i] += h
-        np.testing.assert_allclose((run(shifted).q - exact.q) / h, exact.sensitivity[:, :, i],
-                                   atol=1e-4 * np.abs(exact.sensitivity[:, :, i]).max() + 1e-9)
+    assert_sensitivities(strategy, experiment)
 
 
 def test_a_controller_of_another_interface_is_refused_before_the_arm_moves(ros, tmp_path):

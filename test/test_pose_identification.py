@@ -18,7 +18,8 @@ from natosc_ros.core.identification.timing import estimate_delay, sample_interva
 from natosc_ros.core.stages import drive, StageFailed
 import numpy as np
 from physics import planar_bar_base_parameters
-from pose_rig import assert_planar_goals, identify, planar_truth, run_on
+from pose_rig import (assert_planar_goals, assert_sensitivities, identify, planar_truth,
+                      run_on)
 import pytest
 from sim_node.world import ArmWorld, WorldOptions
 import yaml
@@ -49,30 +50,9 @@ def test_sensitivities_equal_finite_differences(kv, drive):
     prior = load_arm(find_config('arm_3dof_offaxis_prior.yaml'))
     # With the drive: the armatures among the base parameters, the offsets after friction.
     strategy = PoseStrategy(prior, PoseSettings(armature=drive, offsets=drive))
-    loop = strategy.loop
     experiment = PoseExperiment('test', [0.3, -0.6, 0.8], [0.35, -0.65, 0.85], 40.0, 1.0,
                                 kv=kv)
-    nb = len(strategy.base.names)
-    x = strategy.x_prior.copy()
-    x[nb:] = 0.05
-    # A moving start keeps the smooth Coulomb model off its steep middle, where finite
-    # differences, not the sensitivities, lose their accuracy; two steps of delay.
-    full = np.concatenate([x, experiment.start, [0.1, -0.2, 0.3]])
-    options = {'delay': 2, 'applied': np.full((2, 3), 0.1)}
-
-    def run(values, sensitivity=False):
-        loop.set_candidate(values[:nb])
-        start = values[len(x):]
-        return loop.run(experiment, start[:3], start[3:], 100, 0.01, values[nb:len(x)],
-                        sensitivity=sensitivity, start_sensitivity=sensitivity, **options)
-
-    exact = run(full, sensitivity=True)
-    for i in range(len(full)):
-        h = 1e-6 * max(abs(full[i]), 1e-2)
-        shifted = full.copy()
-        shifted[i] += h
-        np.testing.assert_allclose((run(shifted).q - exact.q) / h, exact.sensitivity[:, :, i],
-                                   atol=1e-4 * np.abs(exact.sensitivity[:, :, i]).max() + 1e-9)
+    assert_sensitivities(strategy, experiment)
 
 
 def test_a_damped_law_is_replayed_from_the_velocities_the_controller_measured():
