@@ -46,6 +46,7 @@ ROWS = [
     # command; each against the lockstep row of its arm above.
     ('panda', '0,-0.785,0,-2.356,0,1.571,0.785', 'franka_like'),
     ('iiwa', '0,0.5,0,-1.2,0,0.8,0', 'kuka_like'),
+    ('iiwa', '0,0.5,0,-1.2,0,0.8,0', 'lockstep'),
     ('arm_2dof_unequal', '1.0,-1.3', 'ur_like'),
     # The robot's model not given: only sim_node has it; the identifier estimates it.
     ('arm_2dof_unequal', '1.0,-1.3', 'franka_like, model not given'),

@@ -38,6 +38,7 @@ from .core.dynamics.model import build_model, Factors
 from .core.dynamics.motion_peaks import largest, preview_summary
 from .core.dynamics.moves import move_limits, nearest, tour_seconds
 from .core.identification.experiments import Record
+from .core.identification.planning import plan_choices
 from .core.identification.stage import PoseStage
 from .core.identification.strategy import Identification
 from .core.identification.timing import sample_interval
@@ -484,9 +485,10 @@ class IdentifierNode(Node):
                 tour = tour_seconds(self.placer.position(), [e.start for e in left],
                                     self.move_limits, end=self._park)
                 moves = f' and about {tour:.0f} s of moves'
+            chosen = plan_choices(plan.settings) if plan.settings is not None else ''
             say(f'{stage.name}: {len(left)} experiments planned{again} ({seconds:.0f} s of '
                 f'records{moves}), information rank {plan.rank}, condition number '
-                f'{plan.condition:.3g}')
+                f'{plan.condition:.3g}' + (f'; {chosen}' if chosen else ''))
 
     def _interface_arm(self):
         """Give the arm with the time step its joint states come at, which plans are for."""

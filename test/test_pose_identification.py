@@ -1,6 +1,7 @@
 """The pose strategy's core on a real pybullet arm: replay, planning, fit, consistency."""
 
 import dataclasses
+import pickle
 
 from natosc_ros.core import arm_from_dict, find_config, load_arm, NatoscError
 from natosc_ros.core.dynamics.control import control_torque
@@ -10,7 +11,8 @@ from natosc_ros.core.identification.experiments import PoseExperiment, Record
 from natosc_ros.core.identification.fit import (correlation_time, fit_records, FitSettings,
                                                 information, information_each)
 from natosc_ros.core.identification.metrics import pose_errors
-from natosc_ros.core.identification.planning import PlanningError, PlanSettings
+from natosc_ros.core.identification.planning import (Overspeed, plan_choices, PlanningError,
+                                                     PlanSettings)
 from natosc_ros.core.identification.replay import answered_velocities, compensation_of, Shot
 from natosc_ros.core.identification.stage import PoseStage
 from natosc_ros.core.identification.strategy import PoseSettings, PoseStrategy
@@ -393,6 +395,36 @@ def test_a_plan_keeps_every_predicted_swing_within_the_stated_velocity_limits():
     for trajectory in strategy.loop.run_many(shots, prior.time_step,
                                              np.zeros(4)):
         assert np.all(np.abs(trajectory.dq).max(axis=0) <= 0.8 * np.array(limits) + 1e-9)
+
+
+def test_the_iiwa_gets_a_plan_whose_swings_stay_within_its_velocity_limits():
+    """The iiwa (its URDF's limits, real-arm friction, a step late): 8 poses, within 80 %."""
+    prior = dataclasses.replace(load_arm(find_config('iiwa_prior.yaml')), time_step=0.001)
+    strategy = PoseStrategy(prior, PoseSettings(plan=PlanSettings(coulomb=0.05, delay=1,
+                                                                  workers=1), armature=True))
+    plan = strategy.planned()
+    assert len(plan.experiments) == 8
+    limits = np.asarray(plan.settings.velocity_limits)
+    assert np.all(limits < 3.0)
+    shots = [Shot(e, np.asarray(e.start, dtype=float), np.zeros(7),
+                  int(round(e.duration / prior.time_step))) for e in plan.experiments]
+    for trajectory in strategy.loop.run_many(shots, prior.time_step, np.zeros(14), delay=1):
+        assert np.all(np.abs(trajectory.dq).max(axis=0) <= 0.8 * limits + 1e-9)
+
+
+def test_a_plan_made_by_a_fallback_says_how():
+    """The default laws say nothing; a damped, slowed plan with weaker pulls says so."""
+    assert plan_choices(PlanSettings(coulomb=0.05)) == ''
+    said = plan_choices(PlanSettings(coulomb=0.05, friction_ratio=15.0, lag_damping=True,
+                                     slow_down=True))
+    assert all(words in said for words in ('damped for the lag', 'pulls of 15 times',
+                                           'slowed for the velocity limits'))
+
+
+def test_a_refusal_for_a_fast_swing_keeps_its_ratio_through_a_worker():
+    """The planning workers pickle the refusal back: its words and its ratio arrive."""
+    refusal = pickle.loads(pickle.dumps(Overspeed('joint_2 too fast', 1.5)))
+    assert (str(refusal), refusal.ratio) == ('joint_2 too fast', 1.5)
 
 
 def test_a_swing_faster_than_the_velocity_limit_is_refused_with_the_figures():

@@ -92,6 +92,10 @@ class PlanSettings:
         predicted swing does is refused.
     :ivar velocity_share: Share of each velocity limit a swing predicted on the prior may
         reach; on the arms within the prior's uncertainty, :data:`GUARDED_SHARE` [-].
+    :ivar slow_down: A candidate whose predicted swing passes its velocity limits is slowed
+        (a stiffer law, a narrower release; up to three times) rather than refused at once.
+        Off by default: :meth:`.strategy.PoseStrategy.planned` tries it where the first
+        attempt finds too few candidates, as on the iiwa.
     :ivar workers: Processes the candidates are judged in; 0: as many as pay for the arm
         (:func:`.workers.default_workers`); 1: none (in this process). The plan is the same
         whatever the count.
@@ -122,6 +126,7 @@ class PlanSettings:
     stiffest: float = math.inf
     velocity_limits: Optional[Tuple[float, ...]] = None
     velocity_share: float = 0.8
+    slow_down: bool = False
     workers: int = 0
 
     def validated(self) -> 'PlanSettings':
@@ -193,6 +198,29 @@ class Plan:
     settings: Optional[PlanSettings] = None
     done: int = 0
     validation: Tuple[PoseExperiment, ...] = ()
+
+
+def plan_choices(settings: PlanSettings) -> str:
+    """
+    Say how a plan's laws and releases were chosen, where a fallback chose them.
+
+    :param settings: The settings the plan was made with (:attr:`Plan.settings`).
+    :return: A clause for the plan's log line, such as ``laws damped for the lag, swings
+        slowed for the velocity limits``; empty for the defaults.
+    """
+    choices = []
+    if settings.lag_damping:
+        choices.append('laws damped for the lag')
+    if settings.compensate:
+        choices.append('Coulomb friction compensated')
+    elif settings.coulomb > 0.0 and settings.friction_ratio != PlanSettings.friction_ratio:
+        choices.append(f'pulls of {settings.friction_ratio:g} times the Coulomb friction')
+    if settings.slow_down:
+        choices.append('swings slowed for the velocity limits (stiffer laws, narrower '
+                       'releases)')
+    if math.isfinite(settings.stiffest):
+        choices.append(f'omega dt at most {settings.stiffest:g}')
+    return ', '.join(choices)
 
 
 def usable_range(model: pin.Model, margin: float) -> Tuple[np.ndarray, np.ndarray]:
@@ -357,6 +385,16 @@ def _within_velocity(mass: np.ndarray, pull: np.ndarray, gain: float,
 GUARDED_SHARE = 0.9
 
 
+#: Against a swing predicted ``ratio`` times too fast, the law is made ``ratio / NARROWING``
+#: times stiffer (for the same pulls, a release that much narrower) and the release another
+#: ``sqrt(NARROWING / ratio)`` narrower: the release's share of the swing then slows by about
+#: ``NARROWING / ratio``, the centre offset's by its square root (friction and the coupling
+#: make neither quite linear) [-].
+NARROWING = 0.9
+
+#: Most a law is made stiffer in one round against a swing too fast [-].
+STIFFEST_ROUND = 4.0
+
 #: Candidates drawn at most, in multiples of ``candidates``, while too few are admissible.
 EXTRA_DRAWS = 3
 
@@ -398,6 +436,27 @@ def planned_friction(experiment: PoseExperiment) -> np.ndarray:
     """
     n = len(experiment.q0)
     return np.concatenate([np.zeros(n), np.full(n, experiment.coulomb)])
+
+
+class Overspeed(str):
+    """
+    A candidate's refusal for a predicted swing beyond a velocity limit, and by how much.
+
+    :ivar ratio: The fastest predicted swing over what its limit's share allows, the worst
+        over the prior and the arms within its uncertainty [-].
+    """
+
+    ratio: float
+
+    def __new__(cls, reason: str, ratio: float) -> 'Overspeed':
+        """Give the reason, which remembers its ratio."""
+        refusal = super().__new__(cls, reason)
+        refusal.ratio = ratio
+        return refusal
+
+    def __getnewargs__(self) -> Tuple[str, float]:
+        """Give what makes it again, as the planning workers send it back."""
+        return str(self), self.ratio
 
 
 def admissible(loop: ClosedLoop, experiments: Sequence[PoseExperiment],
@@ -486,15 +545,21 @@ def _swing_check(loop: ClosedLoop, experiment: PoseExperiment, settings: PlanSet
             return f'{names[worst]} falls on an arm within the prior uncertainty', None
     if settings.velocity_limits is not None:
         limits = np.asarray(settings.velocity_limits, dtype=float)
+        # The first swing too fast names the cause (the prior's own before the others'); the
+        # worst says how much slower the swings must be.
+        worst_ratio, refusal = 1.0, None
         for swing, share, which in [(trajectory, settings.velocity_share, 'predicted swing')] \
                 + [(other, GUARDED_SHARE, 'swing on an arm within the prior uncertainty')
                    for other in others]:
             ratio = np.abs(swing.dq).max(axis=0) / (share * limits)
             worst = int(np.argmax(ratio))
-            if ratio[worst] > 1.0:
-                return (f'the {which} of {names[worst]} reaches '
-                        f'{ratio[worst] * share * limits[worst]:.3g} rad/s, above '
-                        f'{share:.0%} of its {limits[worst]:.3g} rad/s velocity limit'), None
+            if ratio[worst] > 1.0 and refusal is None:
+                refusal = (f'the {which} of {names[worst]} reaches '
+                           f'{ratio[worst] * share * limits[worst]:.3g} rad/s, above '
+                           f'{share:.0%} of its {limits[worst]:.3g} rad/s velocity limit')
+            worst_ratio = max(worst_ratio, float(ratio[worst]))
+        if refusal is not None:
+            return Overspeed(refusal, worst_ratio), None
     t = dt * np.arange(len(trajectory.q))
     return None, Record(experiment, t, trajectory.q, trajectory.dq)
 
@@ -708,19 +773,22 @@ def evaluate_candidates(loop: ClosedLoop, context: _Candidates, draws: Sequence[
                    offset_gain(loop, q0, settings.prior_uncertainty
                                * np.abs(loop.controller.gravity(q0)),
                                settings.offset_share * settings.fall_limit))
-        pending.append([k, q0, balanced, gain, gain])
+        # The last entry narrows the release, for a swing predicted too fast.
+        pending.append([k, q0, balanced, gain, gain, 1.0])
     answers: List[Optional[tuple]] = [None] * len(draws)
     experiments: List[Optional[PoseExperiment]] = [None] * len(draws)
     predicted: List[Optional[Record]] = [None] * len(draws)
     rows = list(range(len(draws)))
+    first_overspeed = {}
     for attempt in range(4):
         for i in rows:
-            k, q0, balanced, gain, first_gain = pending[i]
+            k, q0, balanced, gain, first_gain, narrowed = pending[i]
             # A stiffer law against friction: the same pull, a narrower release.
             gain, displacement = outlast_friction(loop, q0, gain, balanced, settings.coulomb,
                                                   settings.friction_amplitude, first_gain,
                                                   context.ratio, fastest)
             pending[i][3] = gain
+            displacement = narrowed * displacement
             kv = gain * (settings.delay + 0.5) * dt if settings.lag_damping else 0.0
             experiments[i] = PoseExperiment(f'pose {k + 1}', q0, q0 + displacement, gain,
                                             settings.duration, settings.fall_limit,
@@ -734,8 +802,21 @@ def evaluate_candidates(loop: ClosedLoop, context: _Candidates, draws: Sequence[
                 # A stiffer law holds an arm the prior has wrong closer to the pose.
                 pending[i][3] *= 2.0
                 again.append(i)
+            elif isinstance(reason, Overspeed) and settings.slow_down and attempt < 3:
+                # Too fast a swing has two parts: the release's, about sqrt(kp) e, and the
+                # centre's offset on an arm whose gravity the prior has wrong, about
+                # |g~ - g| / (sqrt(kp) A~), which only a stiffer law slows. On the iiwa,
+                # narrowing the release alone stalled (the wrist still 1.07 times too fast
+                # after three rounds), and a stiffer law alone took kp to 5,000 1/s^2.
+                stiffer = min(reason.ratio / NARROWING, STIFFEST_ROUND)
+                pending[i][3] *= stiffer
+                pending[i][5] /= math.sqrt(stiffer)
+                # What a candidate that still fails is refused for: a law made stiffer for a
+                # velocity limit may then saturate an effort limit, which is not the cause.
+                first_overspeed[i] = first_overspeed.get(i, reason)
+                again.append(i)
             elif reason is not None:
-                answers[i] = (None, reason)
+                answers[i] = (None, first_overspeed.get(i, reason))
             else:
                 predicted[i] = record
         rows = again

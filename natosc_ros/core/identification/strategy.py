@@ -265,6 +265,15 @@ class PoseStrategy:
                 # uncertainty), after 20 s of candidates each.
                 attempts = (damped + attempts if settings.velocity_limits is not None
                             else attempts + damped)
+            if settings.velocity_limits is not None and not settings.slow_down:
+                # Swings too fast for the limits slowed rather than refused, right after the
+                # first attempt: the iiwa's wrist, on arms within the prior's uncertainty,
+                # left 1 candidate in 72 to every attempt, and got its 8 poses so. Not first:
+                # on the Panda, whose first attempt has a plan, the slowed candidates changed
+                # one pose, and two Franka-like runs came out 5.0e-3 and 1.5e-2 in mass matrix
+                # against 2.4e-3 to 3.9e-3 in four runs without them.
+                attempts = ([attempts[0], replace(attempts[0], slow_down=True)] + attempts[1:]
+                            + [replace(a, slow_down=True) for a in attempts[1:]])
             # As few as half the experiments, where no more candidates are admissible, if
             # those still determine what is required.
             plan = self._first_plan(attempts, math.ceil(FEWEST_SHARE * settings.experiments))
