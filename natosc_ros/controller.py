@@ -3,7 +3,7 @@ The controller node: torques from the estimated parameters, one command per join
 
 Reads ``/joint_states``, computes ``tau = A~(q) u + c~(q, dq) + g~(q)`` with Pinocchio and the
 estimated parameters, and publishes it on ``/effort_controller/commands``. Mode ``move``
-takes the arm to ``q0`` on a planned quintic within the arm's velocity, acceleration and
+takes the arm to ``q0`` on a planned smooth trapezoid within the arm's velocity, acceleration and
 effort limits (refused, with the reason, if it would leave one), in the arm's time (the
 states' stamps), and says ``moved`` on ``~/events`` when its reference has arrived; asked for
 while an experiment's law swings the arm, it takes over where the swing turns, with the

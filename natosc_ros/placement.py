@@ -2,7 +2,7 @@
 The identifier's placement without a reset: a planned move to each release, a measured settle.
 
 A real arm has no reset. :class:`Placer` asks the controller for a ``move`` to the pose (it
-plans the quintic within the arm's limits, or refuses with the reason), waits for its
+plans the smooth trapezoid within the arm's limits, or refuses with the reason), waits for its
 ``moved`` event, then for the states to show the arm still
 (:mod:`.core.identification.settling`). The hold stands off the pose by its steady error (the
 model's gravity error, and friction, over the hold gain: 0.14 rad measured on a light link

@@ -355,9 +355,10 @@ def test_a_move_arrives_at_its_goal_in_the_planned_time_within_the_scaled_limits
         Parameter('q0', value=goal), Parameter('mode', value='move')]).successful
     duration = loop.controller.move.duration
     moves = loop.controller.move_limits
-    # Velocity bound at 0.2 of the default 2 rad/s, less the tracking's margin:
-    # T = 15/8 * 0.6 / (0.95 * 0.4).
-    assert duration == pytest.approx(15.0 / 8.0 * 0.6 / moves.planned_velocity[0])
+    # Velocity bound at 0.2 of the default 2 rad/s, less the tracking's margin, with ramps of
+    # 1.5 v' / a': T = 0.6 / v' + 1.5 v' / a'.
+    fastest, hardest = moves.planned_velocity[0], moves.planned_acceleration[0]
+    assert duration == pytest.approx(0.6 / fastest + 1.5 * fastest / hardest)
     t, q = loop.run(int(duration / DT) + 100)
     moved = [e for e in loop.events if e['event'] == 'moved']
     assert len(moved) == 1 and moved[0]['duration'] == pytest.approx(duration)

@@ -24,28 +24,31 @@ def limits(n=2, velocity=1.0, acceleration=4.0, effort=100.0, speed=1.0, span=ma
 
 
 def test_a_velocity_bound_move_peaks_at_the_velocity_limit_less_the_tracking_margin():
-    """A long travel: T = 15/8 h / v', the sampled peak velocity v' (the limit's share)."""
+    """A long travel: T = h / v' + 1.5 v' / a' (ramps of 1.5 v' / a'), the peak velocity v'."""
     move = plan_move(np.zeros(2), np.array([2.0, -1.0]), limits(acceleration=100.0))
-    assert move.duration == pytest.approx(15.0 / 8.0 * 2.0 / V_SHARE)
+    fastest, hardest = V_SHARE * 1.0, A_SHARE * 100.0
+    assert move.ramp == pytest.approx(1.5 * fastest / hardest)
+    assert move.duration == pytest.approx(2.0 / fastest + 1.5 * fastest / hardest)
     peak_v, _ = move.peaks()
     assert peak_v[0] == pytest.approx(V_SHARE, rel=1e-3)
     assert peak_v[1] == pytest.approx(0.5 * V_SHARE, rel=1e-3)
 
 
 def test_an_acceleration_bound_move_peaks_at_the_acceleration_limit_less_the_margin():
-    """A short travel: T = sqrt(10/sqrt(3) h / a'), the peak acceleration a' (its share)."""
+    """A short travel: no cruise, T = sqrt(6 h / a'), the peak acceleration a' (its share)."""
     move = plan_move(np.zeros(2), np.array([0.1, 0.0]), limits(velocity=10.0))
-    assert move.duration == pytest.approx(
-        math.sqrt(10.0 / math.sqrt(3.0) * 0.1 / (A_SHARE * 4.0)))
+    assert move.duration == pytest.approx(math.sqrt(6.0 * 0.1 / (A_SHARE * 4.0)))
+    assert move.ramp == pytest.approx(0.5 * move.duration)
     _, peak_a = move.peaks()
     assert peak_a[0] == pytest.approx(A_SHARE * 4.0, rel=2e-3)
 
 
 def test_the_move_speed_scales_the_limits():
-    """At move_speed 0.2 the same move takes five times as long (velocity bound)."""
+    """At move_speed 0.2 the same move cruises five times as long; its ramps are as long."""
     full = plan_move(np.zeros(1), np.ones(1), limits(1, acceleration=100.0))
     slow = plan_move(np.zeros(1), np.ones(1), limits(1, acceleration=100.0, speed=0.2))
-    assert slow.duration == pytest.approx(5.0 * full.duration)
+    assert slow.ramp == pytest.approx(full.ramp)
+    assert slow.duration - slow.ramp == pytest.approx(5.0 * (full.duration - full.ramp))
 
 
 def test_a_move_starts_at_the_state_and_ends_at_rest_at_the_goal():
@@ -117,6 +120,19 @@ def test_the_reference_is_the_quintic_derivative():
     q_minus, _, _ = move.path(t - 1e-6)
     _, dq, _ = move.path(t)
     np.testing.assert_allclose((q_plus - q_minus) / 2e-6, dq, rtol=1e-6)
+
+
+def test_the_trapezoids_reference_is_the_derivative_of_its_positions():
+    """Ramps and cruise of a planned move: velocity and acceleration by finite differences."""
+    move = plan_move(np.zeros(2), np.array([1.5, -0.4]), limits(acceleration=3.0))
+    assert 0.0 < move.ramp < 0.5 * move.duration
+    t = np.concatenate([np.linspace(0.01, move.ramp - 0.01, 5),
+                        np.linspace(move.ramp + 0.01, move.duration - 0.01, 9)])
+    q_plus, dq_plus, _ = move.path(t + 1e-6)
+    q_minus, dq_minus, _ = move.path(t - 1e-6)
+    _, dq, ddq = move.path(t)
+    np.testing.assert_allclose((q_plus - q_minus) / 2e-6, dq, rtol=1e-6, atol=1e-9)
+    np.testing.assert_allclose((dq_plus - dq_minus) / 2e-6, ddq, rtol=1e-5, atol=1e-7)
 
 
 def test_a_goal_outside_the_range_is_refused_naming_the_joint():

@@ -1,5 +1,5 @@
 """
-Planned moves between poses: a brake to rest, then one quintic per joint, within the limits.
+Planned moves between poses: a brake to rest, then one smooth trapezoid, within the limits.
 
 A real arm has no reset: it goes from pose to pose under its controller, and a step of the
 hold target is a violent move (the whole effort limit, a velocity nothing bounds). A move
@@ -8,12 +8,15 @@ and ends at rest at the goal. A moving arm (a swing just ended) first brakes to 
 quintic whose velocity falls as ``v0 (1 - 3x^2 + 2x^3)``: its peak deceleration is
 ``1.5 |v0| / T_b``, so ``T_b`` puts it at the acceleration limit (the arm's own, as a robot
 stops: at the move speed's a swing of 3.9 rad/s braked over 7.6 rad), and it stops
-``v0 T_b / 2`` further on. From rest each joint follows the quintic with zero end velocity
-and acceleration, all joints on one duration, whose peaks are analytic: velocity
-``15/8 h/T`` and acceleration ``10/sqrt(3) h/T^2`` for a travel ``h`` in ``T``; the shortest
-``T`` within the velocity and acceleration limits times the move speed is taken, less a
-margin for the tracking (:data:`REFERENCE_VELOCITY_SHARE`,
-:data:`REFERENCE_ACCELERATION_SHARE`). Before the move runs its effort is checked along the
+``v0 T_b / 2`` further on. From rest every joint follows one straight line in joint space:
+its velocity rises over a ramp ``T_a`` as a smoothstep (``V (3x^2 - 2x^3)``, so the
+acceleration is continuous and zero at both ends, peaking at ``1.5 V / T_a``), cruises at
+``V``, and falls the same way. The fastest ``V`` and the shortest ramp within the velocity
+and acceleration limits times the move speed are taken, less a margin for the tracking
+(:data:`REFERENCE_VELOCITY_SHARE`, :data:`REFERENCE_ACCELERATION_SHARE`); a short move has
+no cruise. A long move takes about ``h / V``, against the quintic's ``15/8 h / V`` (the
+quintic's peak velocity is ``15/8`` of its mean): the unequal 2-DOF arm's moves took 75 s of
+the main job's 124 s on quintics. Before the move runs its effort is checked along the
 path with the controller's model, and its path against the position limits: a move that
 would exceed one is refused, with the joint and the figures.
 """
@@ -59,8 +62,8 @@ SHORTEST_MOVE = 0.1
 #: Samples along a path where the effort and the position limits are checked [-].
 PATH_SAMPLES = 65
 
-_PEAK_VELOCITY = 15.0 / 8.0
-_PEAK_ACCELERATION = 10.0 / math.sqrt(3.0)
+#: Peak acceleration of a smoothstep velocity ramp over its mean, ``V / T_a`` [-].
+_RAMP_PEAK = 1.5
 
 
 class MoveRefused(NatoscError):
@@ -153,13 +156,16 @@ def stated_velocity_limits(arm: ArmDescription) -> Optional[np.ndarray]:
 @dataclass(frozen=True, eq=False)
 class Move:
     """
-    A move from a state to a pose at rest: a brake to rest (if moving), then a quintic.
+    A move from a state to a pose at rest: a brake to rest (if moving), then the way there.
 
     :ivar start: Positions at the start [rad].
     :ivar start_velocity: Velocities at the start [rad/s].
     :ivar goal: Positions at the end, at rest [rad].
     :ivar duration: How long it takes, the brake included [s].
     :ivar brake: How long the brake to rest takes [s]; 0 from rest.
+    :ivar ramp: How long the way from rest to rest speeds up, and slows down, over (a smooth
+        trapezoid, :func:`rest_timing`) [s]; at most half its duration (then it does not
+        cruise). None: a quintic instead.
     """
 
     start: np.ndarray
@@ -167,12 +173,17 @@ class Move:
     goal: np.ndarray
     duration: float
     brake: float = 0.0
+    ramp: Optional[float] = None
 
     def __post_init__(self):
-        """Check the timing: a brake within the move, a quintic after it."""
+        """Check the timing: a brake within the move, ramps within the rest."""
         if not 0.0 <= self.brake < self.duration:
             raise ValueError(f'a move needs 0 <= brake < duration, got brake {self.brake} s '
                              f'and duration {self.duration} s')
+        rest = self.duration - self.brake
+        if self.ramp is not None and not 0.0 < self.ramp <= 0.5 * rest * (1.0 + 1e-9):
+            raise ValueError(f'a move needs 0 < ramp <= half of its {rest} s from rest, got '
+                             f'{self.ramp} s')
 
     @property
     def stop(self) -> np.ndarray:
@@ -204,8 +215,13 @@ class Move:
             time.
         """
         s = np.asarray(t, dtype=float)[:, None]
-        second = _quintic(self.stop, np.zeros_like(self.start), self.goal - self.stop,
-                          self.duration - self.brake, np.maximum(s - self.brake, 0.0))
+        since = np.maximum(s - self.brake, 0.0)
+        if self.ramp is None:
+            second = _quintic(self.stop, np.zeros_like(self.start), self.goal - self.stop,
+                              self.duration - self.brake, since)
+        else:
+            second = _cruise(self.stop, self.goal - self.stop, self.duration - self.brake,
+                             min(self.ramp, 0.5 * (self.duration - self.brake)), since)
         if self.brake <= 0.0:
             return second
         first = _quintic(self.start, self.start_velocity, self.stop - self.start, self.brake,
@@ -246,6 +262,28 @@ def _quintic(start: np.ndarray, v0: np.ndarray, h: np.ndarray, big_t: float,
     return q, dq, ddq
 
 
+def _cruise(start: np.ndarray, h: np.ndarray, big_t: float, ramp: float,
+            s: np.ndarray) -> Tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Give the smooth trapezoid from (start, 0, 0) to (start + h, 0, 0) in big_t at s."""
+    s = np.clip(s, 0.0, big_t)
+    # The share of the way done, sigma(t): its rate V is reached after the ramp.
+    rate = 1.0 / (big_t - ramp)
+
+    def up(t):
+        x = np.clip(t / ramp, 0.0, 1.0)
+        return (rate * ramp * (x ** 3 - 0.5 * x ** 4), rate * (3.0 - 2.0 * x) * x ** 2,
+                6.0 * rate * x * (1.0 - x) / ramp)
+
+    rising, falling = s <= ramp, s >= big_t - ramp
+    done_up, rate_up, change_up = up(s)
+    left, rate_down, change_down = up(big_t - s)
+    share = np.where(rising, done_up,
+                     np.where(falling, 1.0 - left, rate * (s - 0.5 * ramp)))
+    speed = np.where(rising, rate_up, np.where(falling, rate_down, rate))
+    change = np.where(rising, change_up, np.where(falling, -change_down, 0.0))
+    return start + h * share, h * speed, h * change
+
+
 def brake_duration(v0: np.ndarray, acceleration: np.ndarray) -> float:
     """
     Give the shortest brake from v0 to rest whose deceleration stays within the limits.
@@ -257,19 +295,46 @@ def brake_duration(v0: np.ndarray, acceleration: np.ndarray) -> float:
     return float(np.max(1.5 * np.abs(np.asarray(v0, dtype=float)) / acceleration))
 
 
-def rest_duration(travel: np.ndarray, velocity: np.ndarray, acceleration: np.ndarray) -> float:
+def rest_timing(travel: np.ndarray, velocity: np.ndarray,
+                acceleration: np.ndarray) -> Tuple[float, float]:
     """
-    Give the shortest quintic from rest to rest within the limits (analytic peaks).
+    Give the shortest smooth trapezoid from rest to rest within the limits (analytic peaks).
+
+    The share of the way, ``sigma``, rises at up to ``V`` per second, reached over the ramp
+    ``T_a`` with a peak rate of change ``1.5 V / T_a``; joint ``j`` then peaks at
+    ``|h_j| V`` and ``1.5 |h_j| V / T_a``. The duration ``1 / V + T_a`` is shortest at the
+    largest ``V`` the velocities allow, or, for a short move, at ``V = sqrt(A / 1.5)`` (no
+    cruise), ``A`` the largest rate of change the accelerations allow.
 
     :param travel: Each joint's travel [rad].
     :param velocity: Velocity limits [rad/s].
     :param acceleration: Acceleration limits [rad/s^2].
-    :return: The duration [s], at least :data:`SHORTEST_MOVE`.
+    :return: (the duration, at least :data:`SHORTEST_MOVE`; each ramp) [s].
     """
     travel = np.abs(np.asarray(travel, dtype=float))
-    by_velocity = _PEAK_VELOCITY * travel / velocity
-    by_acceleration = np.sqrt(_PEAK_ACCELERATION * travel / acceleration)
-    return max(SHORTEST_MOVE, float(np.max(by_velocity)), float(np.max(by_acceleration)))
+    moving = travel > 0.0
+    if not moving.any():
+        return SHORTEST_MOVE, 0.5 * SHORTEST_MOVE
+    most_change = float(np.min(np.asarray(acceleration, dtype=float)[moving] / travel[moving]))
+    rate = min(float(np.min(np.asarray(velocity, dtype=float)[moving] / travel[moving])),
+               math.sqrt(most_change / _RAMP_PEAK))
+    ramp = _RAMP_PEAK * rate / most_change
+    duration = 1.0 / rate + ramp
+    if duration < SHORTEST_MOVE:
+        return SHORTEST_MOVE, 0.5 * SHORTEST_MOVE
+    return duration, min(ramp, 0.5 * duration)
+
+
+def rest_duration(travel: np.ndarray, velocity: np.ndarray, acceleration: np.ndarray) -> float:
+    """
+    Give how long the shortest move from rest to rest within the limits takes.
+
+    :param travel: Each joint's travel [rad].
+    :param velocity: Velocity limits [rad/s].
+    :param acceleration: Acceleration limits [rad/s^2].
+    :return: The duration [s] (:func:`rest_timing`).
+    """
+    return rest_timing(travel, velocity, acceleration)[0]
 
 
 def plan_move(start: np.ndarray, goal: np.ndarray, limits: MoveLimits,
@@ -309,8 +374,8 @@ def plan_move(start: np.ndarray, goal: np.ndarray, limits: MoveLimits,
         # That would carry the arm out of its range: brake at the whole limit.
         brake = brake_duration(v0, limits.acceleration)
     stop = start + 0.5 * v0 * brake
-    move = Move(start, v0, goal, brake + rest_duration(goal - stop, velocity, acceleration),
-                brake)
+    duration, ramp = rest_timing(goal - stop, velocity, acceleration)
+    move = Move(start, v0, goal, brake + duration, brake, ramp)
     t = move.samples()
     q, dq, ddq = move.path(t)
     outside = (q < limits.lower) | (q > limits.upper)
