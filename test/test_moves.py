@@ -9,7 +9,7 @@ from natosc_ros.core.dynamics.moves import (Move, move_limits, MoveLimits, MoveR
                                             plan_move, POSITION_MARGIN,
                                             REFERENCE_ACCELERATION_SHARE as A_SHARE,
                                             REFERENCE_VELOCITY_SHARE as V_SHARE,
-                                            stated_velocity_limits)
+                                            SHORTEST_MOVE, stated_velocity_limits)
 from natosc_ros.core.identification.settling import (position_noise, settle_tolerance,
                                                      settled, unsettled)
 import numpy as np
@@ -44,7 +44,7 @@ def test_an_acceleration_bound_move_peaks_at_the_acceleration_limit_less_the_mar
 
 
 def test_the_move_speed_scales_the_limits():
-    """At move_speed 0.2 the same move cruises five times as long; its ramps are as long."""
+    """At move_speed 0.2 the move less one ramp (h / v') takes five times as long."""
     full = plan_move(np.zeros(1), np.ones(1), limits(1, acceleration=100.0))
     slow = plan_move(np.zeros(1), np.ones(1), limits(1, acceleration=100.0, speed=0.2))
     assert slow.ramp == pytest.approx(full.ramp)
@@ -126,13 +126,24 @@ def test_the_trapezoids_reference_is_the_derivative_of_its_positions():
     """Ramps and cruise of a planned move: velocity and acceleration by finite differences."""
     move = plan_move(np.zeros(2), np.array([1.5, -0.4]), limits(acceleration=3.0))
     assert 0.0 < move.ramp < 0.5 * move.duration
-    t = np.concatenate([np.linspace(0.01, move.ramp - 0.01, 5),
-                        np.linspace(move.ramp + 0.01, move.duration - 0.01, 9)])
+    t = np.concatenate([np.linspace(0.01, move.ramp - 0.01, 5), [move.ramp],
+                        np.linspace(move.ramp + 0.01, move.duration - 0.01, 9),
+                        [move.duration - move.ramp]])
     q_plus, dq_plus, _ = move.path(t + 1e-6)
     q_minus, dq_minus, _ = move.path(t - 1e-6)
     _, dq, ddq = move.path(t)
     np.testing.assert_allclose((q_plus - q_minus) / 2e-6, dq, rtol=1e-6, atol=1e-9)
-    np.testing.assert_allclose((dq_plus - dq_minus) / 2e-6, ddq, rtol=1e-5, atol=1e-7)
+    # At the ramps' ends the jerk steps: a centred difference is off by about jerk h / 4.
+    np.testing.assert_allclose((dq_plus - dq_minus) / 2e-6, ddq, rtol=1e-5, atol=1e-5)
+
+
+def test_a_move_shorter_than_the_shortest_is_slower_not_faster_than_its_limits():
+    """1 cm at 0.15 rad/s takes 0.1 s: its peaks stay within the velocity and acceleration."""
+    move = plan_move(np.zeros(1), np.array([0.01]), limits(1, velocity=0.15 / V_SHARE,
+                                                           acceleration=9.64 / A_SHARE))
+    assert move.duration == pytest.approx(SHORTEST_MOVE)
+    _, dq, ddq = move.path(np.linspace(0.0, move.duration, 2001))
+    assert np.abs(dq).max() <= 0.15 + 1e-9 and np.abs(ddq).max() <= 9.64 + 1e-9
 
 
 def test_a_goal_outside_the_range_is_refused_naming_the_joint():

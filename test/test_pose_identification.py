@@ -404,6 +404,7 @@ def test_the_iiwa_gets_a_plan_whose_swings_stay_within_its_velocity_limits():
                                                                   workers=1), armature=True))
     plan = strategy.planned()
     assert len(plan.experiments) == 8
+    assert plan.settings.slow_down and not plan.settings.compensate
     limits = np.asarray(plan.settings.velocity_limits)
     assert np.all(limits < 3.0)
     shots = [Shot(e, np.asarray(e.start, dtype=float), np.zeros(7),
@@ -424,6 +425,7 @@ def test_a_plan_made_by_a_fallback_says_how():
 def test_a_refusal_for_a_fast_swing_keeps_its_ratio_through_a_worker():
     """The planning workers pickle the refusal back: its words and its ratio arrive."""
     refusal = pickle.loads(pickle.dumps(Overspeed('joint_2 too fast', 1.5)))
+    assert isinstance(refusal, Overspeed)
     assert (str(refusal), refusal.ratio) == ('joint_2 too fast', 1.5)
 
 

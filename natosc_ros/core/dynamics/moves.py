@@ -318,11 +318,10 @@ def rest_timing(travel: np.ndarray, velocity: np.ndarray,
     most_change = float(np.min(np.asarray(acceleration, dtype=float)[moving] / travel[moving]))
     rate = min(float(np.min(np.asarray(velocity, dtype=float)[moving] / travel[moving])),
                math.sqrt(most_change / _RAMP_PEAK))
-    ramp = _RAMP_PEAK * rate / most_change
-    duration = 1.0 / rate + ramp
-    if duration < SHORTEST_MOVE:
-        return SHORTEST_MOVE, 0.5 * SHORTEST_MOVE
-    return duration, min(ramp, 0.5 * duration)
+    ramp = min(_RAMP_PEAK * rate / most_change, 1.0 / rate)
+    # A move too short is made longer by its cruise: its ramps kept, it is slower than the
+    # limits (a longer pair of ramps would speed the cruise up).
+    return max(SHORTEST_MOVE, 1.0 / rate + ramp), ramp
 
 
 def rest_duration(travel: np.ndarray, velocity: np.ndarray, acceleration: np.ndarray) -> float:

@@ -211,7 +211,7 @@ def plan_choices(settings: PlanSettings) -> str:
     choices = []
     if settings.lag_damping:
         choices.append('laws damped for the lag')
-    if settings.compensate:
+    if settings.compensate and settings.coulomb > 0.0:
         choices.append('Coulomb friction compensated')
     elif settings.coulomb > 0.0 and settings.friction_ratio != PlanSettings.friction_ratio:
         choices.append(f'pulls of {settings.friction_ratio:g} times the Coulomb friction')
@@ -386,10 +386,12 @@ GUARDED_SHARE = 0.9
 
 
 #: Against a swing predicted ``ratio`` times too fast, the law is made ``ratio / NARROWING``
-#: times stiffer (for the same pulls, a release that much narrower) and the release another
-#: ``sqrt(NARROWING / ratio)`` narrower: the release's share of the swing then slows by about
-#: ``NARROWING / ratio``, the centre offset's by its square root (friction and the coupling
-#: make neither quite linear) [-].
+#: times stiffer and the release narrower, so that the release's share of the swing slows by
+#: about ``NARROWING / ratio`` and the centre offset's by its square root (friction and the
+#: coupling make neither quite linear). Sized against friction, the same pulls from the
+#: stiffer law are a release narrower by that factor already, and it is narrowed by its
+#: square root more: the pulls fall by that square root, and a swing lasts less against
+#: friction [-].
 NARROWING = 0.9
 
 #: Most a law is made stiffer in one round against a swing too fast [-].
@@ -810,13 +812,17 @@ def evaluate_candidates(loop: ClosedLoop, context: _Candidates, draws: Sequence[
                 # after three rounds), and a stiffer law alone took kp to 5,000 1/s^2.
                 stiffer = min(reason.ratio / NARROWING, STIFFEST_ROUND)
                 pending[i][3] *= stiffer
-                pending[i][5] /= math.sqrt(stiffer)
-                # What a candidate that still fails is refused for: a law made stiffer for a
-                # velocity limit may then saturate an effort limit, which is not the cause.
-                first_overspeed[i] = first_overspeed.get(i, reason)
+                # Sized against friction, the same pulls from a stiffer law are a release that
+                # much narrower already; without friction the release stays as wide.
+                pending[i][5] /= stiffer ** (0.5 if settings.coulomb > 0.0 else 1.5)
+                first_overspeed.setdefault(i, reason)
                 again.append(i)
             elif reason is not None:
-                answers[i] = (None, first_overspeed.get(i, reason))
+                if i in first_overspeed and not isinstance(reason, Overspeed):
+                    # A law made stiffer for a velocity limit may then fail for another
+                    # reason, such as an effort limit: both are the cause.
+                    reason = f'{first_overspeed[i]}; slowed, {reason}'
+                answers[i] = (None, reason)
             else:
                 predicted[i] = record
         rows = again
