@@ -33,7 +33,7 @@ from std_msgs.msg import Float64MultiArray, String
 from .conversions import EffortCommandWriter, JointStateReader
 from .core import find_config, load_arm, NatoscError
 from .core.dynamics.control import (control_torque, ControlConfig, coulomb_compensation,
-                                    fallen_joint, MODES, overspeed_joint)
+                                    fallen_joint, friction_dwell, MODES, overspeed_joint)
 from .core.dynamics.model import (ArmModel, Factors, load_estimates, load_offsets,
                                   load_vendor_estimate)
 from .core.dynamics.moves import (Move, move_limits, MoveRefused, plan_move,
@@ -187,7 +187,9 @@ class ControllerNode(Node):
             'Fall guard: largest excursion of a free joint from q0 [rad]', False, 1e-3, 10.0))
         self.declare_parameter('coulomb_compensation', [0.0] * n, describe(
             'Coulomb friction compensated on each free joint in gravity, proportional and '
-            'tracking, c tanh(dq / coulomb_velocity) from the measured velocities [N.m]',
+            'tracking, c tanh(dq / coulomb_velocity) from the measured velocities; in move '
+            'as the plan says: brought in up to twice while the reference rests '
+            '6 / sqrt(hold_kp), back to it along the way, out at the goal [N.m]',
             read_only=False))
         self.declare_parameter('coulomb_velocity', 0.05, describe(
             'Width of the Coulomb compensation [rad/s]', False, 1e-6, 1e3))
@@ -274,7 +276,7 @@ class ControllerNode(Node):
             move = None
             if config.mode == 'move' and (self.config.mode != 'move'
                                           or changed & {'q0', 'mode'}):
-                move = self._plan_move(config.q0, config.hold_kp)
+                move = self._plan_move(config)
         except NatoscError as err:
             self.model.update(*previous)
             self.interface = interface
@@ -308,8 +310,9 @@ class ControllerNode(Node):
         self._event('configured', self._answered, mode=config.mode, changed=sorted(changed))
         return SetParametersResult(successful=True)
 
-    def _plan_move(self, goal: np.ndarray, hold_kp: float) -> Move:
-        """Plan a move to goal from the reference now, or from the arm's state."""
+    def _plan_move(self, config: ControlConfig) -> Move:
+        """Plan the move to config's q0 from the reference now, or from the arm's state."""
+        goal, hold_kp = config.q0, config.hold_kp
         if self._last_q is None:
             raise MoveRefused('no joint state yet: the arm is not there to move')
         if self.config.mode == 'move' and self.move is not None and self._takeover is None:
@@ -331,14 +334,17 @@ class ControllerNode(Node):
             ratio = min(1.0, self.config.hold_kp / hold_kp) if hold_kp > 0.0 else 1.0
             start = q - ratio * (q - reference)
         return plan_move(start, goal, self.move_limits, velocity,
-                         torque=self.model.inverse_dynamics)
+                         torque=self.model.inverse_dynamics,
+                         dwell=friction_dwell(config.coulomb, hold_kp))
 
     def _take_over(self, stamp: float, q: np.ndarray, dq: np.ndarray) -> None:
         """Start the asked-for move from this state, where the swing turned, with the feed."""
         law, self._takeover = self._law, None
         try:
             move = plan_move(q, self.config.q0, self.move_limits, dq,
-                             torque=self.model.inverse_dynamics)
+                             torque=self.model.inverse_dynamics,
+                             dwell=friction_dwell(self.config.coulomb,
+                                                  self.config.hold_kp))
         except MoveRefused as err:
             # Planned from a state a swing earlier, it passed; from here it does not.
             self._hold_here(q)
@@ -434,12 +440,15 @@ class ControllerNode(Node):
                 self._trip(joint, stamp, q, speed=dq, config=config)
                 config, reference = self.config, None
         compensation = None
-        if reference is not None and self._move_missing is not None:
-            # The torque the model missed at the takeover: the move's PD takes it up as the
-            # feed fades, instead of in one step.
-            friction = coulomb_compensation(config, dq, reference)
-            compensation = fade((stamp - self._move_started) / self.move.duration) \
-                * self._move_missing + (0.0 if friction is None else friction)
+        if reference is not None:
+            elapsed = stamp - self._move_started
+            compensation = coulomb_compensation(
+                config, dq, self.move.friction_share(elapsed, config.coulomb_velocity))
+            if self._move_missing is not None:
+                # The torque the model missed at the takeover: the move's PD takes it up as
+                # the feed fades, instead of in one step.
+                compensation = fade(elapsed / self.move.duration) * self._move_missing \
+                    + (0.0 if compensation is None else compensation)
         tau = control_torque(self.model, config, q, dq, self.hold_target, self.limits,
                              compensation=compensation, reference=reference)
         self._answered = stamp

@@ -34,6 +34,7 @@ from std_srvs.srv import Trigger
 from . import identifier_parameters
 from .arm_client import Aborted, ArmClient, DISCOVERY_TIMEOUT, StageError
 from .core import default_initial_positions, find_config, load_arm, NatoscError
+from .core.dynamics.control import friction_dwell
 from .core.dynamics.model import build_model, Factors
 from .core.dynamics.motion_peaks import largest, preview_summary
 from .core.dynamics.moves import move_limits, nearest, tour_seconds
@@ -210,9 +211,15 @@ class IdentifierNode(Node):
                 and self.get_parameter('poses_placement').value == 'move')
 
     def _placement_gains(self) -> dict:
-        """Give the stiff hold that moves and places the arm (hold_kp, hold_kv)."""
+        """Give the law that moves and places the arm: a stiff hold, friction compensated."""
         omega = self.get_parameter('placement_omega').value
-        return {'hold_kp': omega * omega, 'hold_kv': 2.0 * omega}
+        # Uncompensated, a light link sticks at the move's start until the hold's error
+        # outgrows its friction, then catches up at twice the reference's acceleration
+        # (3.9 rad/s^2 measured, on moves planned at 1.5). The friction stated for the plan
+        # is compensated as the move plans it (brought in while the reference rests).
+        coulomb = float(self.get_parameter('poses_coulomb').value)
+        return {'hold_kp': omega * omega, 'hold_kv': 2.0 * omega,
+                'coulomb_compensation': [coulomb] * self.arm.dof}
 
     async def _move_to(self, pose: np.ndarray, amplitude: float, to: str, **values) -> None:
         """Move the arm to a pose on a planned move, wait until it has settled, log it."""
@@ -482,8 +489,11 @@ class IdentifierNode(Node):
             seconds = sum(e.duration for e in left)
             moves = ''
             if self._moves and self.placer.position() is not None:
+                gains = self._placement_gains()
                 tour = tour_seconds(self.placer.position(), [e.start for e in left],
-                                    self.move_limits, end=self._park)
+                                    self.move_limits, end=self._park,
+                                    dwell=friction_dwell(gains['coulomb_compensation'],
+                                                         gains['hold_kp']))
                 moves = f' and about {tour:.0f} s of moves'
             chosen = plan_choices(plan.settings) if plan.settings is not None else ''
             say(f'{stage.name}: {len(left)} experiments planned{again} ({seconds:.0f} s of '

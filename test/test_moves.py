@@ -5,8 +5,9 @@ import math
 from natosc_ros.core import default_initial_positions, find_config, load_arm
 from natosc_ros.core.dynamics.model import ArmModel, build_model
 from natosc_ros.core.dynamics.motion_peaks import motion_peaks
-from natosc_ros.core.dynamics.moves import (Move, move_limits, MoveLimits, MoveRefused,
-                                            plan_move, POSITION_MARGIN,
+from natosc_ros.core.dynamics.moves import (BRAKE_ACCELERATION_SHARE as B_SHARE,
+                                            BREAKAWAY_SHARE, Move, move_limits, MoveLimits,
+                                            MoveRefused, plan_move, POSITION_MARGIN,
                                             REFERENCE_ACCELERATION_SHARE as A_SHARE,
                                             REFERENCE_VELOCITY_SHARE as V_SHARE,
                                             SHORTEST_MOVE, stated_velocity_limits)
@@ -67,7 +68,7 @@ def test_a_move_starts_at_the_state_and_ends_at_rest_at_the_goal():
 def test_a_moving_arm_brakes_to_rest_at_the_acceleration_limit_first():
     """From -0.9 rad/s: T_b = 1.5 |v0| / a', at rest v0 T_b / 2 on, peaks within the limits."""
     move = plan_move(np.zeros(1), np.array([0.2]), limits(1), start_velocity=np.array([-0.9]))
-    assert move.brake == pytest.approx(1.5 * 0.9 / (A_SHARE * 4.0))
+    assert move.brake == pytest.approx(1.5 * 0.9 / (B_SHARE * 4.0))
     q, dq, _ = move.path(np.array([move.brake]))
     assert q[0, 0] == pytest.approx(-0.9 * move.brake / 2.0)
     assert dq[0, 0] == pytest.approx(0.0, abs=1e-12)
@@ -85,6 +86,49 @@ def test_the_brake_hands_over_to_the_move_at_rest_without_a_step():
     np.testing.assert_allclose(ddq, 0.0, atol=1e-6)
 
 
+def test_a_dwell_rests_at_the_stop_and_at_the_goal_around_the_same_way():
+    """With a dwell d the reference stands still for d at each end of the move without one."""
+    goal = np.array([0.5, -0.3])
+    plain = plan_move(np.zeros(2), goal, limits())
+    move = plan_move(np.zeros(2), goal, limits(), dwell=0.2)
+    assert move.duration == pytest.approx(plain.duration + 0.4)
+    q, dq, ddq = move.path(np.array([0.0, 0.1, 0.2]))
+    np.testing.assert_allclose(q, 0.0, atol=1e-12)
+    np.testing.assert_allclose(dq, 0.0, atol=1e-12)
+    np.testing.assert_allclose(ddq, 0.0, atol=1e-12)
+    t = np.linspace(0.0, plain.duration, 41)
+    for later, now in zip(move.path(t + 0.2), plain.path(t)):
+        np.testing.assert_allclose(later, now, atol=1e-12)
+    q, dq, _ = move.path(np.array([move.duration - 0.1]))
+    np.testing.assert_allclose(q[0], goal, atol=1e-12)
+    np.testing.assert_allclose(dq, 0.0, atol=1e-12)
+    np.testing.assert_allclose(move.peaks()[1], plain.peaks()[1], rtol=1e-9)
+
+
+def test_the_friction_share_breaks_away_over_the_dwell_then_is_whole_on_the_way():
+    """B times the way's direction at the dwell's end, back to it over the ramp, 0 at the end."""
+    move = plan_move(np.zeros(3), np.array([0.5, -0.3, 0.0]), limits(3), dwell=0.2)
+    way = np.array([1.0, -1.0, 0.0])
+    np.testing.assert_allclose(move.friction_share(0.1, 0.05), 0.5 * BREAKAWAY_SHARE * way)
+    np.testing.assert_allclose(move.friction_share(0.2, 0.05), BREAKAWAY_SHARE * way)
+    np.testing.assert_allclose(move.friction_share(0.2 + 0.5 * move.ramp, 0.05),
+                               0.5 * (BREAKAWAY_SHARE + 1.0) * way)
+    np.testing.assert_allclose(move.friction_share(0.2 + 0.5 * move.way, 0.05),
+                               [1.0, -1.0, 0.0])
+    np.testing.assert_allclose(move.friction_share(move.duration - 0.05, 0.05),
+                               [0.25, -0.25, 0.0])
+    np.testing.assert_allclose(move.friction_share(move.duration, 0.05), 0.0)
+
+
+def test_the_friction_share_follows_the_brakes_velocity():
+    """Braking a swing, the share is tanh(v_r / width) of the brake's own reference."""
+    move = plan_move(np.zeros(1), np.array([0.5]), limits(1), start_velocity=np.array([-0.6]),
+                     dwell=0.2)
+    t = 0.5 * move.brake
+    np.testing.assert_allclose(move.friction_share(t, 0.05),
+                               np.tanh(move.at(t)[1] / 0.05))
+
+
 def test_a_move_from_faster_than_its_velocity_brakes_without_running_away():
     """Starting at twice the move velocity: no faster than the start, within the range."""
     move = plan_move(np.zeros(1), np.array([0.2]), limits(1, speed=0.5),
@@ -92,7 +136,7 @@ def test_a_move_from_faster_than_its_velocity_brakes_without_running_away():
     peak_v, peak_a = move.peaks()
     q, _, _ = move.path(np.linspace(0.0, move.duration, 101))
     # Braking at the arm's own acceleration less the margin; the rest at the move speed's.
-    assert peak_v[0] <= 1.0 + 1e-6 and peak_a[0] <= A_SHARE * 4.0 + 1e-6
+    assert peak_v[0] <= 1.0 + 1e-6 and peak_a[0] <= B_SHARE * 4.0 + 1e-6
     assert move.duration < 5.0 and np.abs(q).max() < 1.0
 
 
@@ -100,7 +144,7 @@ def test_a_swing_is_braked_at_the_arms_own_acceleration_not_the_move_speeds():
     """At 1 rad/s, move speed 0.2: T_b = 1.5 |v0| / (0.75 a), at the limit less the margin."""
     slow = limits(1, acceleration=20.0, speed=0.2, span=3.0)
     move = plan_move(np.array([0.0]), np.array([-1.0]), slow, start_velocity=np.array([1.0]))
-    assert move.brake == pytest.approx(1.5 / (A_SHARE * 20.0))
+    assert move.brake == pytest.approx(1.5 / (B_SHARE * 20.0))
 
 
 def test_a_swing_towards_a_limit_brakes_at_the_full_acceleration_to_stay_in_range():

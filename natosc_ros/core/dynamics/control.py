@@ -6,11 +6,13 @@ through the estimated model, so the joints that are not tested can be held (a st
 ``u``) while the free ones run the experiment, without disturbing them. An experiment may also
 compensate the Coulomb friction it expects on its free joints, ``c~ tanh(dq / v_c)``, from the
 measured velocities: a light link then swings for many periods under a gentle law instead of
-stopping after a few.
+stopping after a few. A ``move`` compensates it as its plan says (:meth:`.Move.friction_share`:
+brought in while the reference rests, then whole along the way).
 """
 
 from dataclasses import dataclass, replace
 from functools import cached_property
+import math
 from typing import Optional, Tuple
 
 import numpy as np
@@ -26,6 +28,12 @@ MODES = ('off', 'gravity', 'proportional', 'hold', 'tracking', 'move')
 
 #: A reference: (positions [rad], velocities [rad/s], accelerations [rad/s^2]).
 Reference = Tuple[np.ndarray, np.ndarray, np.ndarray]
+
+#: How long a compensating move rests while its friction compensation comes in, in periods
+#: of the hold, ``1 / omega`` [-]: slow against the hold, the joint creeps instead of jumping.
+#: Measured on the unequal 2-DOF arm's light link (the real-arm preset, the prior's model):
+#: 3 periods left peaks of 2.3 rad/s^2 on moves planned at 1.5, 6 periods 2.1.
+FRICTION_DWELL_PERIODS = 6.0
 
 
 @dataclass(frozen=True, eq=False)
@@ -150,27 +158,41 @@ def commanded_acceleration(config: ControlConfig, q: np.ndarray, dq: np.ndarray,
 
 
 def coulomb_compensation(config: ControlConfig, dq: np.ndarray,
-                         reference: Optional[Reference] = None) -> Optional[np.ndarray]:
+                         share: Optional[np.ndarray] = None) -> Optional[np.ndarray]:
     """
     Compute the torque that compensates the expected Coulomb friction of the free joints.
 
-    A ``move`` compensates it on its reference's velocity, fed forward as its acceleration
-    is: the arm's own velocity, noisy and crossing zero where the reference stands still,
-    would chatter; a hold compensates nothing (a joint at rest needs no friction).
+    A ``move`` compensates it as its plan says, fed forward as its acceleration is: the
+    arm's own velocity, noisy and crossing zero where the reference stands still, would
+    chatter; a hold compensates nothing (a joint at rest needs no friction).
 
     :param config: The control configuration (``coulomb``, ``coulomb_velocity``).
     :param dq: Measured joint velocities [rad/s].
-    :param reference: The move's reference now (``move``).
-    :return: ``c~ tanh(v / v_c)`` on the free joints, 0 on the others [N.m], with ``v`` the
-        measured velocity, or the reference's in ``move``; None if the mode compensates
-        nothing.
+    :param share: The move's share of each joint's friction now (``move``,
+        :meth:`.Move.friction_share`) [-].
+    :return: ``c~ tanh(dq / v_c)`` on the free joints, 0 on the others, or ``c~`` times
+        the share in ``move`` [N.m]; None if the mode compensates nothing.
     """
     if config.coulomb is None or config.mode in ('off', 'hold') or (
-            config.mode == 'move' and reference is None):
+            config.mode == 'move' and share is None):
         return None
-    velocity = reference[1] if config.mode == 'move' else dq
-    return np.where(config.free, config.coulomb * np.tanh(velocity / config.coulomb_velocity),
-                    0.0)
+    if config.mode == 'move':
+        return np.where(config.free, config.coulomb * share, 0.0)
+    return np.where(config.free, config.coulomb * np.tanh(dq / config.coulomb_velocity), 0.0)
+
+
+def friction_dwell(coulomb: Optional[np.ndarray], hold_kp: float) -> float:
+    """
+    Give how long a move rests while its friction compensation comes in.
+
+    :param coulomb: The friction the move compensates per joint [N.m], or None.
+    :param hold_kp: The move's proportional gain, ``omega^2`` [1/s^2].
+    :return: :data:`FRICTION_DWELL_PERIODS` over ``omega`` if it compensates a friction,
+        else 0 [s].
+    """
+    if coulomb is None or not np.any(np.asarray(coulomb) > 0.0) or hold_kp <= 0.0:
+        return 0.0
+    return FRICTION_DWELL_PERIODS / math.sqrt(hold_kp)
 
 
 def control_torque(model: ArmModel, config: ControlConfig, q: np.ndarray, dq: np.ndarray,
@@ -199,7 +221,7 @@ def control_torque(model: ArmModel, config: ControlConfig, q: np.ndarray, dq: np
     if config.mode == 'off':
         return np.zeros_like(q)
     if compensation is None:
-        compensation = coulomb_compensation(config, dq, reference)
+        compensation = coulomb_compensation(config, dq)
     u = commanded_acceleration(config, q, dq, hold_target, reference)
     if config.mode in ('hold', 'move') or not config.any_held:
         tau = model.inverse_dynamics(q, dq, u)

@@ -44,10 +44,19 @@ DEFAULT_MOVE_SPEED = 0.2
 
 #: Shares of ``move_speed`` times the velocity and the acceleration limits a move's reference
 #: peaks at [-]: the rest is the tracking's. The arm follows the reference with the error of
-#: the model over the PD, which changes along the path: measured, a reference planned at the
-#: whole of them went 5 % faster and up to 19 % harder (a brake, a correction of a few mrad).
-REFERENCE_VELOCITY_SHARE = 0.95
-REFERENCE_ACCELERATION_SHARE = 0.75
+#: the model over the PD, which changes along the path, and on the light link of the unequal
+#: 2-DOF arm under the real-arm preset the hold's PD on differenced velocities shakes it by
+#: 0.02-0.04 rad/s and 0.4-0.8 rad/s^2 (what a cubic over 50 ms sees), its friction at low
+#: speed by as much again. Measured against move_speed times the limits: planned at 0.95 of
+#: the velocity, up to 1.04 of it; planned at 0.75 of 2 rad/s^2, up to 2.5, at 0.6, 2.2 in
+#: the worst of 54 moves and 1.9 in the main job.
+REFERENCE_VELOCITY_SHARE = 0.9
+REFERENCE_ACCELERATION_SHARE = 0.6
+
+#: Share of the arm's own acceleration limit a swing is braked at [-] (as a robot stops,
+#: whatever the move speed): the margin is the tracking's (a brake planned at the whole limit
+#: went 19 % harder).
+BRAKE_ACCELERATION_SHARE = 0.75
 
 #: A joint's URDF velocity limit above this is no limit (the generated planar URDF's 100)
 #: [rad/s].
@@ -61,6 +70,10 @@ SHORTEST_MOVE = 0.1
 
 #: Samples along a path where the effort and the position limits are checked [-].
 PATH_SAMPLES = 65
+
+#: Most of a joint's friction a move compensates, as it breaks the joint away [-]: the
+#: joint's kinetic friction, and its load at rest, which holds up to as much again.
+BREAKAWAY_SHARE = 1.5
 
 #: Peak acceleration of a smoothstep velocity ramp over its mean, ``V / T_a`` [-].
 _RAMP_PEAK = 1.5
@@ -166,6 +179,9 @@ class Move:
     :ivar ramp: How long the way from rest to rest speeds up, and slows down, over (a smooth
         trapezoid, :func:`rest_timing`) [s]; at most half its duration (then it does not
         cruise). None: a quintic instead.
+    :ivar dwell: How long the reference rests at the brake's stop before the way, and at the
+        goal after it, while the controller brings its friction compensation in and out
+        (:meth:`friction_share`) [s].
     """
 
     start: np.ndarray
@@ -174,16 +190,28 @@ class Move:
     duration: float
     brake: float = 0.0
     ramp: Optional[float] = None
+    dwell: float = 0.0
 
     def __post_init__(self):
-        """Check the timing: a brake within the move, ramps within the rest."""
-        if not 0.0 <= self.brake < self.duration:
-            raise ValueError(f'a move needs 0 <= brake < duration, got brake {self.brake} s '
-                             f'and duration {self.duration} s')
-        rest = self.duration - self.brake
+        """Check the timing: a brake and two dwells within the move, ramps within the way."""
+        if not (0.0 <= self.brake and 0.0 <= self.dwell
+                and self.brake + 2.0 * self.dwell < self.duration):
+            raise ValueError('a move needs 0 <= brake, 0 <= dwell and brake + 2 dwell < '
+                             f'duration, got brake {self.brake} s, dwell {self.dwell} s and '
+                             f'duration {self.duration} s')
+        rest = self.way
         if self.ramp is not None and not 0.0 < self.ramp <= 0.5 * rest * (1.0 + 1e-9):
             raise ValueError(f'a move needs 0 < ramp <= half of its {rest} s from rest, got '
                              f'{self.ramp} s')
+
+    @property
+    def way(self) -> float:
+        """
+        Give how long the way from rest to rest takes: the move less its brake and dwells.
+
+        :return: The duration [s].
+        """
+        return self.duration - self.brake - 2.0 * self.dwell
 
     @property
     def stop(self) -> np.ndarray:
@@ -215,19 +243,57 @@ class Move:
             time.
         """
         s = np.asarray(t, dtype=float)[:, None]
-        since = np.maximum(s - self.brake, 0.0)
+        since = np.maximum(s - self.brake - self.dwell, 0.0)
         if self.ramp is None:
             second = _quintic(self.stop, np.zeros_like(self.start), self.goal - self.stop,
-                              self.duration - self.brake, since)
+                              self.way, since)
         else:
-            second = _cruise(self.stop, self.goal - self.stop, self.duration - self.brake,
-                             min(self.ramp, 0.5 * (self.duration - self.brake)), since)
+            second = _cruise(self.stop, self.goal - self.stop, self.way,
+                             min(self.ramp, 0.5 * self.way), since)
         if self.brake <= 0.0:
             return second
         first = _quintic(self.start, self.start_velocity, self.stop - self.start, self.brake,
                          np.minimum(s, self.brake))
         braking = s < self.brake
         return tuple(np.where(braking, a, b) for a, b in zip(first, second))
+
+    def friction_share(self, t: float, width: float) -> np.ndarray:
+        """
+        Give the share of each joint's friction the controller feeds forward at a time.
+
+        A joint at rest holds its friction's load, whichever way the hold's error put it: up
+        to the whole friction against the way, which the way's own compensation leaves to
+        its PD. Fed forward on the reference's velocity, a light link stuck (8 mrad,
+        0.14 s) and broke away at twice the reference's acceleration; fed forward whole at
+        once, where the load held with the way, it jumped at 4 rad/s^2. Brought in during
+        the dwell, slowly against the hold, up to :data:`BREAKAWAY_SHARE` of the friction,
+        the joint creeps (by its load over the hold's stiffness) until its friction is
+        loaded against the way, whichever way it was; the compensation falls back to the
+        whole friction over the way's first ramp, and out during the dwell at the goal (a
+        compensation dropped at once kicks a joint whose friction is less than stated).
+
+        :param t: Time since the start [s].
+        :param width: Velocity over which the brake's share follows its reference's,
+            ``tanh(v / width)`` [rad/s].
+        :return: Per joint, in [-2, 2] [-]: on the brake ``tanh(v_r / width)``; on the
+            first dwell the way's direction times :data:`BREAKAWAY_SHARE` times the share of
+            the dwell gone; back to the direction over the first ramp, then the direction;
+            on the last dwell the direction times the share of the dwell left; 0 after
+            the end.
+        """
+        if t < self.brake:
+            return np.tanh(self.at(t)[1] / width)
+        if t >= self.duration:
+            return np.zeros_like(self.goal)
+        direction = np.sign(self.goal - self.stop)
+        if self.dwell <= 0.0:
+            return direction
+        since = t - self.brake - self.dwell
+        if since < 0.0:
+            return direction * (BREAKAWAY_SHARE * (since + self.dwell) / self.dwell)
+        if self.ramp is not None and since < self.ramp:
+            return direction * (BREAKAWAY_SHARE - (BREAKAWAY_SHARE - 1.0) * since / self.ramp)
+        return direction * min(1.0, (self.duration - t) / self.dwell)
 
     def peaks(self) -> Tuple[np.ndarray, np.ndarray]:
         """
@@ -240,11 +306,13 @@ class Move:
 
     def samples(self) -> np.ndarray:
         """
-        Give times along the move where it is checked: both segments, each end included.
+        Give times along the move where it is checked: the brake and the way, ends included.
+
+        On the dwells the reference stands still.
 
         :return: Times [s].
         """
-        rest = np.linspace(self.brake, self.duration, PATH_SAMPLES)
+        rest = np.linspace(self.brake + self.dwell, self.duration - self.dwell, PATH_SAMPLES)
         if self.brake <= 0.0:
             return rest
         return np.concatenate([np.linspace(0.0, self.brake, PATH_SAMPLES)[:-1], rest])
@@ -339,7 +407,7 @@ def rest_duration(travel: np.ndarray, velocity: np.ndarray, acceleration: np.nda
 def plan_move(start: np.ndarray, goal: np.ndarray, limits: MoveLimits,
               start_velocity: Optional[np.ndarray] = None,
               torque: Optional[Callable[[np.ndarray, np.ndarray, np.ndarray], np.ndarray]]
-              = None) -> Move:
+              = None, dwell: float = 0.0) -> Move:
     """
     Plan the move from a state to a pose: the shortest within the scaled limits, checked.
 
@@ -349,6 +417,8 @@ def plan_move(start: np.ndarray, goal: np.ndarray, limits: MoveLimits,
     :param start_velocity: Velocities now [rad/s]; default: at rest.
     :param torque: Inverse dynamics of the controller's model, ``tau(q, dq, ddq)`` [N.m]:
         the effort along the path is checked with it; None: not checked.
+    :param dwell: How long the reference rests at the brake's stop before the way, and at
+        the goal after it (:attr:`Move.dwell`) [s].
     :return: The move.
     :raises MoveRefused: If the goal is outside the position limits (with
         :data:`POSITION_MARGIN`), the path leaves them, or the effort exceeds a limit;
@@ -367,14 +437,14 @@ def plan_move(start: np.ndarray, goal: np.ndarray, limits: MoveLimits,
     velocity, acceleration = limits.planned_velocity, limits.planned_acceleration
     # A swing is stopped as a robot stops, at its own acceleration limit less the tracking's
     # margin; only then does the move go at its speed.
-    brake = brake_duration(v0, REFERENCE_ACCELERATION_SHARE * limits.acceleration)
+    brake = brake_duration(v0, BRAKE_ACCELERATION_SHARE * limits.acceleration)
     stop = start + 0.5 * v0 * brake
     if np.any((stop < limits.lower) | (stop > limits.upper)):
         # That would carry the arm out of its range: brake at the whole limit.
         brake = brake_duration(v0, limits.acceleration)
     stop = start + 0.5 * v0 * brake
     duration, ramp = rest_timing(goal - stop, velocity, acceleration)
-    move = Move(start, v0, goal, brake + duration, brake, ramp)
+    move = Move(start, v0, goal, brake + 2.0 * dwell + duration, brake, ramp, dwell)
     t = move.samples()
     q, dq, ddq = move.path(t)
     outside = (q < limits.lower) | (q > limits.upper)
@@ -411,7 +481,7 @@ def nearest(poses: Sequence[np.ndarray], here: np.ndarray,
 
 
 def tour_seconds(here: np.ndarray, poses: Sequence[np.ndarray], limits: MoveLimits,
-                 end: Optional[np.ndarray] = None) -> float:
+                 end: Optional[np.ndarray] = None, dwell: float = 0.0) -> float:
     """
     Give how long the moves through poses take, nearest first, from rest to rest.
 
@@ -419,6 +489,7 @@ def tour_seconds(here: np.ndarray, poses: Sequence[np.ndarray], limits: MoveLimi
     :param poses: The poses to visit [rad].
     :param limits: The arm's move limits (their move speed applied).
     :param end: Where the arm goes after the last pose [rad]; None: it stays.
+    :param dwell: Each move's rest before its way and after it (:attr:`Move.dwell`) [s].
     :return: The moves' total duration [s] (settling not included).
     """
     velocity, acceleration = limits.planned_velocity, limits.planned_acceleration
@@ -427,8 +498,9 @@ def tour_seconds(here: np.ndarray, poses: Sequence[np.ndarray], limits: MoveLimi
     total = 0.0
     while left:
         pose = left.pop(nearest(left, here, velocity))
-        total += rest_duration(pose - here, velocity, acceleration)
+        total += 2.0 * dwell + rest_duration(pose - here, velocity, acceleration)
         here = pose
     if end is not None:
-        total += rest_duration(np.asarray(end, dtype=float) - here, velocity, acceleration)
+        total += 2.0 * dwell + rest_duration(np.asarray(end, dtype=float) - here, velocity,
+                                             acceleration)
     return total
