@@ -188,7 +188,7 @@ class ControllerNode(Node):
         self.declare_parameter('coulomb_compensation', [0.0] * n, describe(
             'Coulomb friction compensated on each free joint in gravity, proportional and '
             'tracking, c tanh(dq / coulomb_velocity) from the measured velocities; in move '
-            'as the plan says: brought in up to twice while the reference rests '
+            'as the plan says: brought in up to 1.5 times while the reference rests '
             '6 / sqrt(hold_kp), back to it along the way, out at the goal [N.m]',
             read_only=False))
         self.declare_parameter('coulomb_velocity', 0.05, describe(
@@ -274,8 +274,10 @@ class ControllerNode(Node):
         try:
             config = self._apply(values)
             move = None
-            if config.mode == 'move' and (self.config.mode != 'move'
-                                          or changed & {'q0', 'mode'}):
+            # The move's dwells follow its friction compensation and gain: a change of either
+            # plans it again, from the reference.
+            if config.mode == 'move' and (self.config.mode != 'move' or changed & {
+                    'q0', 'mode', 'coulomb_compensation', 'hold_kp'}):
                 move = self._plan_move(config)
         except NatoscError as err:
             self.model.update(*previous)
@@ -360,7 +362,7 @@ class ControllerNode(Node):
             return None
         stamps, q, dq, tau = (np.array(column) for column in zip(*self._history))
         # The law's own compensation of the friction it expects is in the torques; the move
-        # compensates that friction itself, on its reference.
+        # compensates friction itself, as its plan says.
         friction = (None if law.coulomb is None else
                     np.array([coulomb_compensation(law, v) for v in dq]))
         return missing_torque(self.model, stamps, q, dq, tau, friction)
@@ -380,7 +382,8 @@ class ControllerNode(Node):
             self._moved = True
             self.hold_target = self.move.goal.copy()
             self._event('moved', stamp, duration=self.move.duration, brake=self.move.brake,
-                        started=self._move_started, goal=self.move.goal.tolist())
+                        dwell=self.move.dwell, started=self._move_started,
+                        goal=self.move.goal.tolist())
         return reference
 
     def _on_joint_state(self, msg: JointState) -> None:
@@ -442,8 +445,9 @@ class ControllerNode(Node):
         compensation = None
         if reference is not None:
             elapsed = stamp - self._move_started
-            compensation = coulomb_compensation(
-                config, dq, self.move.friction_share(elapsed, config.coulomb_velocity))
+            if config.coulomb is not None:
+                compensation = coulomb_compensation(
+                    config, dq, self.move.friction_share(elapsed, config.coulomb_velocity))
             if self._move_missing is not None:
                 # The torque the model missed at the takeover: the move's PD takes it up as
                 # the feed fades, instead of in one step.

@@ -214,9 +214,9 @@ class IdentifierNode(Node):
         """Give the law that moves and places the arm: a stiff hold, friction compensated."""
         omega = self.get_parameter('placement_omega').value
         # Uncompensated, a light link sticks at the move's start until the hold's error
-        # outgrows its friction, then catches up at twice the reference's acceleration
-        # (3.9 rad/s^2 measured, on moves planned at 1.5). The friction stated for the plan
-        # is compensated as the move plans it (brought in while the reference rests).
+        # outgrows its friction, then catches up at up to twice the reference's acceleration
+        # (2.3-3.9 rad/s^2 measured, on moves planned at 1.5). The friction stated for the
+        # plan is compensated as the move plans it (brought in while the reference rests).
         coulomb = float(self.get_parameter('poses_coulomb').value)
         return {'hold_kp': omega * omega, 'hold_kv': 2.0 * omega,
                 'coulomb_compensation': [coulomb] * self.arm.dof}

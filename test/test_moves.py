@@ -120,6 +120,30 @@ def test_the_friction_share_breaks_away_over_the_dwell_then_is_whole_on_the_way(
     np.testing.assert_allclose(move.friction_share(move.duration, 0.05), 0.0)
 
 
+def test_a_quintic_with_dwells_stands_at_its_goal_on_the_last_dwell():
+    """The way's time is capped at the way: on the last dwell the goal, at rest."""
+    move = Move(np.zeros(1), np.zeros(1), np.ones(1), 2.0, dwell=0.5)
+    q, dq, ddq = move.path(np.array([1.5, 1.99]))
+    np.testing.assert_allclose(q, 1.0, atol=1e-12)
+    np.testing.assert_allclose(dq, 0.0, atol=1e-12)
+    np.testing.assert_allclose(ddq, 0.0, atol=1e-12)
+
+
+def test_a_joint_that_does_not_travel_gets_no_friction_share():
+    """A travel of a rounding (5.6e-17 rad) is no direction to push the joint in."""
+    start = np.array([0.0, 1.3 - (1.3 - 0.45)])
+    move = plan_move(start, np.array([0.5, 0.45]), limits(), dwell=0.2)
+    assert move.friction_share(0.2 + 0.5 * move.way, 0.05)[1] == 0.0
+
+
+def test_without_a_dwell_the_share_follows_the_references_velocity():
+    """No time to bring it in: tanh(v_r / width) along the whole move."""
+    move = plan_move(np.zeros(1), np.array([0.5]), limits(1))
+    for t in (0.01, 0.5 * move.duration, move.duration - 0.01):
+        np.testing.assert_allclose(move.friction_share(t, 0.05),
+                                   np.tanh(move.at(t)[1] / 0.05))
+
+
 def test_the_friction_share_follows_the_brakes_velocity():
     """Braking a swing, the share is tanh(v_r / width) of the brake's own reference."""
     move = plan_move(np.zeros(1), np.array([0.5]), limits(1), start_velocity=np.array([-0.6]),

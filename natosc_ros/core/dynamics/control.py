@@ -29,11 +29,11 @@ MODES = ('off', 'gravity', 'proportional', 'hold', 'tracking', 'move')
 #: A reference: (positions [rad], velocities [rad/s], accelerations [rad/s^2]).
 Reference = Tuple[np.ndarray, np.ndarray, np.ndarray]
 
-#: How long a compensating move rests while its friction compensation comes in, in periods
-#: of the hold, ``1 / omega`` [-]: slow against the hold, the joint creeps instead of jumping.
-#: Measured on the unequal 2-DOF arm's light link (the real-arm preset, the prior's model):
-#: 3 periods left peaks of 2.3 rad/s^2 on moves planned at 1.5, 6 periods 2.1.
-FRICTION_DWELL_PERIODS = 6.0
+#: How long a compensating move rests while its friction compensation comes in, in time
+#: constants of the hold, ``1 / omega`` [-]: slow against the hold, the joint creeps instead
+#: of jumping. Measured on the unequal 2-DOF arm's light link (the real-arm preset, the
+#: prior's model): 3 of them left peaks of 2.3 rad/s^2 on moves planned at 1.5, 6 of them 2.1.
+FRICTION_DWELL_TIME_CONSTANTS = 6.0
 
 
 @dataclass(frozen=True, eq=False)
@@ -50,7 +50,7 @@ class ControlConfig:
     :ivar free: Which joints the experiment leaves free (the others are held at q0).
     :ivar fall_limit: Largest excursion of a free joint from q0 before the fall guard [rad].
     :ivar coulomb: Coulomb friction compensated on each free joint in ``gravity``,
-        ``proportional`` and ``tracking`` [N.m]; None: none.
+        ``proportional`` and ``tracking``, and as planned in ``move`` [N.m]; None: none.
     :ivar coulomb_velocity: Velocity at which the compensation reaches 76 % of its level
         (``tanh 1``) [rad/s].
     :ivar move_tolerance: Largest tracking error of a joint during a ``move`` before the
@@ -187,12 +187,12 @@ def friction_dwell(coulomb: Optional[np.ndarray], hold_kp: float) -> float:
 
     :param coulomb: The friction the move compensates per joint [N.m], or None.
     :param hold_kp: The move's proportional gain, ``omega^2`` [1/s^2].
-    :return: :data:`FRICTION_DWELL_PERIODS` over ``omega`` if it compensates a friction,
-        else 0 [s].
+    :return: :data:`FRICTION_DWELL_TIME_CONSTANTS` over ``omega`` if it compensates a
+        friction, else 0 [s].
     """
     if coulomb is None or not np.any(np.asarray(coulomb) > 0.0) or hold_kp <= 0.0:
         return 0.0
-    return FRICTION_DWELL_PERIODS / math.sqrt(hold_kp)
+    return FRICTION_DWELL_TIME_CONSTANTS / math.sqrt(hold_kp)
 
 
 def control_torque(model: ArmModel, config: ControlConfig, q: np.ndarray, dq: np.ndarray,

@@ -18,7 +18,10 @@ no cruise. A long move takes about ``h / V``, against the quintic's ``15/8 h / V
 quintic's peak velocity is ``15/8`` of its mean): the unequal 2-DOF arm's moves took 75 s of
 the main job's 124 s on quintics. Before the move runs its effort is checked along the
 path with the controller's model, and its path against the position limits: a move that
-would exceed one is refused, with the joint and the figures.
+would exceed one is refused, with the joint and the figures. Where the controller
+compensates a friction, the reference also rests a while at each end of the way
+(:attr:`Move.dwell`), while the compensation comes in and goes out
+(:meth:`Move.friction_share`).
 """
 
 from dataclasses import dataclass
@@ -74,6 +77,10 @@ PATH_SAMPLES = 65
 #: Most of a joint's friction a move compensates, as it breaks the joint away [-]: the
 #: joint's kinetic friction, and its load at rest, which holds up to as much again.
 BREAKAWAY_SHARE = 1.5
+
+#: Travel below which a joint does not move on a move, and gets no friction compensation
+#: [rad].
+STILL_TRAVEL = 1e-9
 
 #: Peak acceleration of a smoothstep velocity ramp over its mean, ``V / T_a`` [-].
 _RAMP_PEAK = 1.5
@@ -169,15 +176,15 @@ def stated_velocity_limits(arm: ArmDescription) -> Optional[np.ndarray]:
 @dataclass(frozen=True, eq=False)
 class Move:
     """
-    A move from a state to a pose at rest: a brake to rest (if moving), then the way there.
+    A move from a state to a pose at rest: a brake to rest (if moving), the way, two dwells.
 
     :ivar start: Positions at the start [rad].
     :ivar start_velocity: Velocities at the start [rad/s].
     :ivar goal: Positions at the end, at rest [rad].
-    :ivar duration: How long it takes, the brake included [s].
+    :ivar duration: How long it takes, the brake and the dwells included [s].
     :ivar brake: How long the brake to rest takes [s]; 0 from rest.
     :ivar ramp: How long the way from rest to rest speeds up, and slows down, over (a smooth
-        trapezoid, :func:`rest_timing`) [s]; at most half its duration (then it does not
+        trapezoid, :func:`rest_timing`) [s]; at most half its way (then it does not
         cruise). None: a quintic instead.
     :ivar dwell: How long the reference rests at the brake's stop before the way, and at the
         goal after it, while the controller brings its friction compensation in and out
@@ -243,7 +250,7 @@ class Move:
             time.
         """
         s = np.asarray(t, dtype=float)[:, None]
-        since = np.maximum(s - self.brake - self.dwell, 0.0)
+        since = np.clip(s - self.brake - self.dwell, 0.0, self.way)
         if self.ramp is None:
             second = _quintic(self.stop, np.zeros_like(self.start), self.goal - self.stop,
                               self.way, since)
@@ -275,24 +282,29 @@ class Move:
         :param t: Time since the start [s].
         :param width: Velocity over which the brake's share follows its reference's,
             ``tanh(v / width)`` [rad/s].
-        :return: Per joint, in [-2, 2] [-]: on the brake ``tanh(v_r / width)``; on the
-            first dwell the way's direction times :data:`BREAKAWAY_SHARE` times the share of
-            the dwell gone; back to the direction over the first ramp, then the direction;
-            on the last dwell the direction times the share of the dwell left; 0 after
-            the end.
+        :return: Per joint, in [-1.5, 1.5] [-]: on the brake, and without a dwell,
+            ``tanh(v_r / width)``; on the first dwell the way's direction times
+            :data:`BREAKAWAY_SHARE` times the share of the dwell gone; back to the direction
+            over the first ramp (half the way on a quintic), then the direction; on the last
+            dwell the direction times the share of the dwell left; 0 after the end, and on
+            a joint that does not travel.
         """
         if t < self.brake:
             return np.tanh(self.at(t)[1] / width)
         if t >= self.duration:
             return np.zeros_like(self.goal)
-        direction = np.sign(self.goal - self.stop)
         if self.dwell <= 0.0:
-            return direction
+            # No time to bring it in: on the reference's velocity, as it speeds up.
+            return np.tanh(self.at(t)[1] / width)
+        travel = self.goal - self.stop
+        # A joint that does not go anywhere gets none (a rounding's sign would push it).
+        direction = np.where(np.abs(travel) > STILL_TRAVEL, np.sign(travel), 0.0)
         since = t - self.brake - self.dwell
         if since < 0.0:
             return direction * (BREAKAWAY_SHARE * (since + self.dwell) / self.dwell)
-        if self.ramp is not None and since < self.ramp:
-            return direction * (BREAKAWAY_SHARE - (BREAKAWAY_SHARE - 1.0) * since / self.ramp)
+        ramp = self.ramp if self.ramp is not None else 0.5 * self.way
+        if since < ramp:
+            return direction * (BREAKAWAY_SHARE - (BREAKAWAY_SHARE - 1.0) * since / ramp)
         return direction * min(1.0, (self.duration - t) / self.dwell)
 
     def peaks(self) -> Tuple[np.ndarray, np.ndarray]:

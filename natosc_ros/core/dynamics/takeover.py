@@ -16,7 +16,7 @@ And the missing torque is measured from the last states before the takeover, by 
 observer's balance over about a swing's period: what the arm was given, less what the
 model's momentum gained. The move feeds it forward and fades it out over its own duration,
 so that the PD takes it up as slowly as the move goes. The friction the controller models is
-left out of it: the move compensates that on its reference's velocity.
+left out of it: the move compensates friction itself, as its plan says.
 """
 
 from dataclasses import dataclass
