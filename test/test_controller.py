@@ -367,6 +367,24 @@ def test_a_move_arrives_at_its_goal_in_the_planned_time_within_the_scaled_limits
     assert np.all(np.abs(dq).max(axis=0) <= 1.05 * moves.speed * moves.velocity)
 
 
+def test_a_move_brings_its_friction_compensation_in_while_its_reference_rests(ros):
+    """On its reference during the dwell: gravity plus 1.5 c times the dwell's share, then 0."""
+    source = StateSource(ros, mode='hold', q0=[0.1], hold_kp=900.0, hold_kv=60.0,
+                         coulomb_compensation=[0.05])
+    source.state(0.0, 0.1)
+    source.state(0.001, 0.1)
+    assert source.controller.set_parameters_atomically([
+        Parameter('q0', value=[0.4]), Parameter('mode', value='move')]).successful
+    move = source.controller.move
+    # 6 time constants of the hold, 1 / sqrt(900) s each; the move is timed from the last
+    # state answered.
+    assert move.dwell == pytest.approx(0.2)
+    tau = source.state(0.001 + 0.5 * move.dwell, 0.1)
+    assert tau == pytest.approx(bar_gravity(0.1) + 0.5 * 1.5 * 0.05, rel=1e-9)
+    # At the goal, after the last dwell: the hold's gravity alone.
+    assert source.state(0.002 + move.duration, 0.4) == pytest.approx(bar_gravity(0.4), rel=1e-9)
+
+
 def test_a_move_beyond_the_range_is_refused_with_the_reason(ros):
     """A move past the planar arm's position limit: the parameter set fails, naming it."""
     loop = Loop(ros, 'arm_2dof.yaml', mode='hold')
