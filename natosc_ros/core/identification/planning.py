@@ -397,6 +397,28 @@ NARROWING = 0.9
 #: Most a law is made stiffer in one round against a swing too fast [-].
 STIFFEST_ROUND = 4.0
 
+
+@dataclass
+class _Pending:
+    """
+    A candidate pose while its law is made stiffer and its release narrower.
+
+    :ivar k: Its index among the draws.
+    :ivar q0: The pose [rad].
+    :ivar balanced: Its release displacement before friction and speed narrow it [rad].
+    :ivar gain: Its law's gain now [1/s^2].
+    :ivar first_gain: The gain it was drawn with [1/s^2].
+    :ivar narrowing: The share of the release left by slowing it for the velocity limits [-].
+    """
+
+    k: int
+    q0: np.ndarray
+    balanced: np.ndarray
+    gain: float
+    first_gain: float
+    narrowing: float = 1.0
+
+
 #: Candidates drawn at most, in multiples of ``candidates``, while too few are admissible.
 EXTRA_DRAWS = 3
 
@@ -775,8 +797,7 @@ def evaluate_candidates(loop: ClosedLoop, context: _Candidates, draws: Sequence[
                    offset_gain(loop, q0, settings.prior_uncertainty
                                * np.abs(loop.controller.gravity(q0)),
                                settings.offset_share * settings.fall_limit))
-        # The last entry narrows the release, for a swing predicted too fast.
-        pending.append([k, q0, balanced, gain, gain, 1.0])
+        pending.append(_Pending(k, q0, balanced, gain, gain))
     answers: List[Optional[tuple]] = [None] * len(draws)
     experiments: List[Optional[PoseExperiment]] = [None] * len(draws)
     predicted: List[Optional[Record]] = [None] * len(draws)
@@ -784,16 +805,15 @@ def evaluate_candidates(loop: ClosedLoop, context: _Candidates, draws: Sequence[
     first_overspeed = {}
     for attempt in range(4):
         for i in rows:
-            k, q0, balanced, gain, first_gain, narrowed = pending[i]
+            one = pending[i]
             # A stiffer law against friction: the same pull, a narrower release.
-            gain, displacement = outlast_friction(loop, q0, gain, balanced, settings.coulomb,
-                                                  settings.friction_amplitude, first_gain,
-                                                  context.ratio, fastest)
-            pending[i][3] = gain
-            displacement = narrowed * displacement
-            kv = gain * (settings.delay + 0.5) * dt if settings.lag_damping else 0.0
-            experiments[i] = PoseExperiment(f'pose {k + 1}', q0, q0 + displacement, gain,
-                                            settings.duration, settings.fall_limit,
+            one.gain, displacement = outlast_friction(
+                loop, one.q0, one.gain, one.balanced, settings.coulomb,
+                settings.friction_amplitude, one.first_gain, context.ratio, fastest)
+            displacement = one.narrowing * displacement
+            kv = one.gain * (settings.delay + 0.5) * dt if settings.lag_damping else 0.0
+            experiments[i] = PoseExperiment(f'pose {one.k + 1}', one.q0, one.q0 + displacement,
+                                            one.gain, settings.duration, settings.fall_limit,
                                             context.compensated, settings.coulomb_velocity,
                                             kv)
         checked = admissible(loop, [experiments[i] for i in rows], settings, names, dt,
@@ -802,7 +822,7 @@ def evaluate_candidates(loop: ClosedLoop, context: _Candidates, draws: Sequence[
         for i, (reason, record) in zip(rows, checked):
             if reason is not None and 'falls' in reason and attempt < 3:
                 # A stiffer law holds an arm the prior has wrong closer to the pose.
-                pending[i][3] *= 2.0
+                pending[i].gain *= 2.0
                 again.append(i)
             elif isinstance(reason, Overspeed) and settings.slow_down and attempt < 3:
                 # Too fast a swing has two parts: the release's, about sqrt(kp) e, and the
@@ -811,10 +831,10 @@ def evaluate_candidates(loop: ClosedLoop, context: _Candidates, draws: Sequence[
                 # narrowing the release alone stalled (the wrist still 1.07 times too fast
                 # after three rounds), and a stiffer law alone took kp to 5,000 1/s^2.
                 stiffer = min(reason.ratio / NARROWING, STIFFEST_ROUND)
-                pending[i][3] *= stiffer
+                pending[i].gain *= stiffer
                 # Sized against friction, the same pulls from a stiffer law are a release that
                 # much narrower already; without friction the release stays as wide.
-                pending[i][5] /= stiffer ** (0.5 if settings.coulomb > 0.0 else 1.5)
+                pending[i].narrowing /= stiffer ** (0.5 if settings.coulomb > 0.0 else 1.5)
                 first_overspeed.setdefault(i, reason)
                 again.append(i)
             elif reason is not None:
