@@ -6,7 +6,7 @@ construction; what the arm did is in its joint states. The velocities a real arm
 differenced encoder counts, and a second difference of them is noise: both rates here come
 from the positions, by a Savitzky-Golay fit over :data:`WINDOW` of the arm's time (a cubic,
 whose first and second derivatives at each sample are the rates). A move's reference is a
-smooth trapezoid whose ramps last 0.4 s at the default move speed, which a cubic over 50 ms
+smooth trapezoid whose ramps last 0.45 s at the default move speed, which a cubic over 50 ms
 follows to well under a percent. The first window of a move
 is left out: there the arm still has the acceleration of the swing it was in (24 rad/s^2 on a
 light link at the end of a record, against the move's 2), which the move inherits and does

@@ -25,6 +25,7 @@ compensates a friction, the reference also rests a while at each end of the way
 """
 
 from dataclasses import dataclass
+from functools import cached_property
 import math
 from typing import Callable, Optional, Sequence, Tuple
 
@@ -220,6 +221,17 @@ class Move:
         """
         return self.duration - self.brake - 2.0 * self.dwell
 
+    @cached_property
+    def direction(self) -> np.ndarray:
+        """
+        Give which way each joint goes on the way, computed once (the controller asks per state).
+
+        :return: Per joint +1, -1, or 0 for a joint that does not travel (a rounding's sign
+            would push it) [-].
+        """
+        travel = self.goal - self.stop
+        return np.where(np.abs(travel) > STILL_TRAVEL, np.sign(travel), 0.0)
+
     @property
     def stop(self) -> np.ndarray:
         """
@@ -296,9 +308,7 @@ class Move:
         if self.dwell <= 0.0:
             # No time to bring it in: on the reference's velocity, as it speeds up.
             return np.tanh(self.at(t)[1] / width)
-        travel = self.goal - self.stop
-        # A joint that does not go anywhere gets none (a rounding's sign would push it).
-        direction = np.where(np.abs(travel) > STILL_TRAVEL, np.sign(travel), 0.0)
+        direction = self.direction
         since = t - self.brake - self.dwell
         if since < 0.0:
             return direction * (BREAKAWAY_SHARE * (since + self.dwell) / self.dwell)
