@@ -8,8 +8,9 @@ from natosc_ros.core.dynamics.control import control_torque
 from natosc_ros.core.dynamics.model import ArmModel, build_model, link_parameters
 from natosc_ros.core.identification.consistency import is_physical_model
 from natosc_ros.core.identification.experiments import PoseExperiment, Record
-from natosc_ros.core.identification.fit import (correlation_time, fit_records, FitSettings,
-                                                information, information_each)
+from natosc_ros.core.identification.fit import (correlation_time, fit_records, FitError,
+                                                FitSettings, information, information_each,
+                                                lower_bounds)
 from natosc_ros.core.identification.metrics import pose_errors
 from natosc_ros.core.identification.planning import (Overspeed, plan_choices, PlanningError,
                                                      PlanSettings)
@@ -131,7 +132,7 @@ def test_the_fit_split_over_worker_processes_is_the_fit_in_one(clean_offaxis):
     strategy, result = clean_offaxis
     dt = sample_interval(strategy.records)
     fits = [fit_records(strategy.loop, strategy.records, strategy.x_prior, strategy.prior_std,
-                        dt, FitSettings(workers=count, iterations=2, coulomb_widths=(0.01,)))
+                        dt, FitSettings(workers=count, iterations=3, coulomb_widths=(0.01,)))
             for count in (1, 2)]
     np.testing.assert_allclose(fits[1].theta_b, fits[0].theta_b, rtol=1e-9, atol=1e-12)
     np.testing.assert_allclose(fits[1].std, fits[0].std, rtol=1e-9)
@@ -196,6 +197,35 @@ def test_a_fit_without_coulomb_friction_skips_the_narrower_friction(clean_offaxi
     _, result = clean_offaxis
     assert np.abs(result.fit.coulomb).max() < FitSettings().narrow_above
     assert result.fit.coulomb_width == FitSettings().coulomb_widths[0]
+
+
+def test_no_friction_is_fitted_below_zero_on_an_arm_without_friction(clean_offaxis):
+    """Clean records leave a friction near zero; the fit holds it at zero, never below."""
+    _, result = clean_offaxis
+    assert result.fit.friction.min() >= 0.0
+    assert result.fit.coulomb.min() >= 0.0
+
+
+def test_the_fit_floors_are_zero_for_frictions_and_armatures_only():
+    """Frictions and the armature IA_2 are bounded below by zero; the links are unbounded."""
+    prior = load_arm(find_config('arm_2dof_unequal_prior.yaml'))
+    strategy = PoseStrategy(prior, PoseSettings(armature=True))
+    names = strategy.base.names
+    low = lower_bounds(strategy.loop)
+    assert len(low) == len(strategy.x_prior) == len(names) + 4
+    assert dict(zip(names, low)) == {**{name: -np.inf for name in names}, 'IA_2': 0.0}
+    np.testing.assert_array_equal(low[len(names):], 0.0)
+
+
+def test_a_fit_claiming_more_than_any_record_can_tell_is_refused(one_joint):
+    """A parameter known to under 1e-12 of its prior is no answer: the fit fails, naming it."""
+    strategy, _ = one_joint
+    dt = sample_interval(strategy.records)
+    # A prior this vague leaves the records' own information, 1e-20 of it.
+    with pytest.raises(FitError, match='would be known to .* of its prior'):
+        fit_records(strategy.loop, strategy.records, strategy.x_prior,
+                    np.full(len(strategy.x_prior), 1e16), dt,
+                    FitSettings(workers=1, iterations=2, coulomb_widths=(0.01,)))
 
 
 def test_identified_links_are_physically_consistent_and_match_the_base_parameters(

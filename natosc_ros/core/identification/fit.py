@@ -42,6 +42,11 @@ class FitError(NatoscError):
     """The fit cannot reproduce the records."""
 
 
+#: Smallest standard deviation of an unknown, as a share of its prior's, a fit may report:
+#: the noise of a record bounds what it can tell, far above this [-].
+CREDIBLE_STD = 1e-12
+
+
 @dataclass(frozen=True)
 class FitSettings:
     """
@@ -164,6 +169,25 @@ def parameter_scales(loop: ClosedLoop, scales: np.ndarray) -> np.ndarray:
     :return: ``|P| scales`` per base parameter ([kg], [kg.m], [kg.m^2]).
     """
     return np.abs(loop.base.projection) @ np.asarray(scales, dtype=float)
+
+
+def lower_bounds(loop: ClosedLoop) -> np.ndarray:
+    """
+    Give each unknown's physical floor: no armature and no friction is below zero.
+
+    Left free, a light joint's viscous friction went to -0.08 N.m.s/rad on an iiwa's records:
+    its replay then grows a swing by itself, the sensitivities overflow (1e60 and more, at a
+    misfit still small) and the fit stops there, its standard deviations 0.
+
+    :param loop: The closed loop (its base parameters, joints and offsets).
+    :return: Per unknown (base parameters, viscous then Coulomb frictions, then the offsets):
+        0 for an armature (``IA_j``) and each friction, else ``-inf``.
+    """
+    nb, n = len(loop.base.names), loop.dof
+    low = np.full(nb + (3 if loop.offsets else 2) * n, -np.inf)
+    low[[i for i, name in enumerate(loop.base.names) if name.startswith('IA_')]] = 0.0
+    low[nb:nb + 2 * n] = 0.0
+    return low
 
 
 @dataclass(frozen=True, eq=False)
@@ -470,8 +494,15 @@ def _gauss_newton(loop: ClosedLoop, records: Sequence[Record], x: np.ndarray,
                   progress: Optional[Callable[[int, float], None]],
                   starts: Optional[list] = None,
                   workers: Optional[LoopWorkers] = None) -> Tuple[np.ndarray, Normal, int]:
-    """Minimise the misfit from ``x`` with pieces of ``segment`` seconds (Levenberg steps)."""
+    """
+    Minimise the misfit from ``x`` with pieces of ``segment`` seconds (Levenberg steps).
+
+    Each step is projected onto :func:`lower_bounds`: a bound the step would cross holds the
+    unknown at it, and the rest of the step is taken.
+    """
     iterations, damping = 0, 0.0
+    low = lower_bounds(loop)
+    x = np.maximum(x, low)
     # Where each record stops moving is the records', not the candidate's: cut them once.
     pieces = cut_pieces(records, segment, dt, delay, settings.still, added=loop.vendor)
 
@@ -492,6 +523,7 @@ def _gauss_newton(loop: ClosedLoop, records: Sequence[Record], x: np.ndarray,
             normal = hessian / sigma2 + np.diag(weight)
             rhs = -(gradient / sigma2 + weight * (x - x_prior))
             step = np.linalg.solve(normal + damping * np.diag(np.diag(normal)), rhs)
+            step = np.maximum(x + step, low) - x
             # The posterior standard deviations without the residuals' correlation time:
             # smaller than the reported ones, so the test is the stricter for it. (With the
             # starts eliminated undamped, rounding can leave a diagonal a hair below zero.)
@@ -596,9 +628,21 @@ def fit_records(loop: ClosedLoop, records: Sequence[Record], x_prior: np.ndarray
         raise FitError(f'the records are not reproduced: {rms:.3g} rad rms after the fit')
     sigma2 = max(current.cost / current.count, settings.noise_floor ** 2)
     tau = correlation_time(current.residuals)
-    covariance = np.linalg.inv(current.hessian / (sigma2 * tau) + np.diag(weight))
-    std = np.sqrt(np.maximum(np.diag(covariance), 0.0))
     prior_std = np.asarray(prior_std, dtype=float)
+    finite = bool(np.all(np.isfinite(current.hessian)))
+    covariance = (np.linalg.inv(current.hessian / (sigma2 * tau) + np.diag(weight)) if finite
+                  else np.zeros((len(x), len(x))))
+    std = np.sqrt(np.maximum(np.diag(covariance), 0.0))
+    if not finite or np.any(std < CREDIBLE_STD * prior_std):
+        # Sensitivities that overflow (a replay that grows a swing by itself) make a
+        # parameter look known to 1e-90 of its prior: an answer no noisy record can give.
+        worst = int(np.argmin(std / prior_std))
+        kinds = ('viscous friction', 'Coulomb friction', 'torque offset')
+        name = (loop.base.names[worst] if worst < nb else
+                f'the {kinds[(worst - nb) // n]} of joint {(worst - nb) % n + 1}')
+        raise FitError(f'the replays diverge at the fitted parameters (their sensitivities '
+                       f'overflow; {name} would be known to {std[worst] / prior_std[worst]:.1g} '
+                       'of its prior): the records are not reproduced by a stable model')
     determined = std < settings.determined_ratio * prior_std
     for array in (std, determined):
         array.setflags(write=False)
