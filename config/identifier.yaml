@@ -9,7 +9,7 @@ identifier:
     poses_duration: 3.0               # length of each record [s]
     poses_omega: 6.283185307179586    # natural frequency of the law, kp = omega^2 [rad/s]
     poses_amplitude: 0.05             # release displacement of the lightest joint [rad]
-    poses_margin: 0.15                # share of each joint's range kept free at both ends
+    poses_margin: 0.25                # share of each joint's range kept free at both ends
     poses_prior_uncertainty: 0.3      # relative error the prior may have
     poses_seed: 0                     # seed of the candidate poses
     settle_updates: 100               # the placement hold before /sim/reset (default 300)

@@ -47,7 +47,7 @@ def declare(node: Node) -> None:
         '[rad/s]', False, 0.1, 100.0))
     d('poses_amplitude', 0.05, describe(
         'poses: release displacement of the lightest joint [rad]', False, 1e-3, 0.5))
-    d('poses_margin', 0.15, describe(
+    d('poses_margin', 0.25, describe(
         "poses: share of each joint's range kept free at both ends [-]", False, 0.0,
         0.45))
     d('poses_prior_uncertainty', 0.3, describe(

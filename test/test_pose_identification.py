@@ -387,8 +387,9 @@ def test_the_validation_pose_is_a_candidate_the_plan_did_not_choose():
 def test_a_plan_that_leaves_no_candidate_validates_a_mirrored_release():
     """With every candidate planned, the validation releases a planned pose the other way."""
     prior = load_arm(find_config('arm_2dof_offaxis_prior.yaml'))
-    plan = PoseStrategy(prior, PoseSettings(plan=PlanSettings(experiments=2, candidates=2))
-                        ).planned()
+    # The margin these two draws were chosen at: both admissible, both planned.
+    plan = PoseStrategy(prior, PoseSettings(plan=PlanSettings(experiments=2, candidates=2,
+                                                              margin=0.15))).planned()
     assert plan.reserve == () and len(plan.validation) == 1
     chosen = plan.validation[0]
     mirrored_of = [e for e in plan.experiments if np.allclose(e.q0, chosen.q0)]
@@ -527,7 +528,9 @@ def test_a_fall_after_the_first_records_plans_the_rest_from_them():
     truth = dataclasses.replace(arm_from_dict(spec), time_step=0.001)
     prior = dataclasses.replace(load_arm(find_config('arm_2dof_offaxis_prior.yaml')),
                                 time_step=0.001)
-    stage = PoseStage(prior, PoseSettings())
+    # At this margin's plan the pose that falls comes after a record, which the re-plan
+    # learns from (a first pose that falls is replaced from the reserve instead).
+    stage = PoseStage(prior, PoseSettings(plan=PlanSettings(margin=0.15)))
     model = ArmModel(prior)
     with ArmWorld(truth, options=WorldOptions(physics_substeps=10)) as world:
         drive(stage, lambda run: run_on(world, model, run.experiment))

@@ -105,7 +105,7 @@ class PlanSettings:
     duration: float = 3.0
     omega: float = 2.0 * math.pi
     amplitude: float = 0.05
-    margin: float = 0.15
+    margin: float = 0.25
     torque_share: float = 0.6
     prior_uncertainty: float = 0.3
     candidates: int = 24
