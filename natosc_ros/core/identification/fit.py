@@ -184,7 +184,7 @@ def lower_bounds(loop: ClosedLoop) -> np.ndarray:
         0 for an armature (``IA_j``) and each friction, else ``-inf``.
     """
     nb, n = len(loop.base.names), loop.dof
-    low = np.full(nb + (3 if loop.offsets else 2) * n, -np.inf)
+    low = np.full(loop.unknowns, -np.inf)
     low[[i for i, name in enumerate(loop.base.names) if name.startswith('IA_')]] = 0.0
     low[nb:nb + 2 * n] = 0.0
     return low
