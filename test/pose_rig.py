@@ -56,13 +56,19 @@ def planar_truth(arm_name: str) -> dict:
     return planar_bar_base_parameters(yaml.safe_load(find_config(arm_name).read_text())['links'])
 
 
-def assert_planar_goals(values: dict, truth: dict, first: float, second: float) -> None:
+def assert_planar_goals(values: dict, truth: dict, first: float, second: float,
+                        context: str = '') -> None:
     """Assert MZR, MXR within ``first`` (MXR of max |MZR|) and ZZR within ``second``."""
     largest = max(abs(v) for k, v in truth.items() if k.startswith('MZR'))
+    errors = {}
     for name, value in truth.items():
         scale = max(abs(value), largest) if name.startswith('MXR') else abs(value)
+        errors[name] = (values[name] - value) / scale
+    # Every error in the message: a miss at the goal's edge reads apart from a broken run.
+    table = ', '.join(f'{name} {error:+.2e}' for name, error in errors.items())
+    for name, error in errors.items():
         bound = second if name.startswith('ZZR') else first
-        assert abs(values[name] - value) <= bound * scale, name
+        assert abs(error) <= bound, f'{name}: {table}{context}'
 
 
 def assert_sensitivities(strategy: PoseStrategy, experiment: PoseExperiment) -> None:

@@ -350,7 +350,12 @@ def test_realtime_arm_at_1khz_is_identified_within_the_goals(tmp_path):
     assert response.success, response.message
     folder = tmp_path / results_dir(response).split('/')[-1]
     identified = yaml.safe_load((folder / 'identified.yaml').read_text())
+    # On the wall clock a run cannot be repeated: a miss says how each record went.
+    records = '; '.join(
+        f"{r['label']} {r['simulated_seconds']:.3f} s{' fell' if r['fell'] else ''}"
+        for r in read_jsonl(folder / 'experiments.jsonl') if 'simulated_seconds' in r)
     assert_planar_goals(identified['base_parameters'],
-                        offaxis_base_parameters('arm_2dof_unequal.yaml'), 1e-3, 5e-3)
+                        offaxis_base_parameters('arm_2dof_unequal.yaml'), 1e-3, 5e-3,
+                        f'; records: {records}; {identified["fit"]}')
     # The controller answers in the arm's cycle: the command acts in the next step.
     assert identified['fit']['delay_steps'] == 0

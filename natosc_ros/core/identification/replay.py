@@ -40,7 +40,7 @@ from .experiments import PoseExperiment
 from ..dynamics.base import BaseParameters
 from ..dynamics.control import control_torque, coulomb_compensation
 from ..dynamics.interface import TorqueInterface
-from ..dynamics.model import armature_of, ArmModel, joint_torque_regressor, LINK_SIZE
+from ..dynamics.model import armature_of, ArmModel, LINK_SIZE
 from ..exceptions import NatoscError
 
 
@@ -354,7 +354,8 @@ class ClosedLoop:
                 acceleration[i] = pin.aba(*plants[i], q[i], dq[i], torque[i])
             return acceleration, None
         ddq_dq, ddq_dv, minv = np.empty((m, n, n)), np.empty((m, n, n)), np.empty((m, n, n))
-        regressor = np.empty((m, n, (LINK_SIZE + 1) * n))
+        links = LINK_SIZE * n
+        regressor = np.zeros((m, n, links + n))
         for i in range(m):
             model, data = plants[i]
             ddq_dq[i], ddq_dv[i], minv[i] = pin.computeABADerivatives(
@@ -362,7 +363,13 @@ class ClosedLoop:
             acceleration[i] = data.ddq
             if vendor is not None:
                 ddq_dq[i] += minv[i] @ vendor.gravity_derivative(q[i])
-            regressor[i] = joint_torque_regressor(model, data, q[i], dq[i], acceleration[i])
+            # joint_torque_regressor's columns, written in place: its numpy wrapping cost five
+            # times Pinocchio's own call here, the fit's innermost loop (two calls per substep).
+            regressor[i, :, :links] = pin.computeJointTorqueRegressor(
+                model, data, q[i], dq[i], acceleration[i]).reshape(n, links)
+        # Each joint's armature column, ddq_j e_j.
+        joints = np.arange(n)
+        regressor[:, joints, links + joints] = acceleration
         y = regressor[:, :, self.base.kept]
         # The friction torque follows the velocity the plant moves at.
         f_v = ddq_dv - minv * (b + c * (1.0 - slip ** 2) / width)[:, None, :]
