@@ -42,7 +42,7 @@ from .core.identification.experiments import Record
 from .core.identification.planning import plan_choices
 from .core.identification.stage import PoseStage
 from .core.identification.strategy import Identification
-from .core.identification.timing import sample_interval
+from .core.identification.timing import lost_states, sample_interval
 from .core.identification.workers import follow_parent
 from .core.paper.stage import paper_search, PaperStage
 from .core.results.files import append_jsonl, new_run_directory, to_json, write_trace
@@ -56,6 +56,8 @@ from .placement import Placer
 from .recorder import StateRecorder
 
 STAGES = ('gravity', 'inertia')
+#: Share of a record's states the identifier may lose before it warns [-].
+LOST_SHARE = 0.01
 #: Lockstep steps per wall second while the arm is only held (a plan or a fit runs): the
 #: arm's time runs on, its loop no longer takes both cores from the worker [1/s].
 IDLE_RATE = 100.0
@@ -416,10 +418,20 @@ class IdentifierNode(Node):
             # To the nanosecond of a stamp: the same in every lockstep run.
             span = float(np.round(t[-1] - t[0], 9))
             progress.experiment_done(span, time.monotonic() - wall)
+            lost, step = lost_states(t)
+            if lost > LOST_SHARE * (len(t) + lost):
+                # The fit replays a record by its stamps, but the compensation and the step
+                # between two states it never saw are guesses, and with most states lost even
+                # the step is: its figures would look like an arm's and be wrong.
+                self.get_logger().warning(
+                    f'{run.label}: {lost} of {len(t) + lost} joint states lost on the way to '
+                    f'the identifier (the arm steps every {step * 1e3:.3g} ms): it falls '
+                    'behind the arm; give it a core, or run a simulated arm slower '
+                    '(real_time_factor)')
             entry = {'experiment': self.experiments_done, 'planned': progress.planned,
                      'stage': run.stage, 'label': run.label, **entry,
                      'updates': int(round(span / period)),
-                     'samples': len(t),
+                     'samples': len(t), 'lost_states': lost,
                      'fell': record.fell and 'kept_after_guard' not in entry,
                      'simulated_seconds': span,
                      'record_wall_seconds': self._record_wall,

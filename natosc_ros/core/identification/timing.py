@@ -32,10 +32,44 @@ def sample_interval(records: Sequence[Record]) -> float:
     Give the interval of the records' samples: the interface's period.
 
     :param records: The records.
-    :return: The median interval between consecutive samples [s].
+    :return: The arm's step (:func:`arm_step`) [s].
     """
+    return arm_step(np.concatenate([np.diff(r.t) for r in records]))
+
+
+def arm_step(intervals: np.ndarray) -> float:
+    """
+    Give the arm's step from the intervals of its states' stamps.
+
+    The median of the one-step intervals: those under 1.5 times the shortest regular one (the
+    5th percentile). A stamp's jitter averages out as in a plain median; a lost state, which
+    makes an interval of several steps, does not count (with most states lost, a plain median
+    is a multiple of the step).
+
+    :param intervals: Intervals between consecutive stamps, all positive [s].
+    :return: The step, to the nanosecond of a stamp [s].
+    """
+    intervals = np.asarray(intervals, dtype=float)
+    single = intervals[intervals < 1.5 * np.percentile(intervals, 5.0)]
     # To the nanosecond of a stamp: the float noise of the arm's clock is no information.
-    return float(np.round(np.median(np.concatenate([np.diff(r.t) for r in records])), 9))
+    return float(np.round(np.median(single if single.size else intervals), 9))
+
+
+def lost_states(t: np.ndarray) -> Tuple[int, float]:
+    """
+    Count the states a record lacks: the arm's steps its stamps skip.
+
+    A reader that falls behind the arm's loop loses states; the record's stamps then jump by
+    several of the arm's steps (:func:`arm_step`).
+
+    :param t: The record's sample times, increasing [s].
+    :return: (states lost, the arm's step [s]); (0, nan) for fewer than 2 samples.
+    """
+    intervals = np.diff(np.asarray(t, dtype=float))
+    if intervals.size == 0:
+        return 0, float('nan')
+    step = arm_step(intervals)
+    return int(np.sum(np.maximum(np.round(intervals / step) - 1.0, 0.0))), step
 
 
 def estimate_delay(controller: ArmModel, limits: np.ndarray, records: Sequence[Record],
