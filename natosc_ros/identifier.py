@@ -420,9 +420,9 @@ class IdentifierNode(Node):
             progress.experiment_done(span, time.monotonic() - wall)
             lost, step = lost_states(t)
             if lost > LOST_SHARE * (len(t) + lost):
-                # The fit replays a record by its stamps, but the compensation and the step
-                # between two states it never saw are guesses, and with most states lost even
-                # the step is: its figures would look like an arm's and be wrong.
+                # The fit replays a record by its stamps, but the compensation and the measured
+                # velocities between two states it never saw are guesses: figures that look
+                # like an arm's, and the moves' peaks and the validation torque wrong.
                 self.get_logger().warning(
                     f'{run.label}: {lost} of {len(t) + lost} joint states lost on the way to '
                     f'the identifier (the arm steps every {step * 1e3:.3g} ms): it falls '
