@@ -18,6 +18,7 @@ import subprocess
 import sys
 import time
 
+from natosc_ros.core.stamps import seconds as stamp_seconds
 import rclpy
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
@@ -56,7 +57,7 @@ def latest_stamp(node: Node, seconds: float = 0.3) -> tuple:
     stamps = []
     subscription = node.create_subscription(
         JointState, '/joint_states',
-        lambda m: stamps.append(m.header.stamp.sec + m.header.stamp.nanosec * 1e-9), 100)
+        lambda m: stamps.append(stamp_seconds(m.header.stamp.sec, m.header.stamp.nanosec)), 100)
     end = time.monotonic() + seconds
     while time.monotonic() < end:
         rclpy.spin_once(node, timeout_sec=0.05)

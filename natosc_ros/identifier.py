@@ -418,14 +418,14 @@ class IdentifierNode(Node):
             # To the nanosecond of a stamp: the same in every lockstep run.
             span = float(np.round(t[-1] - t[0], 9))
             progress.experiment_done(span, time.monotonic() - wall)
-            lost, step = lost_states(t)
+            lost = lost_states(t, period)
             if lost > LOST_SHARE * (len(t) + lost):
                 # The fit replays a record by its stamps, but the compensation and the measured
                 # velocities between two states it never saw are guesses: figures that look
                 # like an arm's, and the moves' peaks and the validation torque wrong.
                 self.get_logger().warning(
                     f'{run.label}: {lost} of {len(t) + lost} joint states lost on the way to '
-                    f'the identifier (the arm steps every {step * 1e3:.3g} ms): it falls '
+                    f'the identifier (the arm steps every {period * 1e3:.3g} ms): it falls '
                     'behind the arm; give it a core, or run a simulated arm slower '
                     '(real_time_factor)')
             entry = {'experiment': self.experiments_done, 'planned': progress.planned,

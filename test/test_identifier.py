@@ -337,9 +337,9 @@ def test_realtime_arm_at_1khz_is_identified_within_the_goals(tmp_path):
     preset = str(find_config('real_arm.yaml'))
     # Twelve experiments, not the default eight: with eight, MZR_1 came out within 6e-4 in the
     # twelve runs read here (four more passed) but 9.2e-4 and 1.06e-3 off in two CI runs
-    # (2026-12-25); four left it 6e-4 low on average. Without the armatures
-    # the preset identifies: pybullet has none, and with them the first moments sat at the goal
-    # (MXR_1 1.15e-3 of MZR_1 in one of two runs).
+    # (2026-12-25); four left it 6e-4 low on average. Without the armatures the preset
+    # identifies: pybullet has none, and with them the first moments sat at the goal (MXR_1
+    # 1.15e-3 of MZR_1 in one of two runs).
     rig = ProcessRig('arm_2dof_unequal_prior.yaml', [
         '--params-file', preset, '-p', f'results_dir:={tmp_path}', '-p',
         'poses_armature:=false', '-p', 'poses_experiments:=12'],

@@ -1,12 +1,14 @@
 """The identifier's count of the joint states a record lost on the way (core, no ROS)."""
 
-from natosc_ros.core.identification.timing import lost_states
+from natosc_ros.core.identification.timing import arm_step, lost_states
 import numpy as np
 
 
 def test_a_record_with_every_state_lost_none():
     """Stamps 1 ms apart for 2 s: nothing lost, the step is 1 ms."""
-    lost, step = lost_states(12.0 + 1e-3 * np.arange(2001))
+    t = 12.0 + 1e-3 * np.arange(2001)
+    step = arm_step(np.diff(t))
+    lost = lost_states(t, step)
     assert lost == 0
     assert step == 1e-3
 
@@ -20,7 +22,8 @@ def test_states_lost_at_random_are_counted_even_when_most_are_gone():
     t = 5.0 + 1e-3 * steps[kept]
     # With most states gone the median interval is several steps: the count must not use it.
     assert np.median(np.diff(t)) > 2e-3
-    lost, step = lost_states(t)
+    step = arm_step(np.diff(t))
+    lost = lost_states(t, step)
     assert lost == 2001 - len(kept)
     assert abs(step - 1e-3) < 1e-12
 
@@ -30,6 +33,7 @@ def test_the_step_of_jittered_stamps_is_their_mean_interval():
     rng = np.random.default_rng(4)
     t = 1e-3 * np.arange(3000) + rng.uniform(-3e-5, 3e-5, 3000)
     t = np.delete(t, rng.choice(np.arange(1, 2999), 600, replace=False))
-    lost, step = lost_states(t)
+    step = arm_step(np.diff(t))
+    lost = lost_states(t, step)
     assert abs(step - 1e-3) < 5e-6
     assert lost == 600

@@ -55,21 +55,18 @@ def arm_step(intervals: np.ndarray) -> float:
     return float(np.round(np.median(single if single.size else intervals), 9))
 
 
-def lost_states(t: np.ndarray) -> Tuple[int, float]:
+def lost_states(t: np.ndarray, step: float) -> int:
     """
     Count the states a record lacks: the arm's steps its stamps skip.
 
     A reader that falls behind the arm's loop loses states; the record's stamps then jump by
-    several of the arm's steps (:func:`arm_step`).
+    several of the arm's steps.
 
     :param t: The record's sample times, increasing [s].
-    :return: (states lost, the arm's step [s]); (0, nan) for fewer than 2 samples.
+    :param step: The arm's step (:func:`sample_interval`) [s].
+    :return: States lost.
     """
-    intervals = np.diff(np.asarray(t, dtype=float))
-    if intervals.size == 0:
-        return 0, float('nan')
-    step = arm_step(intervals)
-    return int(np.sum(np.maximum(np.round(intervals / step) - 1.0, 0.0))), step
+    return int(np.sum(np.maximum(np.round(np.diff(t) / step) - 1.0, 0.0)))
 
 
 def estimate_delay(controller: ArmModel, limits: np.ndarray, records: Sequence[Record],
